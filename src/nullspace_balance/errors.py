@@ -1,0 +1,17 @@
+"""The one root exception class of the package and its few specialisations."""
+
+
+class NullspaceBalanceError(Exception):
+    """Root of every error this package raises on purpose."""
+
+
+class ConfigError(NullspaceBalanceError):
+    """Invalid configuration: names the field and what is accepted."""
+
+
+class DesignError(NullspaceBalanceError):
+    """A controller or observer cannot be designed from the given parameters (refused before start)."""
+
+
+class SimulationError(NullspaceBalanceError):
+    """The physics diverged or MuJoCo raised a warning that invalidates the run."""
