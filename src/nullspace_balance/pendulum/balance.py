@@ -1,0 +1,272 @@
+"""Two-plane balance controller: Kalman observer + discrete LQR + desired-trajectory integration.
+
+Paper sec. 2.1-2.2: the spherical pendulum is two decoupled planes (eq. 1).  Plane ``alpha``
+(hinge about +x) is driven by the world-y acceleration, plane ``beta`` (hinge about +y) by the
+world-x acceleration; signs as documented in :mod:`nullspace_balance.pendulum.model`.
+
+Arrays named ``*_xy_*`` are ordered ``[x, y]``; tilt arrays ``[alpha, beta]``.
+
+Per control step ``k`` (sample time ``T``): each plane's observer predicts with the acceleration
+applied over the previous sample and corrects with ``[angle, r - r0]``; ``u = k^T x_hat``
+(clipped to ``max_accel_m_s2``); then the desired end-effector trajectory is integrated exactly
+for a constant acceleration over the coming sample::
+
+    x_d[k+1]     = x_d[k] + xd_dot[k] T + u T^2 / 2
+    xd_dot[k+1]  = xd_dot[k] + u T
+
+The returned command holds ``x_d[k+1]`` and ``xd_dot[k+1]`` (targets at the end of this sample,
+for eq. 17) and the ``u`` applied over ``[t_k, t_k+1]``.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from nullspace_balance.errors import DesignError
+from nullspace_balance.pendulum.lqr import (
+    DEFAULT_Q_U,
+    DEFAULT_Q_X,
+    LqrDesign,
+    check_finite_matrix,
+    design_lqr,
+    zoh_discretize,
+)
+from nullspace_balance.pendulum.model import PlaneModel, RodParameters, alpha_plane, beta_plane
+from nullspace_balance.pendulum.observer import (
+    MEASUREMENT_MATRIX,
+    KalmanDesign,
+    NoiseParameters,
+    PlaneObserver,
+    design_kalman,
+    measurement_noise_matrix,
+    process_noise_model,
+)
+
+__all__ = ["BalanceCommand", "BalanceController", "BalanceSettings"]
+
+
+def _default_rod() -> RodParameters:
+    return RodParameters(length_m=0.5, mass_kg=0.11)
+
+
+def _default_q() -> np.ndarray:
+    return np.diag(np.array(DEFAULT_Q_X, dtype=float))
+
+
+@dataclass(frozen=True, eq=False)
+class BalanceSettings:
+    """Parameters of :class:`BalanceController` (validated; ``DesignError`` names the field).
+
+    ``Q_x`` (4, 4) and ``q_u`` are the per-plane LQR weights of eq. 4 (both planes alike);
+    ``noise`` the observer noise model; ``max_accel_m_s2`` clips each axis' commanded
+    acceleration; ``r0_xy_m`` is the initial equilibrium position ``[r_x0, r_y0]`` [m];
+    ``paper_signs`` uses eq. 1's literal signs (wrong for the simulator's hinges: diverges).
+    """
+
+    rod: RodParameters = field(default_factory=_default_rod)
+    sample_time_s: float = 0.006
+    Q_x: np.ndarray = field(default_factory=_default_q)
+    q_u: float = DEFAULT_Q_U
+    noise: NoiseParameters = field(default_factory=NoiseParameters)
+    max_accel_m_s2: float = 20.0
+    r0_xy_m: np.ndarray = field(default_factory=lambda: np.zeros(2))
+    paper_signs: bool = False
+
+    def __post_init__(self) -> None:
+        if not isinstance(self.rod, RodParameters):
+            raise DesignError(f"rod must be a RodParameters, got {type(self.rod).__name__}")
+        if not isinstance(self.noise, NoiseParameters):
+            raise DesignError(f"noise must be a NoiseParameters, got {type(self.noise).__name__}")
+        for name in ("sample_time_s", "max_accel_m_s2"):
+            v = getattr(self, name)
+            try:
+                fv = float(v)
+            except (TypeError, ValueError) as exc:
+                raise DesignError(f"{name} must be a positive finite number, got {v!r}") from exc
+            if not math.isfinite(fv) or fv <= 0.0:
+                raise DesignError(f"{name} must be a positive finite number, got {v!r}")
+            object.__setattr__(self, name, fv)
+        q = check_finite_matrix("Q_x", self.Q_x, (4, 4))
+        q.setflags(write=False)
+        object.__setattr__(self, "Q_x", q)
+        r0 = check_finite_matrix("r0_xy_m", self.r0_xy_m, (2,))
+        r0.setflags(write=False)
+        object.__setattr__(self, "r0_xy_m", r0)
+
+
+@dataclass(frozen=True, eq=False)
+class BalanceCommand:
+    """Output of one :meth:`BalanceController.step` (never contains NaN).
+
+    ``x_d_xy_m``, ``xd_dot_xy_m_s``: desired EE position / velocity at the end of the sample;
+    ``u_xy_m_s2``: applied (clipped) acceleration, ``u_unclipped_xy_m_s2`` before clipping,
+    ``clipped_xy``: whether each axis was clipped; ``state_alpha``/``state_beta``: observer
+    estimates ``[angle_rad, rate_rad_s, r - r0 _m, r_dot_m_s]``; ``measurement_used``: per plane
+    ``[alpha, beta]``, False when the step only predicted; ``step_index``: 0-based counter.
+    """
+
+    x_d_xy_m: np.ndarray
+    xd_dot_xy_m_s: np.ndarray
+    u_xy_m_s2: np.ndarray
+    u_unclipped_xy_m_s2: np.ndarray
+    clipped_xy: np.ndarray
+    state_alpha: np.ndarray
+    state_beta: np.ndarray
+    measurement_used: np.ndarray
+    step_index: int
+
+
+def _finite_or(values: np.ndarray, fallback: np.ndarray) -> np.ndarray:
+    return np.where(np.isfinite(values), values, fallback)
+
+
+def _as_pair(name: str, value: object) -> np.ndarray:
+    arr = np.asarray(value, dtype=float).reshape(-1)
+    if arr.shape != (2,):
+        raise DesignError(f"{name} must have shape (2,), got {arr.shape}")
+    return arr
+
+
+class BalanceController:
+    """Balances the rod with two planes (alpha <-> y, beta <-> x); designs at construction.
+
+    Counters: ``non_finite_count`` (steps with any non-finite input), ``clip_count`` (steps with
+    a clipped axis); ``consecutive_predict_only`` (max over planes) for a supervisor.
+    """
+
+    def __init__(self, settings: BalanceSettings | None = None) -> None:
+        s = BalanceSettings() if settings is None else settings
+        if not isinstance(s, BalanceSettings):
+            raise DesignError(f"settings must be a BalanceSettings, got {type(s).__name__}")
+        self._settings = s
+        self._T = s.sample_time_s
+        self.plane_alpha: PlaneModel = alpha_plane(s.rod, paper_signs=s.paper_signs)
+        self.plane_beta: PlaneModel = beta_plane(s.rod, paper_signs=s.paper_signs)
+        self.lqr_alpha, self.kalman_alpha = self._design_plane(self.plane_alpha)
+        self.lqr_beta, self.kalman_beta = self._design_plane(self.plane_beta)
+        self._obs_alpha = PlaneObserver(self.kalman_alpha)
+        self._obs_beta = PlaneObserver(self.kalman_beta)
+        self._r0 = s.r0_xy_m.copy()
+        self._x_d = np.zeros(2)
+        self._xd_dot = np.zeros(2)
+        self._u_prev = np.zeros(2)
+        self._initialized = False
+        self._step_index = 0
+        self.non_finite_count = 0
+        self.clip_count = 0
+
+    def _design_plane(self, plane: PlaneModel) -> tuple[LqrDesign, KalmanDesign]:
+        s = self._settings
+        A_d, B_d = zoh_discretize(plane.A, plane.B, self._T)
+        try:
+            lqr = design_lqr(A_d, B_d, s.Q_x, s.q_u)
+        except DesignError as exc:
+            raise DesignError(
+                f"LQR of plane {plane.angle_name} (settings.Q_x, q_u): {exc}"
+            ) from exc
+        G, Qn = process_noise_model(plane.A, plane.B, self._T, s.noise)
+        try:
+            kf = design_kalman(
+                A_d, B_d, MEASUREMENT_MATRIX, Qn, measurement_noise_matrix(s.noise), G
+            )
+        except DesignError as exc:
+            raise DesignError(
+                f"Kalman of plane {plane.angle_name} (settings.noise): {exc}"
+            ) from exc
+        return lqr, kf
+
+    @property
+    def settings(self) -> BalanceSettings:
+        """The settings the controller was designed from."""
+        return self._settings
+
+    @property
+    def r0_xy_m(self) -> np.ndarray:
+        """Current equilibrium position ``[r_x0, r_y0]`` [m] (copy)."""
+        return self._r0.copy()
+
+    @property
+    def initialized(self) -> bool:
+        """True after :meth:`reset` or the first :meth:`step`."""
+        return self._initialized
+
+    @property
+    def consecutive_predict_only(self) -> int:
+        """Consecutive steps without a usable measurement (worst plane)."""
+        return max(
+            self._obs_alpha.consecutive_predict_only, self._obs_beta.consecutive_predict_only
+        )
+
+    def reset(self, ee_xy_m: np.ndarray, tilt_alpha_beta_rad: np.ndarray | None = None) -> None:
+        """Start at the measured EE position (``x_d = ee``, ``xd_dot = 0``) and tilt (0 if None).
+
+        Non-finite entries are replaced by ``r0`` (position) and 0 (tilt) and counted.
+        """
+        ee = _as_pair("ee_xy_m", ee_xy_m)
+        tilt = (
+            np.zeros(2)
+            if tilt_alpha_beta_rad is None
+            else _as_pair("tilt_alpha_beta_rad", tilt_alpha_beta_rad)
+        )
+        if not (np.all(np.isfinite(ee)) and np.all(np.isfinite(tilt))):
+            self.non_finite_count += 1
+        ee = _finite_or(ee, self._r0)
+        tilt = _finite_or(tilt, np.zeros(2))
+        self._x_d = ee.copy()
+        self._xd_dot = np.zeros(2)
+        self._u_prev = np.zeros(2)
+        self._obs_alpha.reset(np.array([tilt[0], 0.0, ee[1] - self._r0[1], 0.0]))
+        self._obs_beta.reset(np.array([tilt[1], 0.0, ee[0] - self._r0[0], 0.0]))
+        self._initialized = True
+        self._step_index = 0
+
+    def set_equilibrium(self, r0_xy_m: np.ndarray) -> None:
+        """Change ``r0`` during a run; the estimates' ``r - r0`` are shifted consistently."""
+        r0 = check_finite_matrix("r0_xy_m", _as_pair("r0_xy_m", r0_xy_m), (2,))
+        delta = r0 - self._r0
+        self._r0 = r0.copy()
+        if self._initialized:
+            self._obs_alpha.shift_state(np.array([0.0, 0.0, -delta[1], 0.0]))
+            self._obs_beta.shift_state(np.array([0.0, 0.0, -delta[0], 0.0]))
+
+    def step(self, tilt_alpha_beta_rad: np.ndarray, ee_xy_m: np.ndarray) -> BalanceCommand:
+        """One control step from the measured tilt ``[alpha, beta]`` and EE position ``[x, y]``."""
+        tilt = _as_pair("tilt_alpha_beta_rad", tilt_alpha_beta_rad)
+        ee = _as_pair("ee_xy_m", ee_xy_m)
+        if not self._initialized:
+            self.reset(ee, tilt)
+        if not (np.all(np.isfinite(tilt)) and np.all(np.isfinite(ee))):
+            self.non_finite_count += 1
+        T = self._T
+        y_alpha = np.array([tilt[0], ee[1] - self._r0[1]])
+        y_beta = np.array([tilt[1], ee[0] - self._r0[0]])
+        xa = self._obs_alpha.update(y_alpha, self._u_prev[1])
+        xb = self._obs_beta.update(y_beta, self._u_prev[0])
+        u_raw = np.array([float(self.lqr_beta.k @ xb), float(self.lqr_alpha.k @ xa)])
+        u_raw = _finite_or(u_raw, np.zeros(2))
+        lim = self._settings.max_accel_m_s2
+        u = np.clip(u_raw, -lim, lim)
+        clipped = np.abs(u_raw) > lim
+        if np.any(clipped):
+            self.clip_count += 1
+        self._x_d = self._x_d + self._xd_dot * T + 0.5 * u * T * T
+        self._xd_dot = self._xd_dot + u * T
+        self._u_prev = u
+        cmd = BalanceCommand(
+            x_d_xy_m=self._x_d.copy(),
+            xd_dot_xy_m_s=self._xd_dot.copy(),
+            u_xy_m_s2=u.copy(),
+            u_unclipped_xy_m_s2=u_raw,
+            clipped_xy=clipped,
+            state_alpha=xa,
+            state_beta=xb,
+            measurement_used=np.array(
+                [self._obs_alpha.last_measurement_used, self._obs_beta.last_measurement_used]
+            ),
+            step_index=self._step_index,
+        )
+        self._step_index += 1
+        return cmd
