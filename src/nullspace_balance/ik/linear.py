@@ -1,0 +1,111 @@
+"""Linear conditions and the result of one IK step (paper eq. 13, 16, 20).
+
+A subtask contributes a `LinearCondition` ``A_i dq = a_i`` with weight ``w_i`` (eq. 13, stacked as
+in eq. 20); the solver returns an `IkStep` that always says in which `IkMode` it was solved.
+"""
+
+from __future__ import annotations
+
+import enum
+import math
+from dataclasses import dataclass
+
+import numpy as np
+
+from nullspace_balance.errors import NullspaceBalanceError
+
+__all__ = ["IkInputError", "IkMode", "IkStep", "LinearCondition"]
+
+
+class IkInputError(NullspaceBalanceError, ValueError):
+    """Invalid IK input at construction time: bad shape, non-finite value, unknown solver name."""
+
+
+class IkMode(enum.Enum):
+    """How an IK step was solved."""
+
+    HARD = "hard"
+    """Main task as an equality constraint (eq. 16), joint-step bounds (eq. 18)."""
+    SOFT = "soft"
+    """Main task moved into the cost, heavy weight + damping (the paper's ill-posed remedy)."""
+    HOLD = "hold"
+    """Both failed (or an input was invalid): dq = clip(0, dq_min, dq_max)."""
+
+
+def _frozen_float_array(value: object, field: str, ndim: int) -> np.ndarray:
+    try:
+        arr = np.array(value, dtype=np.float64, copy=True, order="C")
+    except (TypeError, ValueError) as exc:
+        raise IkInputError(f"{field}: cannot be converted to a float array ({exc})") from exc
+    if arr.ndim != ndim:
+        raise IkInputError(f"{field}: expected a {ndim}-D array, got shape {arr.shape}")
+    if not np.isfinite(arr).all():
+        raise IkInputError(f"{field}: contains NaN or inf")
+    arr.flags.writeable = False
+    return arr
+
+
+@dataclass(frozen=True)
+class LinearCondition:
+    """One weighted linear condition ``A dq = a`` on the joint step (eq. 13, weighted as in eq. 20).
+
+    The solver minimises ``weight**2 * ||A dq - a||^2`` for it. `A` has shape (k, n)
+    [task unit / rad], `a` shape (k,) [task unit]; both are copied and made read-only.
+    """
+
+    A: np.ndarray
+    a: np.ndarray
+    weight: float
+    name: str = ""
+
+    def __post_init__(self) -> None:
+        label = f"LinearCondition {self.name!r}" if self.name else "LinearCondition"
+        A = _frozen_float_array(self.A, f"{label}.A", 2)
+        a = _frozen_float_array(self.a, f"{label}.a", 1)
+        k, n = A.shape
+        if k < 1 or n < 1:
+            raise IkInputError(f"{label}.A: needs at least one row and one column, got {A.shape}")
+        if a.shape != (k,):
+            raise IkInputError(
+                f"{label}.a: expected shape ({k},) to match A {A.shape}, got {a.shape}"
+            )
+        try:
+            weight = float(self.weight)
+        except (TypeError, ValueError) as exc:
+            raise IkInputError(f"{label}.weight: not a number ({self.weight!r})") from exc
+        if not math.isfinite(weight) or weight < 0.0:
+            raise IkInputError(f"{label}.weight: must be finite and >= 0, got {self.weight!r}")
+        if not isinstance(self.name, str):
+            raise IkInputError(
+                f"LinearCondition.name: must be a str, got {type(self.name).__name__}"
+            )
+        object.__setattr__(self, "A", A)
+        object.__setattr__(self, "a", a)
+        object.__setattr__(self, "weight", weight)
+
+    @property
+    def n_rows(self) -> int:
+        """Number of rows k."""
+        return int(self.A.shape[0])
+
+    @property
+    def n_joints(self) -> int:
+        """Number of joints n (columns of A)."""
+        return int(self.A.shape[1])
+
+
+@dataclass(frozen=True)
+class IkStep:
+    """Result of one IK solve.
+
+    `dq_rad` (n,) is always finite and inside [dq_min, dq_max]; `main_task_residual` is
+    ``max|J dq - dx|`` (eq. 16; inf if an input was not finite); `solver_status` names the solver
+    outcome and, in SOFT/HOLD, why the previous mode was left; `iterations` is the solver's count
+    (None if unknown).
+    """
+
+    dq_rad: np.ndarray
+    mode: IkMode
+    main_task_residual: float
+    solver_status: str
+    iterations: int | None = None
