@@ -1,0 +1,117 @@
+"""Command-line interface `nullspace-balance` (typer): list scenarios, run one headless."""
+
+from __future__ import annotations
+
+import math
+import os
+from pathlib import Path
+from typing import Annotated
+
+import typer
+from rich.console import Console
+from rich.table import Table
+
+from nullspace_balance.errors import ConfigError, NullspaceBalanceError
+
+app = typer.Typer(
+    add_completion=False,
+    no_args_is_help=True,
+    help="A redundant 7-DOF arm balances an inverted pendulum while you move its nullspace.",
+)
+_console = Console()
+_err = Console(stderr=True)
+
+
+def _refuse(message: str) -> None:
+    _err.print(f"error: {message}", markup=False, highlight=False)
+    raise typer.Exit(code=2)
+
+
+@app.command("list")
+def list_scenarios() -> None:
+    """List the scenarios with a one-line description each."""
+    from nullspace_balance.scenarios.catalogue import scenarios
+
+    table = Table("scenario", "default duration [s]", "description")
+    for s in scenarios().values():
+        table.add_row(s.name, f"{s.default_duration_s:g}", s.description)
+    _console.print(table)
+
+
+@app.command()
+def run(
+    scenario: Annotated[str, typer.Argument(help="scenario name (see `list`)")],
+    out: Annotated[Path, typer.Option("--out", help="output directory")],
+    config: Annotated[Path | None, typer.Option("--config", help="TOML file of overrides")] = None,
+    set_: Annotated[
+        list[str] | None,
+        typer.Option("--set", help="override one parameter: section.key=value (repeatable)"),
+    ] = None,
+    seed: Annotated[int, typer.Option("--seed", help="random seed of the sensor noise")] = 0,
+    duration: Annotated[float | None, typer.Option("--duration", help="simulated time [s]")] = None,
+) -> None:
+    """Run SCENARIO headless; write metrics.json, figures/*.png and timeseries.csv to --out."""
+    from nullspace_balance.config import load_config
+    from nullspace_balance.scenarios.base import RunRequest
+    from nullspace_balance.scenarios.catalogue import get_scenario
+
+    try:
+        chosen = get_scenario(scenario)
+        cfg = load_config(config, set_ or (), extra=chosen.config_defaults)
+    except ConfigError as exc:
+        _refuse(str(exc))
+        return
+    if seed < 0:
+        _refuse(f"--seed {seed}: must be a non-negative integer")
+    duration_s = chosen.default_duration_s if duration is None else duration
+    if not math.isfinite(duration_s) or not 0.0 < duration_s <= 3600.0:
+        _refuse(f"--duration {duration_s}: must be a finite number of seconds in (0, 3600]")
+    if out.exists() and not out.is_dir():
+        _refuse(f"--out {out}: exists and is not a directory")
+    try:
+        result = chosen.run(RunRequest(config=cfg, seed=seed, duration_s=duration_s))
+    except NullspaceBalanceError as exc:
+        _err.print(f"run failed: {exc}", markup=False)
+        raise typer.Exit(code=1) from None
+    _write_outputs(out, cfg, result)
+    _summary(chosen.name, result.metrics, out)
+
+
+def _write_outputs(out: Path, cfg: object, result: object) -> None:
+    import tomli_w
+
+    from nullspace_balance.config import Config
+    from nullspace_balance.log import write_metrics
+    from nullspace_balance.scenarios.base import ScenarioResult
+
+    assert isinstance(cfg, Config) and isinstance(result, ScenarioResult)
+    figures = out / "figures"
+    figures.mkdir(parents=True, exist_ok=True)
+    write_metrics(out / "metrics.json", result.metrics)
+    result.log.write_csv(out / "timeseries.csv")
+    (out / "config.toml").write_text(tomli_w.dumps(cfg.to_dict()))
+    for name, fig in result.figures.items():
+        fig.savefig(figures / f"{name}.png", dpi=110)
+
+
+def _summary(name: str, metrics: object, out: Path) -> None:
+    assert isinstance(metrics, dict)
+    table = Table("metric", "value", title=f"{name}")
+    for key, value in metrics.items():
+        if isinstance(value, dict):
+            value = ", ".join(f"{k}={v}" for k, v in value.items())
+        elif isinstance(value, float):
+            value = f"{value:.4g}"
+        table.add_row(key, str(value))
+    _console.print(table)
+    _console.print(f"metrics: {out / 'metrics.json'}   figures: {out / 'figures'}/")
+
+
+def main() -> None:
+    """Entry point of the `nullspace-balance` script."""
+    os.environ.setdefault("MPLBACKEND", "Agg")
+    app()
+
+
+if __name__ == "__main__":
+    main()

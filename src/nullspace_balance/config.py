@@ -1,0 +1,203 @@
+"""Validated configuration: one pydantic model, defaults shipped as `defaults.toml` in the package.
+
+Layers, later wins: shipped defaults -> `--config FILE.toml` -> repeatable `--set section.key=value`.
+Every refusal is a `ConfigError` whose message names the field and what is accepted.
+"""
+
+from __future__ import annotations
+
+import math
+import tomllib
+from collections.abc import Mapping, Sequence
+from importlib import resources
+from pathlib import Path
+from typing import Annotated, Any, Literal
+
+from pydantic import BaseModel, ConfigDict, Field, ValidationError, model_validator
+
+from nullspace_balance.errors import ConfigError
+
+_FROZEN = ConfigDict(extra="forbid", frozen=True, allow_inf_nan=False, strict=False)
+
+PositiveFloat = Annotated[float, Field(gt=0.0)]
+NonNegativeFloat = Annotated[float, Field(ge=0.0)]
+
+
+class PendulumConfig(BaseModel):
+    """The rod on the flange (paper sec. 2.1, 4)."""
+
+    model_config = _FROZEN
+    length_m: Annotated[float, Field(ge=0.05, le=3.0)]
+    mass_kg: Annotated[float, Field(gt=0.0, le=5.0)]
+    radius_m: Annotated[float, Field(gt=0.0, le=0.05)]
+    initial_alpha_deg: Annotated[float, Field(ge=-30.0, le=30.0)]
+    initial_beta_deg: Annotated[float, Field(ge=-30.0, le=30.0)]
+    locked: bool
+
+
+class SimConfig(BaseModel):
+    """The MuJoCo plant."""
+
+    model_config = _FROZEN
+    timestep_s: Annotated[float, Field(ge=1e-4, le=0.005)]
+    gravity_m_s2: Annotated[float, Field(gt=0.0, le=30.0)]
+
+
+class SensorsConfig(BaseModel):
+    """Sensor models of the simulated robot (noise is seeded)."""
+
+    model_config = _FROZEN
+    tilt_noise_deg: Annotated[float, Field(ge=0.0, le=5.0)]
+    tilt_offset_deg: Annotated[float, Field(ge=-10.0, le=10.0)]
+    tilt_delay_s: Annotated[float, Field(ge=0.0, le=0.1)]
+    encoder_noise_rad: Annotated[float, Field(ge=0.0, le=0.01)]
+    velocity_noise_rad_s: Annotated[float, Field(ge=0.0, le=0.1)]
+    torque_noise_nm: Annotated[float, Field(ge=0.0, le=10.0)]
+
+
+class JointControlConfig(BaseModel):
+    """Computed torque + PD at the physics rate: the paper's simplified feedback linearisation."""
+
+    model_config = _FROZEN
+    bandwidth_hz: Annotated[float, Field(gt=0.0, le=100.0)]
+    damping_ratio: Annotated[float, Field(gt=0.0, le=5.0)]
+    velocity_feedforward: bool
+    mass_error_fraction: Annotated[float, Field(ge=-0.5, le=0.5)]
+
+
+class ControlConfig(BaseModel):
+    """Balance controller: LQR (eq. 4) and Kalman observer (sec. 2.2) at Ta."""
+
+    model_config = _FROZEN
+    sample_time_s: Annotated[float, Field(ge=1e-3, le=0.05)]
+    lqr_q_diag: Annotated[list[NonNegativeFloat], Field(min_length=4, max_length=4)]
+    lqr_q_u: PositiveFloat
+    observer_angle_noise_deg: PositiveFloat
+    observer_position_noise_m: PositiveFloat
+    observer_acceleration_noise_m_s2: PositiveFloat
+    max_acceleration_m_s2: Annotated[float, Field(gt=0.0, le=100.0)]
+    fall_threshold_deg: Annotated[float, Field(gt=0.0, le=90.0)]
+
+
+class IkConfig(BaseModel):
+    """Redundant IK (eq. 12-22)."""
+
+    model_config = _FROZEN
+    solver: Literal["daqp", "quadprog", "proxsuite", "osqp"]
+    main_task_gain: Annotated[float, Field(gt=0.0, le=1.0)]
+    damping: Annotated[float, Field(gt=0.0, le=1.0)]
+    soft_main_task_weight: Annotated[float, Field(gt=0.0, le=1e8)]
+    position_margin_rad: Annotated[float, Field(ge=0.0, le=0.5)]
+    velocity_scale: Annotated[float, Field(gt=0.0, le=1.0)]
+
+
+class Config(BaseModel):
+    """Every parameter of a run."""
+
+    model_config = _FROZEN
+    pendulum: PendulumConfig
+    sim: SimConfig
+    sensors: SensorsConfig
+    joint_control: JointControlConfig
+    control: ControlConfig
+    ik: IkConfig
+
+    @model_validator(mode="after")
+    def _control_period_is_whole_physics_steps(self) -> Config:
+        ratio = self.control.sample_time_s / self.sim.timestep_s
+        if abs(ratio - round(ratio)) > 1e-6:
+            raise ValueError(
+                f"control.sample_time_s ({self.control.sample_time_s}) must be a whole multiple of "
+                f"sim.timestep_s ({self.sim.timestep_s})"
+            )
+        return self
+
+    @property
+    def physics_steps_per_control_step(self) -> int:
+        """Number of physics steps in one control period Ta."""
+        return round(self.control.sample_time_s / self.sim.timestep_s)
+
+    def to_dict(self) -> dict[str, Any]:
+        """Plain dictionary (TOML-serialisable)."""
+        return self.model_dump()
+
+
+def default_config_dict() -> dict[str, Any]:
+    """The shipped defaults as a nested dictionary."""
+    text = resources.files("nullspace_balance").joinpath("defaults.toml").read_text()
+    return tomllib.loads(text)
+
+
+def _merge(base: dict[str, Any], override: Mapping[str, Any], origin: str) -> dict[str, Any]:
+    merged = {k: (dict(v) if isinstance(v, dict) else v) for k, v in base.items()}
+    for section, values in override.items():
+        if section not in merged:
+            raise ConfigError(
+                f"{origin}: unknown section '{section}'; accepted: {', '.join(sorted(base))}"
+            )
+        if not isinstance(values, Mapping):
+            raise ConfigError(f"{origin}: '{section}' must be a table of keys")
+        for key, value in values.items():
+            if key not in merged[section]:
+                raise ConfigError(
+                    f"{origin}: unknown key '{section}.{key}'; accepted: "
+                    f"{', '.join(sorted(merged[section]))}"
+                )
+            merged[section][key] = value
+    return merged
+
+
+def parse_set_option(item: str) -> tuple[str, str, Any]:
+    """Parse one `section.key=value`; the value is read as a TOML value, else as a plain string."""
+    if "=" not in item or "." not in item.split("=", 1)[0]:
+        raise ConfigError(f"--set '{item}': expected section.key=value, e.g. pendulum.length_m=0.6")
+    path, raw = item.split("=", 1)
+    section, key = path.strip().split(".", 1)
+    try:
+        value = tomllib.loads(f"v = {raw.strip()}")["v"]
+    except tomllib.TOMLDecodeError:
+        value = raw.strip()
+    return section, key, value
+
+
+def _describe(error: ValidationError) -> str:
+    first = error.errors()[0]
+    field = ".".join(str(p) for p in first["loc"]) or "config"
+    got = first.get("input")
+    if isinstance(got, float) and not math.isfinite(got):
+        return f"{field}: {got} is not accepted; {first['msg'].lower()} (finite numbers only)"
+    if first["type"] == "missing":
+        return f"{field}: missing"
+    if not first["loc"]:
+        return str(first["msg"]).removeprefix("Value error, ")
+    return f"{field}: {first['msg']} (got {got!r})"
+
+
+def load_config(
+    config_file: Path | None = None,
+    overrides: Sequence[str] = (),
+    extra: Mapping[str, Mapping[str, Any]] | None = None,
+) -> Config:
+    """Build the validated configuration: shipped defaults, then `config_file`, then `overrides`.
+
+    `extra` (applied before `overrides`) lets a scenario set its own defaults, e.g. a locked rod.
+    """
+    data = default_config_dict()
+    if extra:
+        data = _merge(data, extra, "scenario defaults")
+    if config_file is not None:
+        path = Path(config_file)
+        if not path.is_file():
+            raise ConfigError(f"--config {path}: no such file; give a TOML file path")
+        try:
+            user = tomllib.loads(path.read_text())
+        except tomllib.TOMLDecodeError as exc:
+            raise ConfigError(f"--config {path}: not valid TOML ({exc})") from None
+        data = _merge(data, user, str(path))
+    for item in overrides:
+        section, key, value = parse_set_option(item)
+        data = _merge(data, {section: {key: value}}, f"--set {item}")
+    try:
+        return Config.model_validate(data)
+    except ValidationError as exc:
+        raise ConfigError(_describe(exc)) from None

@@ -1,0 +1,77 @@
+"""Forward kinematics and Jacobians of the arm (eq. 8-10) on the controller's own model instance.
+
+The controller owns a separate `MjData` of the nominal model and writes only measured joint angles into
+it, so it never touches the simulator's state: the same code runs against a real robot.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import mujoco
+import numpy as np
+
+from nullspace_balance.model.build import ModelIndex
+
+
+@dataclass(frozen=True)
+class FramePose:
+    """Pose of a frame in the world: position [m] and rotation matrix."""
+
+    p_world_m: np.ndarray  # (3,)
+    R_world: np.ndarray  # (3, 3)
+
+
+class ArmKinematics:
+    """FK and world-frame Jacobians [linear; angular] (6 x 7) of the arm's sites and points."""
+
+    def __init__(self, model: mujoco.MjModel) -> None:
+        self.model = model
+        self.data = mujoco.MjData(model)
+        self.index = ModelIndex.of(model)
+        self._jp = np.zeros((3, model.nv))
+        self._jr = np.zeros((3, model.nv))
+        self.q_rad = np.full(7, np.nan)
+
+    def update(self, q_rad: np.ndarray) -> None:
+        """Set the arm joints (pendulum hinges stay upright) and compute kinematics."""
+        self.q_rad = np.array(q_rad, dtype=float)
+        self.data.qpos[self.index.arm_qpos] = self.q_rad
+        mujoco.mj_kinematics(self.model, self.data)
+        mujoco.mj_comPos(self.model, self.data)
+
+    def site_pose(self, site_id: int) -> FramePose:
+        """World pose of a site at the last `update`."""
+        d = self.data
+        return FramePose(d.site_xpos[site_id].copy(), d.site_xmat[site_id].reshape(3, 3).copy())
+
+    def site_jacobian(self, site_id: int) -> np.ndarray:
+        """(6, 7) world-frame Jacobian [J_p; J_r] of a site (eq. 10, geometric)."""
+        mujoco.mj_jacSite(self.model, self.data, self._jp, self._jr, site_id)
+        dof = self.index.arm_dof
+        return np.vstack((self._jp[:, dof], self._jr[:, dof]))
+
+    def point_jacobian(self, p_world_m: np.ndarray, body_id: int) -> np.ndarray:
+        """(3, 7) translational Jacobian of a world point rigidly attached to `body_id`."""
+        mujoco.mj_jac(self.model, self.data, self._jp, None, p_world_m, body_id)
+        return self._jp[:, self.index.arm_dof].copy()
+
+    @property
+    def flange(self) -> FramePose:
+        """Pose of the flange site (the pendulum pivot)."""
+        return self.site_pose(self.index.flange_site)
+
+    def flange_jacobian(self) -> np.ndarray:
+        """(6, 7) Jacobian of the flange site."""
+        return self.site_jacobian(self.index.flange_site)
+
+
+def rotation_error_world(R_desired: np.ndarray, R_actual: np.ndarray) -> np.ndarray:
+    """Rotation vector [rad] of R_desired R_actual^T in world coordinates: the orientation error that
+    the angular rows of the Jacobian act on (replaces the paper's Euler-angle difference, eq. 22; both
+    agree to first order)."""
+    quat = np.zeros(4)
+    mujoco.mju_mat2Quat(quat, (R_desired @ R_actual.T).reshape(-1))
+    vel = np.zeros(3)
+    mujoco.mju_quat2Vel(vel, quat, 1.0)
+    return vel

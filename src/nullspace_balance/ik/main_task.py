@@ -1,0 +1,46 @@
+"""The paper's 5-row main task (eq. 21-22): world x, y and three orientation rows; z is free."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from nullspace_balance.ik.kinematics import ArmKinematics, rotation_error_world
+
+# S of eq. 21: rows x, y, (z removed), rx, ry, rz of the 6-row [linear; angular] Jacobian.
+MAIN_TASK_ROWS = np.array([0, 1, 3, 4, 5])
+
+
+@dataclass(frozen=True)
+class MainTaskRows:
+    """S J (5 x 7) and the desired increment dx_mod (5,) of eq. 22, with the current errors."""
+
+    J_main: np.ndarray
+    dx_main: np.ndarray
+    position_error_xy_m: np.ndarray  # (2,) x_d - x
+    orientation_error_rad: np.ndarray  # (3,) rotation vector of R_d R^T
+
+
+class MainTask:
+    """Keep the flange at (x_d, y_d) horizontally with a fixed orientation (the pendulum mount)."""
+
+    def __init__(self, R_world_flange_desired: np.ndarray, gain: float, sample_time_s: float):
+        if not 0.0 < gain <= 1.0:
+            raise ValueError(f"main task gain k must be in (0, 1], got {gain}")
+        self.R_desired = np.array(R_world_flange_desired, dtype=float)
+        self.gain = gain
+        self.sample_time_s = sample_time_s
+
+    def rows(
+        self, kin: ArmKinematics, x_d_xy_m: np.ndarray, xd_dot_xy_m_s: np.ndarray
+    ) -> MainTaskRows:
+        """Eq. 22: dx_mod = x_d_dot Ta + k (x_d - x) for x, y; k * orientation error for rx, ry, rz."""
+        pose = kin.flange
+        J = kin.flange_jacobian()
+        e_xy = np.asarray(x_d_xy_m) - pose.p_world_m[:2]
+        e_rot = rotation_error_world(self.R_desired, pose.R_world)
+        dx = np.empty(5)
+        dx[:2] = np.asarray(xd_dot_xy_m_s) * self.sample_time_s + self.gain * e_xy
+        dx[2:] = self.gain * e_rot
+        return MainTaskRows(J[MAIN_TASK_ROWS], dx, e_xy, e_rot)

@@ -1,0 +1,257 @@
+"""The MuJoCo plant: physics at 1 kHz, joint controller, sensor models, behind `RobotInterface`.
+
+Per physics step: `mj_step1` (positions, velocities, their sensors at time t) -> encoders with noise ->
+interpolated setpoint -> computed torque -> `mj_step2` (acceleration stage and integration), so the
+sensors a controller reads always belong to the state they were taken from (DESIGN.md section 7).
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+
+import mujoco
+import numpy as np
+
+from nullspace_balance.config import Config
+from nullspace_balance.errors import SimulationError
+from nullspace_balance.model import names
+from nullspace_balance.model.build import (
+    JOINT_TORQUE_LIMITS_NM,
+    JOINT_VELOCITY_LIMITS_RAD_S,
+    ModelIndex,
+    build_model,
+    home_qpos,
+)
+from nullspace_balance.sim.interface import JointCommand, RobotDescription, SensorFrame
+from nullspace_balance.sim.joint_controller import ComputedTorqueController, JointGains
+from nullspace_balance.sim.sensors import SensorNoise, TiltSensor, noisy
+
+
+@dataclass(frozen=True)
+class PlantTruth:
+    """Simulator ground truth, for logs and metrics only: never given to the controller."""
+
+    t_s: float
+    q_rad: np.ndarray
+    qd_rad_s: np.ndarray
+    tilt_rad: np.ndarray  # (2,) true hinge angles alpha, beta
+    p_world_flange_m: np.ndarray
+    R_world_flange: np.ndarray
+    p_world_elbow_m: np.ndarray
+    tau_ext_true_nm: np.ndarray  # (7,) J^T F of the applied external forces
+    tau_applied_nm: np.ndarray  # (7,) motor torques
+
+
+@dataclass
+class _ExternalForce:
+    body_id: int
+    force_world_n: np.ndarray
+    point_body_m: np.ndarray = field(default_factory=lambda: np.zeros(3))
+
+
+class SimulatedRobot:
+    """A torque-sensing 7-DOF arm with a pendulum on its flange, simulated in MuJoCo."""
+
+    def __init__(self, config: Config, seed: int = 0) -> None:
+        self._config = config
+        self.model = build_model(config)
+        self.data = mujoco.MjData(self.model)
+        self._ix = ModelIndex.of(self.model)
+        self._rng = np.random.default_rng(seed)
+        self._noise = SensorNoise.from_config(config.sensors, config.sim.timestep_s)
+        self._tilt_sensor = TiltSensor(self._noise, self._rng)
+        nominal = build_model(config, mass_scale=1.0 + config.joint_control.mass_error_fraction)
+        self._joint_controller = ComputedTorqueController(
+            nominal, JointGains.from_config(config.joint_control), JOINT_TORQUE_LIMITS_NM
+        )
+        self._steps_per_cycle = config.physics_steps_per_control_step
+        self._dt = config.sim.timestep_s
+        self._description = RobotDescription(
+            joint_names=names.ARM_JOINTS,
+            q_min_rad=self._ix.q_min_rad.copy(),
+            q_max_rad=self._ix.q_max_rad.copy(),
+            qd_max_rad_s=JOINT_VELOCITY_LIMITS_RAD_S.copy(),
+            tau_max_nm=JOINT_TORQUE_LIMITS_NM.copy(),
+            sample_time_s=config.control.sample_time_s,
+        )
+        self._forces: dict[str, _ExternalForce] = {}
+        self._target_start = np.zeros(7)
+        self._target_end = np.zeros(7)
+        self._cycle_step = 0
+        self._stage1_current = False
+        self._last_tau_nm = np.zeros(7)
+        self._jac_p = np.zeros((3, self.model.nv))
+        self.reset()
+
+    # --- RobotInterface -------------------------------------------------------------------
+    @property
+    def description(self) -> RobotDescription:
+        """Limits and sample time of this robot."""
+        return self._description
+
+    def read(self) -> SensorFrame:
+        """Encoders, velocities, link-side torques and a fresh inclination sample, with noise."""
+        d = self.data
+        ix = self._ix
+        tilt = self._tilt_sensor.sample()
+        return SensorFrame(
+            t_s=float(d.time),
+            q_rad=noisy(d.sensordata[ix.encoder_adr], self._noise.encoder_std_rad, self._rng),
+            qd_rad_s=noisy(
+                d.sensordata[ix.velocity_adr], self._noise.velocity_std_rad_s, self._rng
+            ),
+            tau_sensed_nm=noisy(self._last_tau_nm, self._noise.torque_std_nm, self._rng),
+            tilt_rad=tilt,
+            tilt_fresh=True,
+        )
+
+    def write(self, command: JointCommand) -> None:
+        """Interpolate linearly from the current target to `command` over the next period."""
+        q = np.asarray(command.q_target_rad, dtype=float)
+        if q.shape != (7,) or not np.all(np.isfinite(q)):
+            raise SimulationError(f"joint command must be 7 finite values, got {q!r}")
+        self._target_start = self._target_end
+        self._target_end = q.copy()
+        self._cycle_step = 0
+
+    def wait_for_next_cycle(self) -> None:
+        """Advance the physics by one control period."""
+        for _ in range(self._steps_per_cycle):
+            self._physics_step()
+        mujoco.mj_step1(self.model, self.data)
+        self._stage1_current = True
+        self._check_state()
+
+    # --- simulator-only API (scenarios, tests, viewer) ------------------------------------
+    def reset(self, qpos: np.ndarray | None = None) -> None:
+        """Home keyframe (or `qpos`), zero velocity, targets at the current joint positions."""
+        m, d = self.model, self.data
+        mujoco.mj_resetData(m, d)
+        d.qpos[:] = home_qpos(m) if qpos is None else qpos
+        mujoco.mj_forward(m, d)
+        self._target_start = d.qpos[self._ix.arm_qpos].copy()
+        self._target_end = self._target_start.copy()
+        self._cycle_step = 0
+        self._last_tau_nm = self._hold_torque()
+        d.ctrl[:] = self._last_tau_nm
+        self._tilt_sensor = TiltSensor(self._noise, self._rng)
+        self._tilt_sensor.record(d.qpos[self._ix.pendulum_qpos])
+        mujoco.mj_step1(m, d)
+        self._stage1_current = True
+
+    def advance_physics(self, steps: int) -> None:
+        """Advance `steps` physics steps holding the current interpolation (test instrumentation)."""
+        for _ in range(steps):
+            self._physics_step()
+        mujoco.mj_step1(self.model, self.data)
+        self._stage1_current = True
+        self._check_state()
+
+    def set_joint_setpoint(self, q_d_rad: np.ndarray) -> None:
+        """Jump the setpoint (no interpolation): for step-response measurements."""
+        self._target_start = np.array(q_d_rad, dtype=float)
+        self._target_end = self._target_start.copy()
+        self._cycle_step = self._steps_per_cycle
+
+    def apply_force(
+        self, key: str, body: str, force_world_n: np.ndarray, point_body_m: np.ndarray | None = None
+    ) -> None:
+        """Apply (or replace) a constant external force at a point of a body; zero force removes it."""
+        f = np.asarray(force_world_n, dtype=float)
+        if not np.any(f):
+            self._forces.pop(key, None)
+            return
+        point = np.zeros(3) if point_body_m is None else np.asarray(point_body_m, dtype=float)
+        self._forces[key] = _ExternalForce(self.model.body(body).id, f, point)
+
+    def set_obstacle_position(self, p_world_m: np.ndarray) -> None:
+        """Move the mocap obstacle (what a position tracker would report)."""
+        self.data.mocap_pos[self._ix.obstacle_mocap] = p_world_m
+
+    def truth(self) -> PlantTruth:
+        """Ground truth of the current state (logging and metrics only)."""
+        d, ix = self.data, self._ix
+        return PlantTruth(
+            t_s=float(d.time),
+            q_rad=d.qpos[ix.arm_qpos].copy(),
+            qd_rad_s=d.qvel[ix.arm_dof].copy(),
+            tilt_rad=d.qpos[ix.pendulum_qpos].copy(),
+            p_world_flange_m=d.site_xpos[ix.flange_site].copy(),
+            R_world_flange=d.site_xmat[ix.flange_site].reshape(3, 3).copy(),
+            p_world_elbow_m=d.site_xpos[ix.elbow_site].copy(),
+            tau_ext_true_nm=self._external_joint_torque(),
+            tau_applied_nm=self._last_tau_nm.copy(),
+        )
+
+    @property
+    def index(self) -> ModelIndex:
+        """Addresses of the named model elements."""
+        return self._ix
+
+    # --- internals ------------------------------------------------------------------------
+    def _hold_torque(self) -> np.ndarray:
+        q = self.data.qpos[self._ix.arm_qpos]
+        zero = np.zeros(7)
+        return self._joint_controller.torque(q, zero, q, zero)
+
+    def _setpoint(self) -> tuple[np.ndarray, np.ndarray]:
+        s = min(self._cycle_step, self._steps_per_cycle) / self._steps_per_cycle
+        q_d = self._target_start + s * (self._target_end - self._target_start)
+        qd_d = (self._target_end - self._target_start) / (self._steps_per_cycle * self._dt)
+        if self._cycle_step >= self._steps_per_cycle:
+            qd_d = np.zeros(7)
+        return q_d, qd_d
+
+    def _physics_step(self) -> None:
+        m, d, ix = self.model, self.data, self._ix
+        if not self._stage1_current:
+            mujoco.mj_step1(m, d)
+        self._stage1_current = False
+        q_meas = noisy(d.sensordata[ix.encoder_adr], self._noise.encoder_std_rad, self._rng)
+        qd_meas = noisy(d.sensordata[ix.velocity_adr], self._noise.velocity_std_rad_s, self._rng)
+        self._cycle_step += 1
+        q_d, qd_d = self._setpoint()
+        tau = self._joint_controller.torque(q_meas, qd_meas, q_d, qd_d)
+        d.ctrl[:] = tau
+        self._last_tau_nm = tau
+        self._apply_external_forces()
+        mujoco.mj_step2(m, d)
+        self._tilt_sensor.record(d.qpos[ix.pendulum_qpos])
+
+    def _apply_external_forces(self) -> None:
+        d = self.data
+        d.xfrc_applied[:] = 0.0
+        for f in self._forces.values():
+            R = d.xmat[f.body_id].reshape(3, 3)
+            p_world = d.xpos[f.body_id] + R @ f.point_body_m
+            torque = np.cross(p_world - d.xipos[f.body_id], f.force_world_n)
+            d.xfrc_applied[f.body_id, :3] += f.force_world_n
+            d.xfrc_applied[f.body_id, 3:] += torque
+
+    def _external_joint_torque(self) -> np.ndarray:
+        d = self.data
+        total = np.zeros(7)
+        for f in self._forces.values():
+            R = d.xmat[f.body_id].reshape(3, 3)
+            p_world = d.xpos[f.body_id] + R @ f.point_body_m
+            mujoco.mj_jac(self.model, d, self._jac_p, None, p_world, f.body_id)
+            total += self._jac_p[:, self._ix.arm_dof].T @ f.force_world_n
+        return total
+
+    def _check_state(self) -> None:
+        d = self.data
+        bad = [w for w in ("qpos", "qvel", "qacc") if not np.all(np.isfinite(getattr(d, w)))]
+        warnings = [i for i, w in enumerate(d.warning) if w.number > 0]
+        if bad or warnings:
+            names_ = [mujoco.mjtWarning(i).name for i in warnings]
+            raise SimulationError(
+                f"simulation diverged at t = {d.time:.3f} s (non-finite: {bad}, warnings: {names_})"
+            )
+
+
+def tilt_growth_rate_1_s(length_m: float, mass_kg: float, gravity_m_s2: float) -> float:
+    """sqrt(g l m / J) of the rod (l = half length, J = m (2l)^2 / 3): the unstable pole of eq. 1."""
+    half = length_m / 2.0
+    inertia = mass_kg * length_m**2 / 3.0
+    return math.sqrt(gravity_m_s2 * half * mass_kg / inertia)

@@ -1,0 +1,63 @@
+"""Sensor models of the simulated robot: seeded noise, constant offset, sampling and delay."""
+
+from __future__ import annotations
+
+from collections import deque
+from dataclasses import dataclass
+
+import numpy as np
+
+from nullspace_balance.config import SensorsConfig
+
+
+@dataclass(frozen=True)
+class SensorNoise:
+    """Standard deviations and offsets, SI units."""
+
+    encoder_std_rad: float
+    velocity_std_rad_s: float
+    torque_std_nm: float
+    tilt_std_rad: float
+    tilt_offset_rad: float
+    tilt_delay_steps: int
+
+    @staticmethod
+    def from_config(config: SensorsConfig, timestep_s: float) -> SensorNoise:
+        """Convert the degree-valued configuration to radians and physics steps."""
+        return SensorNoise(
+            encoder_std_rad=config.encoder_noise_rad,
+            velocity_std_rad_s=config.velocity_noise_rad_s,
+            torque_std_nm=config.torque_noise_nm,
+            tilt_std_rad=float(np.radians(config.tilt_noise_deg)),
+            tilt_offset_rad=float(np.radians(config.tilt_offset_deg)),
+            tilt_delay_steps=round(config.tilt_delay_s / timestep_s),
+        )
+
+
+class TiltSensor:
+    """Inclination sensor: noise + constant offset, read with a latency of whole physics steps."""
+
+    def __init__(self, noise: SensorNoise, rng: np.random.Generator) -> None:
+        self._noise = noise
+        self._rng = rng
+        self._history: deque[np.ndarray] = deque(maxlen=noise.tilt_delay_steps + 1)
+
+    def record(self, true_tilt_rad: np.ndarray) -> None:
+        """Called at every physics step with the true hinge angles."""
+        self._history.append(np.array(true_tilt_rad, dtype=float))
+
+    def sample(self) -> np.ndarray:
+        """The (delayed, offset, noisy) reading; the oldest kept sample is the delayed one."""
+        true = self._history[0]
+        return (
+            true
+            + self._noise.tilt_offset_rad
+            + self._noise.tilt_std_rad * self._rng.standard_normal(2)
+        )
+
+
+def noisy(values: np.ndarray, std: float, rng: np.random.Generator) -> np.ndarray:
+    """`values` plus white Gaussian noise of standard deviation `std` (a copy)."""
+    if std == 0.0:
+        return np.array(values, dtype=float)
+    return values + std * rng.standard_normal(values.shape)

@@ -1,0 +1,61 @@
+"""The CLI contract of DESIGN.md section 4: list, run, outputs, exit code 2 on bad input."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import pytest
+from typer.testing import CliRunner
+
+from nullspace_balance.cli import app
+
+runner = CliRunner()
+
+
+def test_help_and_list() -> None:
+    assert runner.invoke(app, ["--help"]).exit_code == 0
+    result = runner.invoke(app, ["list"])
+    assert result.exit_code == 0
+    assert "hold" in result.output
+
+
+def test_run_hold_writes_outputs(tmp_path: Path) -> None:
+    out = tmp_path / "hold"
+    result = runner.invoke(
+        app, ["run", "hold", "--out", str(out), "--duration", "1", "--seed", "3"]
+    )
+    assert result.exit_code == 0, result.output
+    metrics = json.loads((out / "metrics.json").read_text())
+    assert metrics["flange_drift_max_mm"] < 1.0
+    assert metrics["joint_tracking_bandwidth_rad_s"] > 0
+    assert (out / "figures" / "hold.png").stat().st_size > 1000
+    assert (out / "timeseries.csv").read_text().startswith("t_s,")
+    assert "pendulum" in (out / "config.toml").read_text()
+
+
+@pytest.mark.parametrize(
+    ("args", "needle"),
+    [
+        (["run", "nosuch"], "unknown scenario 'nosuch'"),
+        (["run", "hold", "--set", "pendulum.nosuch=1"], "pendulum.nosuch"),
+        (["run", "hold", "--set", "pendulum.mass_kg=abc"], "pendulum.mass_kg"),
+        (["run", "hold", "--set", "pendulum.mass_kg=nan"], "pendulum.mass_kg"),
+        (["run", "hold", "--set", "pendulum.mass_kg=-0.1"], "pendulum.mass_kg"),
+        (["run", "hold", "--duration", "-1"], "--duration"),
+    ],
+)
+def test_bad_input_exits_2_and_touches_nothing(
+    tmp_path: Path, args: list[str], needle: str
+) -> None:
+    out = tmp_path / "out"
+    out.mkdir()
+    keep = out / "metrics.json"
+    keep.write_text('{"earlier": 1}')
+    result = runner.invoke(app, [*args, "--out", str(out)])
+    assert result.exit_code == 2
+    text = result.output + (result.stderr if result.stderr_bytes is not None else "")
+    assert needle in text
+    assert "Traceback" not in text
+    assert keep.read_text() == '{"earlier": 1}'
+    assert sorted(p.name for p in out.iterdir()) == ["metrics.json"]
