@@ -211,7 +211,10 @@ class BalanceController:
             if tilt_alpha_beta_rad is None
             else _as_pair("tilt_alpha_beta_rad", tilt_alpha_beta_rad)
         )
-        if not (np.all(np.isfinite(ee)) and np.all(np.isfinite(tilt))):
+        self._start(ee, tilt, count=True)
+
+    def _start(self, ee: np.ndarray, tilt: np.ndarray, *, count: bool) -> None:
+        if count and not (np.all(np.isfinite(ee)) and np.all(np.isfinite(tilt))):
             self.non_finite_count += 1
         ee = _finite_or(ee, self._r0)
         tilt = _finite_or(tilt, np.zeros(2))
@@ -237,7 +240,7 @@ class BalanceController:
         tilt = _as_pair("tilt_alpha_beta_rad", tilt_alpha_beta_rad)
         ee = _as_pair("ee_xy_m", ee_xy_m)
         if not self._initialized:
-            self.reset(ee, tilt)
+            self._start(ee, tilt, count=False)  # counted below
         if not (np.all(np.isfinite(tilt)) and np.all(np.isfinite(ee))):
             self.non_finite_count += 1
         T = self._T

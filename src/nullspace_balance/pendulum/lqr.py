@@ -26,6 +26,7 @@ __all__ = [
 
 DEFAULT_Q_X: tuple[float, float, float, float] = (100.0, 1.0, 10.0, 1.0)
 """Diagonal of ``Q_x`` per plane (DESIGN.md sec. 6): angle, rate, position, velocity."""
+_MARGIN = 1e-8  # a spectral radius within this of 1 counts as unstable (marginal modes)
 DEFAULT_Q_U: float = 0.1
 """Input weight ``q_u`` per plane [s^4/m^2]."""
 
@@ -142,9 +143,9 @@ def design_lqr(A_d: np.ndarray, B_d: np.ndarray, Q_x: np.ndarray, q_u: float) ->
     k = -K.ravel()
     poles = np.linalg.eigvals(A_d + B_d @ k.reshape(1, n))
     rho = float(np.max(np.abs(poles)))
-    if not np.isfinite(rho) or rho >= 1.0:
+    if not np.isfinite(rho) or rho >= 1.0 - _MARGIN:
         raise DesignError(
-            f"closed loop is not stable (spectral radius {rho:.6g} >= 1); every state that is "
+            f"closed loop is not stable (spectral radius {rho:.10g} >= 1); every state that is "
             "unstable in open loop must be weighted in Q_x"
         )
     return LqrDesign(k=k, closed_loop_poles=poles, riccati_P=P, spectral_radius=rho)

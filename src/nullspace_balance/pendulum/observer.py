@@ -188,9 +188,9 @@ def design_kalman(
     L_p = A_d @ M
     poles = np.linalg.eigvals(A_d - L_p @ C)
     rho = float(np.max(np.abs(poles))) if np.all(np.isfinite(poles)) else math.inf
-    if not np.all(np.isfinite(P)) or rho >= 1.0:
+    if not np.all(np.isfinite(P)) or rho >= 1.0 - 1e-8:
         raise DesignError(
-            f"Kalman estimator is not stable (spectral radius {rho:.6g}); the process noise must "
+            f"Kalman estimator is not stable (spectral radius {rho:.10g}); the process noise must "
             "excite every marginally stable mode (use input_accel_std_m_s2 > 0)"
         )
     P_post = (np.eye(n) - M @ C) @ P
