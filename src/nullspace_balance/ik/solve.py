@@ -323,6 +323,19 @@ def _singular_values_function() -> Callable[[np.ndarray], tuple[np.ndarray, int]
     return singular_values
 
 
+def _bounds_or_none(
+    dq_min_rad: object, dq_max_rad: object, n: int
+) -> tuple[np.ndarray | None, np.ndarray | None]:
+    try:
+        lo = np.asarray(dq_min_rad, dtype=np.float64)
+        hi = np.asarray(dq_max_rad, dtype=np.float64)
+    except Exception:
+        return None, None
+    if lo.shape != (n,) or hi.shape != (n,):
+        return None, None
+    return lo, hi
+
+
 def _first_bad(name: str, x: np.ndarray, allow_inf: bool) -> str | None:
     """Precise non-finite check, run only when the cheap sum test failed."""
     bad = np.isnan(x) if allow_inf else ~np.isfinite(x)
@@ -401,9 +414,9 @@ class IkSolver:
         try:
             return self._solve(J_main, dx_main, conditions, dq_min_rad, dq_max_rad)
         except Exception as exc:  # last guard: the control loop must never see an exception
-            return self._hold(
-                f"internal error ({type(exc).__name__}: {exc})", None, None, None, None
-            )
+            reason = f"internal error ({type(exc).__name__}: {exc})"
+            lo, hi = _bounds_or_none(dq_min_rad, dq_max_rad, self.n_joints)
+            return self._hold(reason, None, None, lo, hi)
 
     def _solve(
         self,
