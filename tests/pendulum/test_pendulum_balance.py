@@ -149,16 +149,21 @@ def test_non_finite_measurements_never_leave_step() -> None:
     ctrl = BalanceController(_settings(r0_xy_m=R0))
     plant = LinearPlant(TILT0, R0)
     cmd = ctrl.step(np.array([math.nan, math.nan]), np.array([math.nan, 0.0]))  # before init
-    assert ctrl.initialized
+    assert cmd.waiting and not ctrl.initialized  # waits for a finite measurement, commands 0
+    np.testing.assert_allclose(cmd.u_xy_m_s2, 0.0)
+    np.testing.assert_allclose(cmd.x_d_xy_m, [R0[0], 0.0])
+    with pytest.raises(DesignError, match="tilt_alpha_beta_rad"):
+        ctrl.reset(R0, np.array([math.nan, 0.0]))
     for i in range(420):
         tilt = plant.tilt()
-        if i % 3 == 0:
+        if i % 3 == 1:
             tilt = np.array([math.nan, tilt[1]])  # alpha sensor drops every third sample
         cmd = ctrl.step(tilt, plant.ee())
         for field in ("x_d_xy_m", "xd_dot_xy_m_s", "u_xy_m_s2", "state_alpha", "state_beta"):
             assert np.all(np.isfinite(getattr(cmd, field))), field
-        if i % 3 == 0:
+        if i % 3 == 1:
             assert not cmd.measurement_used[0] and cmd.measurement_used[1]
+        assert ctrl.initialized and not cmd.waiting
         plant.apply(cmd.u_xy_m_s2)
     assert ctrl.non_finite_count == 141
     assert np.max(np.abs(np.degrees(plant.tilt()))) < 0.5  # balanced despite the dropouts
@@ -199,7 +204,10 @@ def test_set_equilibrium_shifts_the_estimate() -> None:
         ({"sample_time_s": 0.0}, "sample_time_s"),
         ({"max_accel_m_s2": -1.0}, "max_accel_m_s2"),
         ({"r0_xy_m": np.array([0.0, math.inf])}, "r0_xy_m"),
-        ({"noise": NoiseParameters(input_accel_std_m_s2=0.0)}, "Kalman of plane alpha"),
+        (
+            {"noise": NoiseParameters(input_accel_std_m_s2=0.0, angle_accel_std_rad_s2=1.0)},
+            "Kalman of plane alpha",
+        ),
     ],
 )
 def test_settings_refused(kwargs: dict[str, object], match: str) -> None:

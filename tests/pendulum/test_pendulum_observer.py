@@ -23,7 +23,7 @@ from nullspace_balance.pendulum.observer import (
 
 T_S = 0.006
 ROD = RodParameters(length_m=0.5, mass_kg=0.11)
-NOISE = NoiseParameters()
+NOISE = NoiseParameters(angle_std_rad=2e-3, position_std_m=2e-4, angle_accel_std_rad_s2=1.0)
 
 
 def _design(plane_fn: object = alpha_plane, noise: NoiseParameters = NOISE) -> KalmanDesign:
@@ -97,7 +97,9 @@ def test_design_refusals() -> None:
         rates_only = np.array([[0.0, 1, 0, 0], [0, 0, 0, 1.0]])
         design_kalman(A_d, B_d, rates_only, Qn, Rn, G)
     with pytest.raises(DesignError, match="input_accel_std_m_s2"):
-        _design(noise=NoiseParameters(input_accel_std_m_s2=0.0))  # position modes unexcited
+        _design(
+            noise=NoiseParameters(input_accel_std_m_s2=0.0, angle_accel_std_rad_s2=1.0)
+        )  # position modes unexcited
     with pytest.raises(DesignError, match="shape"):
         design_kalman(A_d, B_d, C, Qn, np.eye(3), G)
 

@@ -71,7 +71,7 @@ class BalanceSettings:
     Q_x: np.ndarray = field(default_factory=_default_q)
     q_u: float = DEFAULT_Q_U
     noise: NoiseParameters = field(default_factory=NoiseParameters)
-    max_accel_m_s2: float = 20.0
+    max_accel_m_s2: float = 15.0
     r0_xy_m: np.ndarray = field(default_factory=lambda: np.zeros(2))
     paper_signs: bool = False
 
@@ -106,6 +106,9 @@ class BalanceCommand:
     ``clipped_xy``: whether each axis was clipped; ``state_alpha``/``state_beta``: observer
     estimates ``[angle_rad, rate_rad_s, r - r0 _m, r_dot_m_s]``; ``measurement_used``: per plane
     ``[alpha, beta]``, False when the step only predicted; ``step_index``: 0-based counter.
+    ``waiting``: True while the controller has not started because every measurement so far had
+    a non-finite entry (then ``u = 0``, ``x_d`` = the finite part of the EE position, else ``r0``,
+    ``step_index = -1``): the caller should hold the arm.
     """
 
     x_d_xy_m: np.ndarray
@@ -117,6 +120,7 @@ class BalanceCommand:
     state_beta: np.ndarray
     measurement_used: np.ndarray
     step_index: int
+    waiting: bool = False
 
 
 def _finite_or(values: np.ndarray, fallback: np.ndarray) -> np.ndarray:
@@ -132,6 +136,11 @@ def _as_pair(name: str, value: object) -> np.ndarray:
 
 class BalanceController:
     """Balances the rod with two planes (alpha <-> y, beta <-> x); designs at construction.
+
+    The first :meth:`step` with a fully finite measurement starts the controller (as
+    :meth:`reset` would) unless :meth:`reset` was called; before that, see
+    ``BalanceCommand.waiting``.  Afterwards a non-finite input makes the affected plane predict
+    only (its observer skips the correction).
 
     Counters: ``non_finite_count`` (steps with any non-finite input), ``clip_count`` (steps with
     a clipped axis); ``consecutive_predict_only`` (max over planes) for a supervisor.
@@ -203,21 +212,16 @@ class BalanceController:
     def reset(self, ee_xy_m: np.ndarray, tilt_alpha_beta_rad: np.ndarray | None = None) -> None:
         """Start at the measured EE position (``x_d = ee``, ``xd_dot = 0``) and tilt (0 if None).
 
-        Non-finite entries are replaced by ``r0`` (position) and 0 (tilt) and counted.
+        Refuses non-finite values (``DesignError``); :meth:`step` instead waits for a finite one.
         """
-        ee = _as_pair("ee_xy_m", ee_xy_m)
+        ee = check_finite_matrix("ee_xy_m", _as_pair("ee_xy_m", ee_xy_m), (2,))
         tilt = (
             np.zeros(2)
             if tilt_alpha_beta_rad is None
-            else _as_pair("tilt_alpha_beta_rad", tilt_alpha_beta_rad)
+            else check_finite_matrix(
+                "tilt_alpha_beta_rad", _as_pair("tilt_alpha_beta_rad", tilt_alpha_beta_rad), (2,)
+            )
         )
-        self._start(ee, tilt, count=True)
-
-    def _start(self, ee: np.ndarray, tilt: np.ndarray, *, count: bool) -> None:
-        if count and not (np.all(np.isfinite(ee)) and np.all(np.isfinite(tilt))):
-            self.non_finite_count += 1
-        ee = _finite_or(ee, self._r0)
-        tilt = _finite_or(tilt, np.zeros(2))
         self._x_d = ee.copy()
         self._xd_dot = np.zeros(2)
         self._u_prev = np.zeros(2)
@@ -225,6 +229,24 @@ class BalanceController:
         self._obs_beta.reset(np.array([tilt[1], 0.0, ee[0] - self._r0[0], 0.0]))
         self._initialized = True
         self._step_index = 0
+
+    def _waiting_command(self, tilt: np.ndarray, ee: np.ndarray) -> BalanceCommand:
+        """Not yet initialised and the input is not finite: hold, command nothing."""
+        ee_f = _finite_or(ee, self._r0)
+        tilt_f = _finite_or(tilt, np.zeros(2))
+        zeros = np.zeros(2)
+        return BalanceCommand(
+            x_d_xy_m=ee_f,
+            xd_dot_xy_m_s=zeros.copy(),
+            u_xy_m_s2=zeros.copy(),
+            u_unclipped_xy_m_s2=zeros.copy(),
+            clipped_xy=np.zeros(2, dtype=bool),
+            state_alpha=np.array([tilt_f[0], 0.0, ee_f[1] - self._r0[1], 0.0]),
+            state_beta=np.array([tilt_f[1], 0.0, ee_f[0] - self._r0[0], 0.0]),
+            measurement_used=np.zeros(2, dtype=bool),
+            step_index=-1,
+            waiting=True,
+        )
 
     def set_equilibrium(self, r0_xy_m: np.ndarray) -> None:
         """Change ``r0`` during a run; the estimates' ``r - r0`` are shifted consistently."""
@@ -239,10 +261,13 @@ class BalanceController:
         """One control step from the measured tilt ``[alpha, beta]`` and EE position ``[x, y]``."""
         tilt = _as_pair("tilt_alpha_beta_rad", tilt_alpha_beta_rad)
         ee = _as_pair("ee_xy_m", ee_xy_m)
-        if not self._initialized:
-            self._start(ee, tilt, count=False)  # counted below
-        if not (np.all(np.isfinite(tilt)) and np.all(np.isfinite(ee))):
+        finite = bool(np.all(np.isfinite(tilt)) and np.all(np.isfinite(ee)))
+        if not finite:
             self.non_finite_count += 1
+        if not self._initialized:
+            if not finite:
+                return self._waiting_command(tilt, ee)
+            self.reset(ee, tilt)
         T = self._T
         y_alpha = np.array([tilt[0], ee[1] - self._r0[1]])
         y_beta = np.array([tilt[1], ee[0] - self._r0[0]])

@@ -62,13 +62,15 @@ class NoiseParameters:
     """Noise standard deviations of one plane's observer (defaults: recommended for the sim).
 
     ``angle_std_rad``, ``position_std_m``: measurement noise; ``input_accel_std_m_s2``,
-    ``angle_accel_std_rad_s2``: process noise (see module docstring).
+    ``angle_accel_std_rad_s2``: process noise (see module docstring).  ``input_accel_std_m_s2``
+    must be positive (it is what makes the position modes observable to the filter); a positive
+    ``angle_accel_std_rad_s2`` makes the filter trust the rod model less (faster, noisier rate).
     """
 
-    angle_std_rad: float = 2e-3
-    position_std_m: float = 2e-4
+    angle_std_rad: float = 8.7e-4  # 0.05 deg, the simulator's inclination noise (defaults.toml)
+    position_std_m: float = 1e-4
     input_accel_std_m_s2: float = 0.5
-    angle_accel_std_rad_s2: float = 1.0
+    angle_accel_std_rad_s2: float = 0.0
 
     def __post_init__(self) -> None:
         object.__setattr__(self, "angle_std_rad", _positive("angle_std_rad", self.angle_std_rad))
