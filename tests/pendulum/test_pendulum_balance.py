@@ -152,8 +152,10 @@ def test_non_finite_measurements_never_leave_step() -> None:
     assert cmd.waiting and not ctrl.initialized  # waits for a finite measurement, commands 0
     np.testing.assert_allclose(cmd.u_xy_m_s2, 0.0)
     np.testing.assert_allclose(cmd.x_d_xy_m, [R0[0], 0.0])
+    ctrl.reset(R0, np.array([math.nan, 0.0]))  # a reset with NaN also waits (counted)
+    assert not ctrl.initialized and ctrl.non_finite_count == 2
     with pytest.raises(DesignError, match="tilt_alpha_beta_rad"):
-        ctrl.reset(R0, np.array([math.nan, 0.0]))
+        ctrl.reset(R0, np.zeros(3))
     for i in range(420):
         tilt = plant.tilt()
         if i % 3 == 1:
@@ -165,7 +167,7 @@ def test_non_finite_measurements_never_leave_step() -> None:
             assert not cmd.measurement_used[0] and cmd.measurement_used[1]
         assert ctrl.initialized and not cmd.waiting
         plant.apply(cmd.u_xy_m_s2)
-    assert ctrl.non_finite_count == 141
+    assert ctrl.non_finite_count == 142
     assert np.max(np.abs(np.degrees(plant.tilt()))) < 0.5  # balanced despite the dropouts
 
 

@@ -212,16 +212,21 @@ class BalanceController:
     def reset(self, ee_xy_m: np.ndarray, tilt_alpha_beta_rad: np.ndarray | None = None) -> None:
         """Start at the measured EE position (``x_d = ee``, ``xd_dot = 0``) and tilt (0 if None).
 
-        Refuses non-finite values (``DesignError``); :meth:`step` instead waits for a finite one.
+        With a non-finite value the controller is left un-started (counted in
+        ``non_finite_count``): :meth:`step` returns ``waiting`` commands until a finite measurement
+        arrives and starts it.  A wrong shape raises ``DesignError``.
         """
-        ee = check_finite_matrix("ee_xy_m", _as_pair("ee_xy_m", ee_xy_m), (2,))
+        ee = _as_pair("ee_xy_m", ee_xy_m)
         tilt = (
             np.zeros(2)
             if tilt_alpha_beta_rad is None
-            else check_finite_matrix(
-                "tilt_alpha_beta_rad", _as_pair("tilt_alpha_beta_rad", tilt_alpha_beta_rad), (2,)
-            )
+            else _as_pair("tilt_alpha_beta_rad", tilt_alpha_beta_rad)
         )
+        if not (np.all(np.isfinite(ee)) and np.all(np.isfinite(tilt))):
+            self.non_finite_count += 1
+            self._initialized = False
+            self._step_index = 0
+            return
         self._x_d = ee.copy()
         self._xd_dot = np.zeros(2)
         self._u_prev = np.zeros(2)
