@@ -75,6 +75,7 @@ class ControlConfig(BaseModel):
     observer_angle_noise_deg: PositiveFloat
     observer_position_noise_m: PositiveFloat
     observer_acceleration_noise_m_s2: PositiveFloat
+    observer_angle_acceleration_noise_rad_s2: PositiveFloat
     max_acceleration_m_s2: Annotated[float, Field(gt=0.0, le=100.0)]
     fall_threshold_deg: Annotated[float, Field(gt=0.0, le=90.0)]
 

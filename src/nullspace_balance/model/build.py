@@ -51,9 +51,21 @@ def scene_xml(config: Config, *, obstacle_radius_m: float = 0.05) -> str:
     return xml
 
 
-def build_model(config: Config, *, mass_scale: float = 1.0) -> mujoco.MjModel:
-    """Compile the scene. `mass_scale` != 1 gives a deliberately wrong nominal model (link masses)."""
+def build_model(
+    config: Config, *, mass_scale: float = 1.0, rod_as_pivot_load: bool = False
+) -> mujoco.MjModel:
+    """Compile the scene.
+
+    `mass_scale` != 1 gives a deliberately wrong nominal model (link masses). `rod_as_pivot_load`
+    moves the rod's mass to the pivot with no inertia: the load a free two-hinge joint actually
+    passes to the flange (a force, never a moment). A nominal model for inverse dynamics must use
+    it; a rigid rod would feed forward moments of m a h on the wrist that the hinges never transmit.
+    """
     model = mujoco.MjModel.from_xml_string(scene_xml(config))
+    if rod_as_pivot_load:
+        rod = model.body(names.PENDULUM_BODY).id
+        model.body_ipos[rod] = 0.0
+        model.body_inertia[rod] = 1e-9
     if mass_scale != 1.0:
         for link in names.ARM_LINKS:
             body_id = model.body(link).id

@@ -1,0 +1,91 @@
+"""Safety supervisor (DESIGN.md section 10): the last check before a command reaches the robot.
+
+It never lets a NaN or an out-of-range joint command through, detects a fallen rod and a stale
+inclination sensor, and says why it stopped. Once stopped, the arm is held where it is.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from enum import Enum
+
+import numpy as np
+
+from nullspace_balance.sim.interface import JointCommand, RobotDescription
+
+
+class StopReason(Enum):
+    """Why the supervisor stopped the balancing (NONE while running)."""
+
+    NONE = "none"
+    PENDULUM_FALLEN = "pendulum_fallen"
+    TILT_SENSOR_STALE = "tilt_sensor_stale"
+    NON_FINITE_COMMAND = "non_finite_command"
+
+
+@dataclass(frozen=True)
+class SupervisorSettings:
+    """Thresholds of the supervisor."""
+
+    fall_threshold_rad: float
+    max_predict_only_cycles: int = 5
+    max_non_finite_cycles: int = 3
+
+
+@dataclass(frozen=True)
+class SupervisedCommand:
+    """The command actually sent and the supervisor's verdict."""
+
+    command: JointCommand
+    stopped: bool
+    reason: StopReason
+    clipped: bool
+
+
+class Supervisor:
+    """Checks each proposed joint command against the robot's limits and the pendulum's state."""
+
+    def __init__(self, description: RobotDescription, settings: SupervisorSettings) -> None:
+        self._description = description
+        self._settings = settings
+        self._last_good: np.ndarray | None = None
+        self._non_finite = 0
+        self.reason = StopReason.NONE
+
+    @property
+    def stopped(self) -> bool:
+        """True once any stop condition fired."""
+        return self.reason is not StopReason.NONE
+
+    def reset(self, q_rad: np.ndarray) -> None:
+        """Start running, holding `q_rad` as the last good command."""
+        self._last_good = np.array(q_rad, dtype=float)
+        self._non_finite = 0
+        self.reason = StopReason.NONE
+
+    def check(
+        self, q_proposed_rad: np.ndarray, tilt_estimate_rad: np.ndarray, predict_only_cycles: int
+    ) -> SupervisedCommand:
+        """Pass, clip or replace the proposed joint target; latch a stop when a condition fires."""
+        assert self._last_good is not None, "Supervisor.reset() first"
+        d = self._description
+        if not self.stopped:
+            if float(np.max(np.abs(tilt_estimate_rad))) > self._settings.fall_threshold_rad:
+                self.reason = StopReason.PENDULUM_FALLEN
+            elif predict_only_cycles > self._settings.max_predict_only_cycles:
+                self.reason = StopReason.TILT_SENSOR_STALE
+        if self.stopped:
+            return SupervisedCommand(JointCommand(self._last_good.copy()), True, self.reason, False)
+        q = np.asarray(q_proposed_rad, dtype=float)
+        if not np.all(np.isfinite(q)):
+            self._non_finite += 1
+            if self._non_finite > self._settings.max_non_finite_cycles:
+                self.reason = StopReason.NON_FINITE_COMMAND
+            return SupervisedCommand(
+                JointCommand(self._last_good.copy()), self.stopped, self.reason, False
+            )
+        self._non_finite = 0
+        q_clipped = np.clip(q, d.q_min_rad, d.q_max_rad)
+        clipped = bool(np.any(q_clipped != q))
+        self._last_good = q_clipped
+        return SupervisedCommand(JointCommand(q_clipped.copy()), False, self.reason, clipped)
