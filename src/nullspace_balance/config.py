@@ -92,6 +92,48 @@ class IkConfig(BaseModel):
     velocity_scale: Annotated[float, Field(gt=0.0, le=1.0)]
 
 
+class CompensationConfig(BaseModel):
+    """Compensation of the robot's Cartesian dynamics (eq. 5-7)."""
+
+    model_config = _FROZEN
+    enabled: bool
+    omega_r_rad_s: Annotated[float, Field(gt=0.0, le=1e4)]
+    xi_r: Annotated[float, Field(gt=0.0, le=5.0)]
+    omega_ratio: Annotated[float, Field(gt=0.0, le=10.0)]
+
+
+class IdentifyConfig(BaseModel):
+    """The circular-path identification of sec. 2.3."""
+
+    model_config = _FROZEN
+    frequencies_hz: Annotated[list[Annotated[float, Field(gt=0.0, le=50.0)]], Field(min_length=3)]
+    amplitudes_m: Annotated[list[Annotated[float, Field(gt=0.0, le=0.2)]], Field(min_length=1)]
+    cycles: Annotated[int, Field(ge=1, le=100)]
+
+
+class InteractionConfig(BaseModel):
+    """Nullspace subtasks and their inputs (eq. 19-28)."""
+
+    model_config = _FROZEN
+    height_hold_weight: NonNegativeFloat
+    height_hold_gain: Annotated[float, Field(ge=0.0, le=1.0)]
+    minimum_norm_weight: Annotated[float, Field(gt=0.0, le=1e3)]
+    joint_limit_weight: NonNegativeFloat
+    command_weight: NonNegativeFloat
+    command_joint: Annotated[int, Field(ge=1, le=7)]
+    command_position_only: bool
+    touch_weight: NonNegativeFloat
+    touch_gain_rad_per_nm: Annotated[float, Field(ge=0.0, le=0.1)]
+    touch_deadband_nm: NonNegativeFloat
+    touch_estimator: Literal["momentum", "inverse_dynamics"]
+    momentum_observer_gain_1_s: Annotated[float, Field(gt=0.0, le=1000.0)]
+    acceleration_filter_hz: Annotated[float, Field(gt=0.0, le=500.0)]
+    avoidance_weight: NonNegativeFloat
+    avoidance_influence_m: Annotated[float, Field(gt=0.0, le=1.0)]
+    avoidance_rate: Annotated[float, Field(gt=0.0, le=1.0)]
+    device_timeout_s: Annotated[float, Field(gt=0.0, le=10.0)]
+
+
 class Config(BaseModel):
     """Every parameter of a run."""
 
@@ -102,6 +144,9 @@ class Config(BaseModel):
     joint_control: JointControlConfig
     control: ControlConfig
     ik: IkConfig
+    compensation: CompensationConfig
+    identify: IdentifyConfig
+    interaction: InteractionConfig
 
     @model_validator(mode="after")
     def _control_period_is_whole_physics_steps(self) -> Config:

@@ -39,7 +39,7 @@ def test_layers_file_then_set(tmp_path: Path) -> None:
         (["pendulum.length_m=inf"], "pendulum.length_m"),
         (["pendulum.mass_kg=heavy"], "pendulum.mass_kg"),
         (["pendulum.colour=1"], "accepted: initial_alpha_deg"),
-        (["nosuch.key=1"], "accepted: control"),
+        (["nosuch.key=1"], "accepted: compensation, control"),
         (["pendulum.locked=maybe"], "pendulum.locked"),
         (["ik.solver=cvxpy"], "'daqp'"),
         (["control.sample_time_s=0.0065"], "whole multiple"),

@@ -53,6 +53,11 @@ class Supervisor:
         self.reason = StopReason.NONE
 
     @property
+    def description(self) -> RobotDescription:
+        """The limits this supervisor enforces."""
+        return self._description
+
+    @property
     def stopped(self) -> bool:
         """True once any stop condition fired."""
         return self.reason is not StopReason.NONE

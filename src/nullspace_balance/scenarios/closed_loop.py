@@ -14,10 +14,10 @@ from typing import Any
 
 import numpy as np
 
+from nullspace_balance.config import Config
 from nullspace_balance.controller.loop import ControlStep, NullspaceBalanceController
-from nullspace_balance.ik.subtasks import HeightHold, MinimumNorm, Subtask
+from nullspace_balance.ik.subtasks import HeightHold, JointLimitAvoidance, MinimumNorm, Subtask
 from nullspace_balance.log import TimeSeries, TimeSeriesLog
-from nullspace_balance.pendulum.compensation import CartesianCompensator
 from nullspace_balance.scenarios.base import RunRequest
 from nullspace_balance.sim.interface import SensorFrame
 from nullspace_balance.sim.plant import SimulatedRobot
@@ -36,8 +36,21 @@ def default_subtasks(
     robot: SimulatedRobot, frame: SensorFrame, controller: NullspaceBalanceController
 ) -> list[Subtask]:
     """A = I, a = 0 (eq. 19 remark) plus a weak hold of the free EE height (eq. 21)."""
-    z0 = controller.kinematics.flange.p_world_m[2]
-    return [MinimumNorm(weight=1.0), HeightHold(z0_m=float(z0))]
+    return base_subtasks(robot.config, controller)
+
+
+def base_subtasks(config: Config, controller: NullspaceBalanceController) -> list[Subtask]:
+    """The stack every scenario starts from: minimum norm, height hold, optional joint limits."""
+    c = config.interaction
+    z0 = float(controller.kinematics.flange.p_world_m[2])
+    stack: list[Subtask] = [
+        MinimumNorm(weight=c.minimum_norm_weight),
+        HeightHold(z0_m=z0, weight=c.height_hold_weight, gain=c.height_hold_gain),
+    ]
+    if c.joint_limit_weight > 0.0:
+        d = controller.supervisor.description
+        stack.append(JointLimitAvoidance(d.q_min_rad, d.q_max_rad, weight=c.joint_limit_weight))
+    return stack
 
 
 @dataclass(frozen=True)
@@ -56,14 +69,13 @@ def run_closed_loop(
     *,
     subtasks: SubtaskFactory = default_subtasks,
     events: EventHook | None = None,
-    compensator: CartesianCompensator | None = None,
     extra_log: Callable[[SimulatedRobot, NullspaceBalanceController, ControlStep], dict[str, Any]]
     | None = None,
 ) -> ClosedLoopResult:
     """Run the balancing loop for `request.duration_s` and log truth and controller signals."""
     config = request.config
     robot = SimulatedRobot(config, seed=request.seed)
-    controller = NullspaceBalanceController(config, robot.description, compensator=compensator)
+    controller = NullspaceBalanceController(config, robot.description)
     frame = robot.read()
     controller.reset(frame)
     controller.subtasks = list(subtasks(robot, frame, controller))

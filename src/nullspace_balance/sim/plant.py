@@ -189,6 +189,11 @@ class SimulatedRobot:
         )
 
     @property
+    def config(self) -> Config:
+        """The configuration this plant was built from."""
+        return self._config
+
+    @property
     def index(self) -> ModelIndex:
         """Addresses of the named model elements."""
         return self._ix

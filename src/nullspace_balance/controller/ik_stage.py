@@ -1,0 +1,85 @@
+"""The redundant IK stage of one control step (eq. 12-22), shared by balancing and identification.
+
+It integrates its own commanded configuration q_cmd (eq. 12): the Jacobians and the main-task error
+are evaluated there, exactly and without sensor noise. Whatever produces the desired horizontal EE
+trajectory (the balance controller, or a commanded circle during identification) feeds `step`.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+
+import numpy as np
+
+from nullspace_balance.config import Config
+from nullspace_balance.ik.bounds import joint_step_bounds
+from nullspace_balance.ik.kinematics import ArmKinematics
+from nullspace_balance.ik.linear import IkMode, IkStep
+from nullspace_balance.ik.main_task import MainTask, MainTaskRows
+from nullspace_balance.ik.solve import IkSolver, IkSolverSettings
+from nullspace_balance.ik.subtasks import Subtask, SubtaskContext
+from nullspace_balance.model.build import build_model
+from nullspace_balance.sim.interface import RobotDescription, SensorFrame
+
+
+class RedundantIk:
+    """Main task as a hard equality, subtasks in the cost, joint-step bounds (eq. 14-22)."""
+
+    def __init__(
+        self, config: Config, description: RobotDescription, subtasks: Sequence[Subtask] = ()
+    ) -> None:
+        self._config = config
+        self._description = description
+        self._T = config.control.sample_time_s
+        self.kinematics = ArmKinematics(build_model(config))
+        self.subtasks: list[Subtask] = list(subtasks)
+        self._solver = IkSolver(
+            description.n_joints,
+            5,
+            IkSolverSettings(
+                solver=config.ik.solver,
+                damping=config.ik.damping,
+                soft_main_task_weight=config.ik.soft_main_task_weight,
+            ),
+        )
+        self._main_task: MainTask | None = None
+        self.q_cmd_rad = np.zeros(description.n_joints)
+        self.mode_counts = {m.name.lower(): 0 for m in IkMode}
+        self.last_rows: MainTaskRows | None = None
+
+    def reset(self, q_rad: np.ndarray) -> np.ndarray:
+        """Start at `q_rad`; its flange orientation is the one to keep (eq. 22, phi(0)).
+        Returns the flange's world position there."""
+        self.q_cmd_rad = np.array(q_rad, dtype=float)
+        self.kinematics.update(self.q_cmd_rad)
+        flange = self.kinematics.flange
+        self._main_task = MainTask(flange.R_world, self._config.ik.main_task_gain, self._T)
+        return flange.p_world_m.copy()
+
+    def flange_position(self, q_rad: np.ndarray) -> np.ndarray:
+        """World flange position at `q_rad` (forward kinematics, eq. 8)."""
+        self.kinematics.update(q_rad)
+        return self.kinematics.flange.p_world_m.copy()
+
+    def step(self, frame: SensorFrame, x_d_xy_m: np.ndarray, xd_dot_xy_m_s: np.ndarray) -> IkStep:
+        """Solve one step toward (x_d, x_d_dot) from q_cmd; the caller decides whether to apply it."""
+        assert self._main_task is not None, "reset() first"
+        kin = self.kinematics
+        kin.update(self.q_cmd_rad)
+        rows = self._main_task.rows(kin, x_d_xy_m, xd_dot_xy_m_s)
+        self.last_rows = rows
+        ctx = SubtaskContext(frame.t_s, self.q_cmd_rad, kin, frame, self._T)
+        conditions = [c for c in (s.rows(ctx) for s in self.subtasks) if c is not None]
+        d = self._description
+        lo, hi = joint_step_bounds(
+            self.q_cmd_rad,
+            d.q_min_rad,
+            d.q_max_rad,
+            d.qd_max_rad_s,
+            self._T,
+            position_margin_rad=self._config.ik.position_margin_rad,
+            velocity_scale=self._config.ik.velocity_scale,
+        )
+        ik = self._solver.solve(rows.J_main, rows.dx_main, conditions, lo, hi)
+        self.mode_counts[ik.mode.name.lower()] += 1
+        return ik
