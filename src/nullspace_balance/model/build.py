@@ -93,6 +93,8 @@ class ModelIndex:
     obstacle_mocap: int
     obstacle_geom: int
     arm_geoms: np.ndarray  # collision geoms of links 1-7
+    obstacle_mocaps: np.ndarray  # mocap ids of all obstacle bodies (names.OBSTACLE_BODIES)
+    obstacle_geoms: np.ndarray  # their sphere geoms
     q_min_rad: np.ndarray
     q_max_rad: np.ndarray
 
@@ -126,6 +128,10 @@ class ModelIndex:
             obstacle_mocap=int(model.body_mocapid[obstacle_body]),
             obstacle_geom=model.geom(names.OBSTACLE_GEOM).id,
             arm_geoms=np.array([model.geom(f"{names.ARM_GEOM_PREFIX}{i}").id for i in range(1, 8)]),
+            obstacle_mocaps=np.array(
+                [int(model.body_mocapid[model.body(b).id]) for b in names.OBSTACLE_BODIES]
+            ),
+            obstacle_geoms=np.array([model.geom(g).id for g in names.OBSTACLE_GEOMS]),
             q_min_rad=np.array([float(j.range[0]) for j in arm]),
             q_max_rad=np.array([float(j.range[1]) for j in arm]),
         )

@@ -12,6 +12,9 @@ FLANGE_SITE: Final[str] = "flange"
 ELBOW_SITE: Final[str] = "elbow"
 OBSTACLE_BODY: Final[str] = "obstacle"
 OBSTACLE_GEOM: Final[str] = "obstacle_geom"
+# every tracked obstacle: mocap spheres, parked far away until a tracker moves them
+OBSTACLE_BODIES: Final[tuple[str, ...]] = ("obstacle", "obstacle2", "obstacle3")
+OBSTACLE_GEOMS: Final[tuple[str, ...]] = ("obstacle_geom", "obstacle2_geom", "obstacle3_geom")
 HOME_KEY: Final[str] = "home"
 ARM_GEOM_PREFIX: Final[str] = "collision_link"
 N_ARM_JOINTS: Final[int] = 7

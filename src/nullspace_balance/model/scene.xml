@@ -71,6 +71,14 @@
       <geom name="obstacle_geom" type="sphere" size="${obstacle_radius_m}" contype="0" conaffinity="0"
             rgba="0.2 0.8 0.3 0.6"/>
     </body>
+    <body name="obstacle2" mocap="true" pos="${obstacle_x_m} -${obstacle_y_m} ${obstacle_z_m}">
+      <geom name="obstacle2_geom" type="sphere" size="${obstacle_radius_m}" contype="0" conaffinity="0"
+            rgba="0.2 0.7 0.8 0.6"/>
+    </body>
+    <body name="obstacle3" mocap="true" pos="-${obstacle_x_m} ${obstacle_y_m} ${obstacle_z_m}">
+      <geom name="obstacle3_geom" type="sphere" size="${obstacle_radius_m}" contype="0" conaffinity="0"
+            rgba="0.8 0.7 0.2 0.6"/>
+    </body>
   </worldbody>
   <keyframe>
     <key name="home" qpos="0 0.3 0 -0.9 0 -1.2 0 ${initial_alpha_rad} ${initial_beta_rad}"/>

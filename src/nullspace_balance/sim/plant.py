@@ -169,9 +169,9 @@ class SimulatedRobot:
         point = np.zeros(3) if point_body_m is None else np.asarray(point_body_m, dtype=float)
         self._forces[key] = _ExternalForce(self.model.body(body).id, f, point)
 
-    def set_obstacle_position(self, p_world_m: np.ndarray) -> None:
-        """Move the mocap obstacle (what a position tracker would report)."""
-        self.data.mocap_pos[self._ix.obstacle_mocap] = p_world_m
+    def set_obstacle_position(self, p_world_m: np.ndarray, which: int = 0) -> None:
+        """Move mocap obstacle `which` (0-2); a position tracker would report this pose."""
+        self.data.mocap_pos[self._ix.obstacle_mocaps[which]] = p_world_m
 
     def truth(self) -> PlantTruth:
         """Ground truth of the current state (logging and metrics only)."""
