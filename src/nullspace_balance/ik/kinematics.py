@@ -51,6 +51,12 @@ class ArmKinematics:
         dof = self.index.arm_dof
         return np.vstack((self._jp[:, dof], self._jr[:, dof]))
 
+    def body_jacobian(self, body_id: int) -> np.ndarray:
+        """(6, 7) world-frame Jacobian [J_p; J_r] of a body frame's origin (eq. 23's J_m)."""
+        mujoco.mj_jacBody(self.model, self.data, self._jp, self._jr, body_id)
+        dof = self.index.arm_dof
+        return np.vstack((self._jp[:, dof], self._jr[:, dof]))
+
     def point_jacobian(self, p_world_m: np.ndarray, body_id: int) -> np.ndarray:
         """(3, 7) translational Jacobian of a world point rigidly attached to `body_id`."""
         mujoco.mj_jac(self.model, self.data, self._jp, None, p_world_m, body_id)

@@ -8,13 +8,17 @@ a plain list, so new interaction types are new classes, nothing else changes.
 from __future__ import annotations
 
 from dataclasses import dataclass
-from typing import Protocol
+from typing import TYPE_CHECKING, Protocol
 
 import numpy as np
 
+from nullspace_balance.devices.base import Device, fresh_value
 from nullspace_balance.ik.kinematics import ArmKinematics
 from nullspace_balance.ik.linear import LinearCondition
 from nullspace_balance.sim.interface import SensorFrame
+
+if TYPE_CHECKING:
+    from nullspace_balance.sensing.external_torque import ExternalTorqueEstimator
 
 
 @dataclass(frozen=True)
@@ -101,3 +105,119 @@ class JointLimitAvoidance:
         return LinearCondition(
             np.eye(n), -self.step_size * self.gradient(ctx.q_rad), self.weight, self.name
         )
+
+
+@dataclass(frozen=True)
+class CommandedFrameMotion:
+    """Self motion by command (eq. 23-24): a frame fixed to a joint follows a teach-device twist.
+
+    The frame is the body frame of the chosen joint's link (link 4: the elbow). A_1 = w_1 J_m,
+    a_1 = w_1 dx_m with dx_m = twist * Ta (world frame, [m/s; rad/s]). `mask` selects the rows
+    (e.g. position only). A stale device commands zero motion: the frame holds still.
+    """
+
+    device: Device
+    body_id: int
+    weight: float
+    timeout_s: float
+    mask: tuple[int, ...] = (0, 1, 2)
+    name: str = "command"
+
+    def rows(self, ctx: SubtaskContext) -> LinearCondition:
+        J_m = ctx.kin.body_jacobian(self.body_id)[list(self.mask)]
+        twist = fresh_value(self.device, ctx.t_s, self.timeout_s)
+        if twist is None:
+            dx = np.zeros(len(self.mask))
+        else:
+            dx = np.asarray(twist, dtype=float)[list(self.mask)] * ctx.sample_time_s
+        return LinearCondition(J_m, dx, self.weight, self.name)
+
+
+def deadband(values: np.ndarray, width: float) -> np.ndarray:
+    """Continuous dead-band: sign(v) max(|v| - width, 0)."""
+    return np.sign(values) * np.maximum(np.abs(values) - width, 0.0)
+
+
+class TouchYield:
+    """Self motion by touch (eq. 25): A_2 = w_2 I, a_2 = -w_2 c_i tau_ext,i.
+
+    tau_ext = tau_sens - tau_nom = -J^T F (paper sign), so a_2 = c J^T F: the arm yields along the
+    push. The estimate comes from a `sensing` estimator updated once per step from the frame; a
+    dead-band keeps sensor noise and the balanced rod's load from reading as a touch.
+    """
+
+    name = "touch"
+
+    def __init__(
+        self,
+        estimator: ExternalTorqueEstimator,
+        gains_rad_per_nm: np.ndarray,
+        deadband_nm: float,
+        weight: float,
+    ) -> None:
+        self.estimator = estimator
+        self.gains_rad_per_nm = np.asarray(gains_rad_per_nm, dtype=float)
+        self.deadband_nm = deadband_nm
+        self.weight = weight
+        self.last_tau_ext_nm = np.zeros_like(self.gains_rad_per_nm)
+
+    def rows(self, ctx: SubtaskContext) -> LinearCondition:
+        tau_ext = self.estimator.update(ctx.frame)
+        self.last_tau_ext_nm = tau_ext
+        n = ctx.q_rad.shape[0]
+        a = -self.gains_rad_per_nm * deadband(tau_ext, self.deadband_nm)
+        return LinearCondition(np.eye(n), a, self.weight, self.name)
+
+
+class CollisionAvoidance:
+    """Collision avoidance by self motion (eq. 26-28), one row per obstacle closer than d0.
+
+    V(d) = 1/2 (d - d0)^2 for d < d0; A_3 = w_3 dV/dd dd/dq, a_3 = w_3 Delta V with the desired
+    change Delta V = -rate V per step. Obstacle positions come from a tracker; stale data switches
+    the subtask off (None), since an unknown obstacle cannot be avoided by guessing.
+    """
+
+    name = "avoid"
+
+    def __init__(
+        self,
+        tracker: Device,
+        influence_m: float,
+        weight: float,
+        rate: float,
+        timeout_s: float,
+        robot_geoms: np.ndarray,
+    ) -> None:
+        self.tracker = tracker
+        self.influence_m = influence_m
+        self.weight = weight
+        self.rate = rate
+        self.timeout_s = timeout_s
+        self.robot_geoms = robot_geoms
+        self.last_distance_m = float("inf")
+        from nullspace_balance.sensing.distance import nearest_obstacle_distance
+
+        self._distances = nearest_obstacle_distance
+
+    def rows(self, ctx: SubtaskContext) -> LinearCondition | None:
+        positions = fresh_value(self.tracker, ctx.t_s, self.timeout_s)
+        if positions is None:
+            self.last_distance_m = float("inf")
+            return None
+        obstacles = [p for p in np.atleast_2d(positions)]
+        results = self._distances(
+            ctx.kin, obstacles, robot_geoms=self.robot_geoms, distmax_m=self.influence_m
+        )
+        self.last_distance_m = min((r.distance_m for r in results), default=float("inf"))
+        A_rows, a_rows = [], []
+        d0 = self.influence_m
+        for r in results:
+            if r.distance_m >= d0:
+                continue
+            dV_dd = r.distance_m - d0
+            V = 0.5 * dV_dd**2
+            A_rows.append(dV_dd * r.gradient_1_per_rad)
+            a_rows.append(-self.rate * V)
+        if not A_rows:
+            return None
+        return LinearCondition(np.array(A_rows), np.array(a_rows), self.weight, self.name)

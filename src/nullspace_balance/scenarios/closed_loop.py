@@ -27,6 +27,10 @@ _MODE_CODE = {"hard": 0, "soft": 1, "hold": 2}
 
 # Called once per control step before the sensors are read: scripted user, devices, disturbances.
 EventHook = Callable[[float, SimulatedRobot, NullspaceBalanceController], None]
+# Extra signals to log per step, from the plant's truth and what the controller saw and decided.
+ExtraLog = Callable[
+    [SimulatedRobot, NullspaceBalanceController, SensorFrame, ControlStep], dict[str, Any]
+]
 SubtaskFactory = Callable[
     [SimulatedRobot, SensorFrame, NullspaceBalanceController], Sequence[Subtask]
 ]
@@ -69,8 +73,7 @@ def run_closed_loop(
     *,
     subtasks: SubtaskFactory = default_subtasks,
     events: EventHook | None = None,
-    extra_log: Callable[[SimulatedRobot, NullspaceBalanceController, ControlStep], dict[str, Any]]
-    | None = None,
+    extra_log: ExtraLog | None = None,
 ) -> ClosedLoopResult:
     """Run the balancing loop for `request.duration_s` and log truth and controller signals."""
     config = request.config
@@ -120,7 +123,7 @@ def run_closed_loop(
             stopped=float(step.stopped),
         )
         if extra_log is not None:
-            signals.update(extra_log(robot, controller, step))
+            signals.update(extra_log(robot, controller, frame, step))
         log.append(**signals)
         if fallen_at is None and float(np.max(np.abs(truth.tilt_rad))) > fall_rad:
             fallen_at = k

@@ -1,0 +1,177 @@
+"""Subtasks of eq. 19-28: Jacobians, signs, staleness, and that none of them touches the main task."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from nullspace_balance.config import load_config
+from nullspace_balance.devices.base import DeviceSample, ScriptedDevice, fresh_value
+from nullspace_balance.ik.bounds import joint_step_bounds
+from nullspace_balance.ik.kinematics import ArmKinematics
+from nullspace_balance.ik.linear import IkMode
+from nullspace_balance.ik.main_task import MainTask
+from nullspace_balance.ik.solve import IkSolver
+from nullspace_balance.ik.subtasks import (
+    CommandedFrameMotion,
+    HeightHold,
+    JointLimitAvoidance,
+    MinimumNorm,
+    SubtaskContext,
+    TouchYield,
+    deadband,
+)
+from nullspace_balance.model.build import JOINT_VELOCITY_LIMITS_RAD_S, ModelIndex, build_model
+from nullspace_balance.sim.interface import SensorFrame
+
+T_S = 0.006
+
+
+@pytest.fixture(scope="module")
+def kin() -> ArmKinematics:
+    return ArmKinematics(build_model(load_config()))
+
+
+def _home(kin: ArmKinematics) -> np.ndarray:
+    return np.array(kin.model.key("home").qpos[kin.index.arm_qpos])
+
+
+def _frame(q: np.ndarray, t_s: float = 1.0) -> SensorFrame:
+    return SensorFrame(t_s, q, np.zeros(7), np.zeros(7), np.zeros(2), True)
+
+
+def _ctx(kin: ArmKinematics, q: np.ndarray, t_s: float = 1.0) -> SubtaskContext:
+    kin.update(q)
+    return SubtaskContext(t_s, q, kin, _frame(q, t_s), T_S)
+
+
+class _FixedTorque:
+    """An estimator stand-in returning a given external torque (paper sign)."""
+
+    def __init__(self, tau_nm: np.ndarray) -> None:
+        self.tau = tau_nm
+
+    def reset(self, frame: SensorFrame) -> None:
+        pass
+
+    def update(self, frame: SensorFrame) -> np.ndarray:
+        return self.tau
+
+
+def test_body_jacobian_matches_finite_differences(kin: ArmKinematics) -> None:
+    body = kin.model.body("link4").id
+    rng = np.random.default_rng(0)
+    for _ in range(5):
+        q = _home(kin) + rng.uniform(-0.4, 0.4, 7)
+        kin.update(q)
+        J = kin.body_jacobian(body)
+        fd = np.zeros((3, 7))
+        for j in range(7):
+            dq = np.zeros(7)
+            dq[j] = 1e-6
+            kin.update(q + dq)
+            plus = kin.data.xpos[body].copy()
+            kin.update(q - dq)
+            minus = kin.data.xpos[body].copy()
+            fd[:, j] = (plus - minus) / 2e-6
+        np.testing.assert_allclose(J[:3], fd, atol=1e-8)
+
+
+def _solve(
+    kin: ArmKinematics, q: np.ndarray, subtasks: list[object], ee_moving: bool = True
+) -> tuple[np.ndarray, object]:
+    ctx = _ctx(kin, q)
+    main = MainTask(kin.flange.R_world, 0.5, T_S)
+    offset = np.array([0.001, -0.0005]) if ee_moving else np.zeros(2)
+    velocity = np.array([0.05, 0.02]) if ee_moving else np.zeros(2)
+    rows = main.rows(kin, kin.flange.p_world_m[:2] + offset, velocity)
+    conditions = [c for c in (s.rows(ctx) for s in subtasks) if c is not None]  # type: ignore[attr-defined]
+    idx = ModelIndex.of(kin.model)
+    lo, hi = joint_step_bounds(q, idx.q_min_rad, idx.q_max_rad, JOINT_VELOCITY_LIMITS_RAD_S, T_S)
+    step = IkSolver(7, 5).solve(rows.J_main, rows.dx_main, conditions, lo, hi)
+    return rows.J_main @ step.dq_rad, step
+
+
+def test_no_subtask_changes_the_main_task_rows(kin: ArmKinematics) -> None:
+    q = _home(kin)
+    kin.update(q)
+    teach = ScriptedDevice("teach", lambda t: np.array([0.05, 0.15, -0.05, 0, 0, 0]))
+    f_n = np.array([0.0, 20.0, 0.0])
+    J4 = kin.body_jacobian(kin.model.body("link4").id)[:3]
+    idx = ModelIndex.of(kin.model)
+    stacks = [
+        [MinimumNorm()],
+        [MinimumNorm(0.1), CommandedFrameMotion(teach, kin.model.body("link4").id, 3.0, 0.1)],
+        [MinimumNorm(0.1), TouchYield(_FixedTorque(-J4.T @ f_n), np.full(7, 3e-3), 1.0, 3.0)],
+        [MinimumNorm(0.1), HeightHold(z0_m=0.9, weight=5.0)],
+        [MinimumNorm(0.1), JointLimitAvoidance(idx.q_min_rad, idx.q_max_rad, weight=2.0)],
+    ]
+    results = [_solve(kin, q, s) for s in stacks]
+    for main_rows, step in results:
+        assert step.mode is IkMode.HARD  # type: ignore[attr-defined]
+        np.testing.assert_allclose(main_rows, results[0][0], atol=1e-9)
+    # ... while each subtask does move the arm differently in its nullspace
+    dqs = [r[1].dq_rad for r in results]  # type: ignore[attr-defined]
+    for dq in dqs[1:]:
+        assert np.linalg.norm(dq - dqs[0]) > 1e-5
+
+
+def test_touch_sign_makes_the_elbow_yield_along_the_push(kin: ArmKinematics) -> None:
+    q = _home(kin)
+    kin.update(q)
+    body = kin.model.body("link4").id
+    J4 = kin.body_jacobian(body)[:3]
+    for direction in ([0.0, 1.0, 0.0], [0.0, -1.0, 0.0]):
+        f_n = 20.0 * np.array(direction)
+        tau_ext = -J4.T @ f_n  # paper sign: tau_sens - tau_nom = -J^T F
+        touch = TouchYield(_FixedTorque(tau_ext), np.full(7, 3e-3), 0.5, 3.0)
+        cond = touch.rows(_ctx(kin, q))
+        assert np.allclose(cond.a, -3e-3 * deadband(tau_ext, 0.5))
+        # with only the touch row (no main task) the elbow moves along F
+        elbow_step = J4 @ cond.a
+        assert elbow_step @ f_n > 0.0
+        # and through the constrained IK (main task kept) it still yields along F
+        main_rows, step = _solve(kin, q, [MinimumNorm(0.1), touch], ee_moving=False)
+        np.testing.assert_allclose(main_rows, 0.0, atol=1e-9)  # the TCP holds
+        elbow_move = J4 @ step.dq_rad  # type: ignore[attr-defined]
+        assert elbow_move @ f_n / (np.linalg.norm(elbow_move) * 20.0) > 0.7
+
+
+def test_deadband_is_continuous_and_zero_inside() -> None:
+    v = np.array([-3.0, -1.0, -0.5, 0.0, 0.4, 1.0, 2.5])
+    np.testing.assert_allclose(deadband(v, 1.0), [-2.0, 0.0, 0.0, 0.0, 0.0, 0.0, 1.5])
+
+
+def test_stale_device_zeroes_the_command_subtask(kin: ArmKinematics) -> None:
+    q = _home(kin)
+    teach = ScriptedDevice("teach", lambda t: np.array([0.0, 0.1, 0.0, 0, 0, 0]), stop_s=1.0)
+    sub = CommandedFrameMotion(teach, kin.model.body("link4").id, weight=3.0, timeout_s=0.1)
+    live = sub.rows(_ctx(kin, q, t_s=0.95))
+    assert np.allclose(live.a, [0.0, 0.1 * T_S, 0.0])
+    stale = sub.rows(_ctx(kin, q, t_s=1.2))
+    assert np.all(stale.a == 0.0)
+    assert fresh_value(teach, 1.05, 0.1) is not None
+    assert fresh_value(teach, 1.2, 0.1) is None
+
+
+def test_fresh_value_rejects_non_finite_samples() -> None:
+    class Broken:
+        name = "broken"
+
+        def latest(self, t_s: float) -> DeviceSample:
+            return DeviceSample(t_s, np.array([np.nan, 0.0, 0.0]))
+
+    assert fresh_value(Broken(), 1.0, 0.1) is None
+
+
+def test_joint_limit_gradient_matches_finite_differences(kin: ArmKinematics) -> None:
+    idx = ModelIndex.of(kin.model)
+    sub = JointLimitAvoidance(idx.q_min_rad, idx.q_max_rad)
+    q = _home(kin) + 0.3
+    g = sub.gradient(q)
+    fd = np.array([(sub.cost(q + e * 1e-6) - sub.cost(q - e * 1e-6)) / 2e-6 for e in np.eye(7)])
+    np.testing.assert_allclose(g, fd, atol=1e-6)
+    # eq. 19: a = -step * gradient points toward mid-range
+    assert np.all(
+        np.sign(sub.rows(_ctx(kin, q)).a) == -np.sign(q - 0.5 * (idx.q_min_rad + idx.q_max_rad))
+    )
