@@ -57,6 +57,8 @@ class SimulatedRobot:
         self._config = config
         self.model = build_model(config)
         self.data = mujoco.MjData(self.model)
+        # views of the warning counters (indexing d.warning each cycle costs ~70 us)
+        self._warnings = [self.data.warning[i] for i in range(len(self.data.warning))]
         self._ix = ModelIndex.of(self.model)
         self._rng = np.random.default_rng(seed)
         self._noise = SensorNoise.from_config(config.sensors, config.sim.timestep_s)
@@ -251,7 +253,7 @@ class SimulatedRobot:
     def _check_state(self) -> None:
         d = self.data
         bad = [w for w in ("qpos", "qvel", "qacc") if not np.all(np.isfinite(getattr(d, w)))]
-        warnings = [i for i, w in enumerate(d.warning) if w.number > 0]
+        warnings = [i for i, w in enumerate(self._warnings) if w.number > 0]
         if bad or warnings:
             names_ = [mujoco.mjtWarning(i).name for i in warnings]
             raise SimulationError(
