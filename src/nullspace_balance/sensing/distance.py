@@ -1,0 +1,124 @@
+"""Minimal distance between the arm's link geoms and tracked obstacle spheres (paper sec. 3.4, eq. 26-28).
+
+Runs on the controller's own kinematic model (`ArmKinematics.model/data`), never on the simulator: the
+tracked obstacle positions are written into that data's mocap bodies, `mj_kinematics` places them, and
+`mj_geomDistance` gives the signed distance d and its witness points. The gradient needed by eq. 27-28 is
+
+    dd/dq = n^T J_p(p_robot),  n = unit vector from the obstacle's witness point to the robot's one
+
+(for a sphere obstacle, n is along the line through the sphere center, so any point of the robot body on
+that line gives the same row). mj_geomDistance's `fromto` runs from g1 (robot) to g2 (obstacle); in
+penetration (d < 0) the two surface points cross over, so n = sign(d) (p_robot - p_obstacle) / |...|
+is used, which stays correct even with the obstacle center inside the link. Cost: about 1 us per
+geom pair plus one mj_kinematics + mj_comPos; one call with 7 links measured at ~22 us for one
+obstacle and ~58 us for three (Python loop over the pairs dominates).
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+from dataclasses import dataclass
+
+import mujoco
+import numpy as np
+
+from nullspace_balance.errors import NullspaceBalanceError
+from nullspace_balance.ik.kinematics import ArmKinematics
+
+_MIN_WITNESS_SEPARATION_M = 1e-9
+
+
+@dataclass(frozen=True)
+class ObstacleDistance:
+    """Closest approach of the robot to one obstacle (eq. 26's d) and its gradient dd/dq (eq. 27).
+
+    Inactive (`active` False): no robot geom within `distmax_m`; then distance_m = distmax_m, the
+    gradient is zero, the robot witness point is NaN and robot_geom = robot_body = -1.
+    """
+
+    distance_m: float
+    p_world_robot_m: np.ndarray  # (3,) witness point on the robot geom
+    p_world_obstacle_m: np.ndarray  # (3,) witness point on the obstacle (its center if inactive)
+    robot_geom: int
+    robot_body: int
+    gradient_1_per_rad: np.ndarray  # (7,) dd/dq
+    active: bool = True
+
+
+def nearest_obstacle_distance(
+    kin: ArmKinematics,
+    obstacle_positions_world_m: Sequence[np.ndarray],
+    robot_geoms: Sequence[int] | np.ndarray | None = None,
+    distmax_m: float = 0.15,
+) -> list[ObstacleDistance]:
+    """One `ObstacleDistance` per tracked obstacle: the minimum over `robot_geoms`.
+
+    `obstacle_positions_world_m[i]` is the center of obstacle mocap i (at most as many as the model
+    has); `robot_geoms` defaults to `ModelIndex.arm_geoms` (links 1-7; pass a subset to exclude e.g.
+    link 1). The arm configuration is the one of the last `kin.update(q)`. A non-finite position gives
+    an inactive result.
+    """
+    m, d, ix = kin.model, kin.data, kin.index
+    geoms = ix.arm_geoms if robot_geoms is None else np.asarray(robot_geoms, dtype=int)
+    if len(obstacle_positions_world_m) > len(ix.obstacle_mocaps):
+        raise NullspaceBalanceError(
+            f"{len(obstacle_positions_world_m)} obstacles given, the model tracks at most "
+            f"{len(ix.obstacle_mocaps)}"
+        )
+    positions = [np.asarray(p, dtype=float).reshape(3) for p in obstacle_positions_world_m]
+    valid = [bool(np.all(np.isfinite(p))) for p in positions]
+    for i, (p, ok) in enumerate(zip(positions, valid, strict=True)):
+        if ok:
+            d.mocap_pos[ix.obstacle_mocaps[i]] = p
+    mujoco.mj_kinematics(m, d)
+    mujoco.mj_comPos(m, d)  # mj_jac needs subtree_com / cdof of this configuration
+
+    fromto = np.zeros(6)
+    best_fromto = np.zeros(6)
+    jac_p = np.zeros((3, m.nv))
+    results: list[ObstacleDistance] = []
+    for i, (p, ok) in enumerate(zip(positions, valid, strict=True)):
+        obstacle_geom = int(ix.obstacle_geoms[i])
+        best_d = distmax_m
+        best_geom = -1
+        if ok:
+            for g in geoms:
+                dist = mujoco.mj_geomDistance(m, d, int(g), obstacle_geom, distmax_m, fromto)
+                if dist < best_d:
+                    best_d, best_geom = dist, int(g)
+                    best_fromto[:] = fromto
+        if best_geom < 0:
+            results.append(
+                ObstacleDistance(
+                    distance_m=float(distmax_m),
+                    p_world_robot_m=np.full(3, np.nan),
+                    p_world_obstacle_m=p.copy(),
+                    robot_geom=-1,
+                    robot_body=-1,
+                    gradient_1_per_rad=np.zeros(7),
+                    active=False,
+                )
+            )
+            continue
+        p_robot = best_fromto[:3].copy()
+        p_obstacle = best_fromto[3:].copy()
+        separation = p_robot - p_obstacle
+        norm = float(np.linalg.norm(separation))
+        if norm > _MIN_WITNESS_SEPARATION_M:
+            n = np.sign(best_d) * separation / norm
+        else:  # touching: fall back to the direction from the sphere center
+            away = p_robot - d.geom_xpos[obstacle_geom]
+            n = away / max(float(np.linalg.norm(away)), _MIN_WITNESS_SEPARATION_M)
+        body = int(m.geom_bodyid[best_geom])
+        mujoco.mj_jac(m, d, jac_p, None, p_robot, body)
+        results.append(
+            ObstacleDistance(
+                distance_m=float(best_d),
+                p_world_robot_m=p_robot,
+                p_world_obstacle_m=p_obstacle,
+                robot_geom=best_geom,
+                robot_body=body,
+                gradient_1_per_rad=n @ jac_p[:, ix.arm_dof],
+            )
+        )
+    return results

@@ -1,0 +1,325 @@
+"""External joint torque from what a torque-sensing arm measures (paper sec. 3.3, eq. 25; DESIGN.md 9).
+
+Input per control instant (Ta = 6 ms): a `SensorFrame` with noisy encoders q, velocities qd and the
+link-side joint torques tau_sens. Output: tau_ext (7,) [Nm] in the paper's sign convention
+
+    tau_ext = tau_sens - tau_nom = -J^T F
+
+for a force F that a person applies to the structure (J = translational Jacobian of the contact
+point). The touch subtask a_2 = -c tau_ext = c J^T F (eq. 25) then makes the arm yield along the push.
+Both estimators return this sign.
+
+The nominal model is `build_model(config, rod_as_pivot_load=True)`: the rod's mass sits at the pivot
+with no inertia and its hinges are held at 0 on the estimator's own `MjData`, so the rod's weight (and
+the inertial force of the pivot mass) is part of tau_nom and is not read as a touch (DESIGN.md 6).
+Only the 7 arm dofs enter. Non-finite frames are never propagated: the last estimate is held and
+counted in `rejected_frames`.
+"""
+
+from __future__ import annotations
+
+import math
+from typing import Protocol
+
+import mujoco
+import numpy as np
+
+from nullspace_balance.errors import ConfigError, DesignError
+from nullspace_balance.model.build import ModelIndex
+from nullspace_balance.sim.interface import SensorFrame
+
+ESTIMATOR_KINDS: tuple[str, ...] = ("momentum", "inverse_dynamics")
+
+
+class ExternalTorqueEstimator(Protocol):
+    """tau_ext = tau_sens - tau_nom (eq. 25 sign, = -J^T F) from one sensor frame per control step."""
+
+    def reset(self, frame: SensorFrame) -> None:
+        """Start (or restart) from `frame` with a zero estimate."""
+        ...
+
+    def update(self, frame: SensorFrame) -> np.ndarray:
+        """(7,) tau_ext [Nm] after `frame`; always finite."""
+        ...
+
+
+def _finite_frame(frame: SensorFrame) -> bool:
+    return bool(
+        np.all(np.isfinite(frame.q_rad))
+        and np.all(np.isfinite(frame.qd_rad_s))
+        and np.all(np.isfinite(frame.tau_sensed_nm))
+        and math.isfinite(frame.t_s)
+    )
+
+
+class _NominalDynamics:
+    """The nominal model on its own MjData: arm joints from the frame, pendulum hinges held at 0."""
+
+    def __init__(self, nominal_model: mujoco.MjModel) -> None:
+        self.model = nominal_model
+        self.data = mujoco.MjData(nominal_model)
+        self.data.eq_active[:] = 0  # the rod is a pivot load, never a constraint here
+        self.index = ModelIndex.of(nominal_model)
+        self._full_m = np.zeros((nominal_model.nv, nominal_model.nv))
+        self._dof_grid = np.ix_(self.index.arm_dof, self.index.arm_dof)
+
+    def set_state(self, q_rad: np.ndarray, qd_rad_s: np.ndarray) -> None:
+        d, ix = self.data, self.index
+        d.qpos[:] = 0.0
+        d.qvel[:] = 0.0
+        d.qpos[ix.arm_qpos] = q_rad
+        d.qvel[ix.arm_dof] = qd_rad_s
+
+    def mass_and_bias(self) -> tuple[np.ndarray, np.ndarray]:
+        """M(q) (7, 7) and qfrc_bias - qfrc_passive (7,) of the arm at the state set last."""
+        m, d = self.model, self.data
+        mujoco.mj_fwdPosition(m, d)
+        mujoco.mj_fwdVelocity(m, d)
+        mujoco.mj_fullM(m, d, self._full_m)
+        dof = self.index.arm_dof
+        return self._full_m[self._dof_grid].copy(), d.qfrc_bias[dof] - d.qfrc_passive[dof]
+
+    def inverse(self, qdd_rad_s2: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """mj_inverse at the state set last with arm acceleration `qdd`, hinge acceleration 0.
+
+        Returns (tau_nom = M qdd + c + g - passive, c + g - passive), both (7,).
+        """
+        m, d, dof = self.model, self.data, self.index.arm_dof
+        d.qacc[:] = 0.0
+        d.qacc[dof] = qdd_rad_s2
+        mujoco.mj_inverse(m, d)
+        return d.qfrc_inverse[dof].copy(), d.qfrc_bias[dof] - d.qfrc_passive[dof]
+
+
+class _LowPass:
+    """Butterworth low-pass of order 1 or 2 (bilinear, prewarped), vector-valued, unit DC gain."""
+
+    def __init__(self, cutoff_hz: float, sample_time_s: float, order: int, width: int) -> None:
+        if order not in (1, 2):
+            raise DesignError(f"low-pass order must be 1 or 2, got {order}")
+        nyquist_hz = 0.5 / sample_time_s
+        if not (0.0 < cutoff_hz < nyquist_hz):
+            raise DesignError(
+                f"filter cutoff {cutoff_hz} Hz must lie in (0, {nyquist_hz:.1f}) Hz "
+                f"(Nyquist of Ta = {sample_time_s} s)"
+            )
+        k = math.tan(math.pi * cutoff_hz * sample_time_s)
+        if order == 1:
+            b0 = k / (1.0 + k)
+            self._b = (b0, b0, 0.0)
+            self._a = ((k - 1.0) / (k + 1.0), 0.0)
+        else:
+            norm = 1.0 / (1.0 + math.sqrt(2.0) * k + k * k)
+            b0 = k * k * norm
+            self._b = (b0, 2.0 * b0, b0)
+            self._a = (2.0 * (k * k - 1.0) * norm, (1.0 - math.sqrt(2.0) * k + k * k) * norm)
+        self._z1 = np.zeros(width)
+        self._z2 = np.zeros(width)
+
+    def reset(self, steady_value: np.ndarray) -> None:
+        """Steady state for a constant input `steady_value` (transposed direct form II)."""
+        b0, _, b2 = self._b
+        _, a2 = self._a
+        self._z1 = (1.0 - b0) * steady_value
+        self._z2 = (b2 - a2) * steady_value
+
+    def __call__(self, x: np.ndarray) -> np.ndarray:
+        b0, b1, b2 = self._b
+        a1, a2 = self._a
+        y = b0 * x + self._z1
+        self._z1 = b1 * x - a1 * y + self._z2
+        self._z2 = b2 * x - a2 * y
+        return y
+
+
+class InverseDynamicsEstimator:
+    """The paper's estimator (sec. 3.3): tau_ext = tau_sens - tau_nom(q, qd, qdd_est), eq. 25 sign.
+
+    qdd_est is the difference (qd_k - qd_{k-1}) / T passed through a Butterworth low-pass at
+    `acceleration_filter_hz` (order 1 or 2). Trade-off: the raw difference amplifies velocity noise by
+    sqrt(2)/T (1e-4 rad/s gives about 0.14 rad/s^2, about 0.4 Nm per sample through M at 1 kHz;
+    6x less at Ta = 6 ms); the filter removes that, but delays qdd by about 1/(2 pi f_c) per order
+    (~10-15 ms at 15 Hz), so while the arm accelerates the nominal inertial torque would lag the sensed
+    one. The matching low-pass: the measured part tau_sens - (c + g) goes through the same filter, so
+    both sides carry the same lag and the estimate is the low-passed true tau_ext, also while moving:
+
+        tau_ext = LP[tau_sens - c(q, qd) - g(q)] - M(q) LP[(qd_k - qd_{k-1}) / T]
+
+    with c + g and M qdd from `mj_inverse` on the nominal model (M(q) varies slowly against the filter).
+    """
+
+    def __init__(
+        self,
+        nominal_model: mujoco.MjModel,
+        sample_time_s: float,
+        acceleration_filter_hz: float,
+        *,
+        filter_order: int = 2,
+    ) -> None:
+        if not (math.isfinite(sample_time_s) and sample_time_s > 0.0):
+            raise DesignError(f"sample time must be positive, got {sample_time_s}")
+        self._dyn = _NominalDynamics(nominal_model)
+        self._T = sample_time_s
+        self._acc_lp = _LowPass(acceleration_filter_hz, sample_time_s, filter_order, 7)
+        self._meas_lp = _LowPass(acceleration_filter_hz, sample_time_s, filter_order, 7)
+        self._qd_prev = np.zeros(7)
+        self._t_prev = math.nan
+        self._estimate = np.zeros(7)
+        self._started = False
+        self.rejected_frames = 0
+
+    @property
+    def estimate_nm(self) -> np.ndarray:
+        """The last tau_ext [Nm] (a copy)."""
+        return self._estimate.copy()
+
+    def reset(self, frame: SensorFrame) -> None:
+        """Filters at steady state for the arm at rest in `frame`; estimate zero."""
+        self._estimate = np.zeros(7)
+        self._started = False
+        if not _finite_frame(frame):
+            self.rejected_frames += 1
+            return
+        self._dyn.set_state(frame.q_rad, frame.qd_rad_s)
+        _, bias = self._dyn.inverse(np.zeros(7))
+        self._meas_lp.reset(frame.tau_sensed_nm - bias)
+        self._acc_lp.reset(np.zeros(7))
+        self._qd_prev = np.array(frame.qd_rad_s, dtype=float)
+        self._t_prev = frame.t_s
+        self._started = True
+
+    def update(self, frame: SensorFrame) -> np.ndarray:
+        """tau_ext [Nm] (7,) = tau_sens - tau_nom; a non-finite frame holds the last value."""
+        if not _finite_frame(frame):
+            self.rejected_frames += 1
+            return self._estimate.copy()
+        if not self._started:
+            self.reset(frame)
+            return self._estimate.copy()
+        dt = frame.t_s - self._t_prev
+        if not (dt > 0.0):
+            dt = self._T
+        qd = np.asarray(frame.qd_rad_s, dtype=float)
+        qdd_raw = (qd - self._qd_prev) / dt
+        self._qd_prev = qd.copy()
+        self._t_prev = frame.t_s
+        qdd_est = self._acc_lp(qdd_raw)
+        self._dyn.set_state(frame.q_rad, qd)
+        tau_nom, bias = self._dyn.inverse(qdd_est)
+        measured = self._meas_lp(frame.tau_sensed_nm - bias)
+        self._estimate = measured - (tau_nom - bias)
+        return self._estimate.copy()
+
+
+class MomentumObserver:
+    """Generalised-momentum observer (De Luca), eq. 25 sign: returns tau_ext = -r.
+
+    Continuous form: p = M(q) qd, dp/dt = tau + C^T qd - g + tau_J with tau_J = J^T F, and
+    r = K_O (p - p_0 - int (tau + C^T qd - g + r) dt), so dr/dt = K_O (tau_J - r): a first-order low-pass
+    of J^T F, time constant 1/K_O, no acceleration needed. In MuJoCo terms C^T qd - g = Mdot qd -
+    (qfrc_bias - qfrc_passive).
+
+    Discretisation at T = Ta (6 ms). With u = tau_sens + qfrc_passive - qfrc_bias of the nominal model
+    (rod as pivot load) at each frame,
+
+        sigma_k = sigma_{k-1} + T/2 (u_k + u_{k-1}) + (M_k - M_{k-1}) (qd_k + qd_{k-1}) / 2 + T r_{k-1}
+        r_k     = K_d (p_k - p_0 - sigma_k)
+
+    (trapezoidal integral of the known rate; (M_k - M_{k-1}) qd_mid integrates Mdot qd), exact for the
+    nominal model up to the second-order quadrature error. Then r_k = (1 - K_d T) r_{k-1} + K_d T tau_J,
+    with tau_J the interval mean of J^T F. The plain gain K_d = K_O has the pole 1 - K_O T = 0.7 at
+    K_O = 50/s, T = 6 ms (time constant 16.8 ms instead of 20 ms; it oscillates for K_O T > 1 and is
+    unstable beyond 2). This class uses the zero-order-hold gain K_d = (1 - exp(-K_O T)) / T (43.2/s),
+    whose pole exp(-K_O T) = 0.741 is exactly the continuous observer's: a 1/K_O = 20 ms lag, stable
+    for every K_O > 0.
+    """
+
+    def __init__(
+        self, nominal_model: mujoco.MjModel, sample_time_s: float, gain_1_s: float
+    ) -> None:
+        if not (math.isfinite(sample_time_s) and sample_time_s > 0.0):
+            raise DesignError(f"sample time must be positive, got {sample_time_s}")
+        if not (math.isfinite(gain_1_s) and gain_1_s > 0.0):
+            raise DesignError(f"momentum observer gain K_O must be positive, got {gain_1_s} 1/s")
+        self._dyn = _NominalDynamics(nominal_model)
+        self._T = sample_time_s
+        self.gain_1_s = gain_1_s
+        self._p0 = np.zeros(7)
+        self._sigma = np.zeros(7)
+        self._r = np.zeros(7)
+        self._u_prev = np.zeros(7)
+        self._m_prev = np.zeros((7, 7))
+        self._qd_prev = np.zeros(7)
+        self._t_prev = math.nan
+        self._started = False
+        self.rejected_frames = 0
+
+    @property
+    def estimate_nm(self) -> np.ndarray:
+        """The last tau_ext = -r [Nm] (a copy)."""
+        return -self._r
+
+    def discrete_gain_1_s(self, dt_s: float) -> float:
+        """K_d = (1 - exp(-K_O dt)) / dt: the gain whose discrete pole is exp(-K_O dt)."""
+        return -math.expm1(-self.gain_1_s * dt_s) / dt_s
+
+    def _evaluate(self, frame: SensorFrame) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        qd = np.asarray(frame.qd_rad_s, dtype=float)
+        self._dyn.set_state(frame.q_rad, qd)
+        mass, bias = self._dyn.mass_and_bias()
+        return mass, frame.tau_sensed_nm - bias, qd
+
+    def reset(self, frame: SensorFrame) -> None:
+        """p_0 = M(q) qd of `frame`, sigma = 0, r = 0."""
+        self._r = np.zeros(7)
+        self._sigma = np.zeros(7)
+        self._started = False
+        if not _finite_frame(frame):
+            self.rejected_frames += 1
+            return
+        mass, u, qd = self._evaluate(frame)
+        self._p0 = mass @ qd
+        self._u_prev, self._m_prev, self._qd_prev = u, mass, qd.copy()
+        self._t_prev = frame.t_s
+        self._started = True
+
+    def update(self, frame: SensorFrame) -> np.ndarray:
+        """tau_ext [Nm] (7,) = -r; a non-finite frame holds the last value (and is counted)."""
+        if not _finite_frame(frame):
+            self.rejected_frames += 1
+            return -self._r
+        if not self._started:
+            self.reset(frame)
+            return -self._r
+        dt = frame.t_s - self._t_prev
+        if not (dt > 0.0):
+            dt = self._T
+        mass, u, qd = self._evaluate(frame)
+        self._sigma = (
+            self._sigma
+            + 0.5 * dt * (u + self._u_prev)
+            + 0.5 * (mass - self._m_prev) @ (qd + self._qd_prev)
+            + dt * self._r
+        )
+        self._r = self.discrete_gain_1_s(dt) * (mass @ qd - self._p0 - self._sigma)
+        self._u_prev, self._m_prev, self._qd_prev = u, mass, qd
+        self._t_prev = frame.t_s
+        return -self._r
+
+
+def make_external_torque_estimator(
+    kind: str,
+    nominal_model: mujoco.MjModel,
+    sample_time_s: float,
+    *,
+    momentum_gain_1_s: float,
+    acceleration_filter_hz: float,
+) -> ExternalTorqueEstimator:
+    """The estimator named by `kind` (config `interaction.touch_estimator`): one of ESTIMATOR_KINDS."""
+    if kind == "momentum":
+        return MomentumObserver(nominal_model, sample_time_s, momentum_gain_1_s)
+    if kind == "inverse_dynamics":
+        return InverseDynamicsEstimator(nominal_model, sample_time_s, acceleration_filter_hz)
+    raise ConfigError(
+        f"unknown external torque estimator '{kind}'; accepted: {', '.join(ESTIMATOR_KINDS)}"
+    )

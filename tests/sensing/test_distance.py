@@ -1,0 +1,132 @@
+"""Obstacle distance (eq. 26-28): analytic capsule-sphere distance, gradient vs finite differences."""
+
+from __future__ import annotations
+
+import mujoco
+import numpy as np
+import pytest
+
+from nullspace_balance.config import Config
+from nullspace_balance.ik.kinematics import ArmKinematics
+from nullspace_balance.model.build import build_model, home_qpos
+from nullspace_balance.sensing.distance import nearest_obstacle_distance
+from nullspace_balance.sim.plant import SimulatedRobot
+
+OBSTACLE_RADIUS_M = 0.05  # scene_xml default
+
+
+@pytest.fixture()
+def kin(default_config: Config) -> ArmKinematics:
+    k = ArmKinematics(build_model(default_config, rod_as_pivot_load=True))
+    k.update(home_qpos(k.model)[k.index.arm_qpos])
+    return k
+
+
+def _capsule_axis(kin: ArmKinematics, geom: int) -> tuple[np.ndarray, np.ndarray, float]:
+    """World end points of a capsule's axis segment and its radius."""
+    m, d = kin.model, kin.data
+    center = d.geom_xpos[geom]
+    axis = d.geom_xmat[geom].reshape(3, 3)[:, 2]
+    half = m.geom_size[geom][1]
+    return center - half * axis, center + half * axis, float(m.geom_size[geom][0])
+
+
+def _analytic(a: np.ndarray, b: np.ndarray, radius: float, c: np.ndarray) -> float:
+    s = np.clip(np.dot(c - a, b - a) / np.dot(b - a, b - a), 0.0, 1.0)
+    return float(np.linalg.norm(c - (a + s * (b - a))) - radius - OBSTACLE_RADIUS_M)
+
+
+@pytest.mark.parametrize("offset_m", [0.30, 0.16, 0.12, 0.10, 0.05])  # 0.10, 0.05: penetration
+def test_distance_matches_analytic_capsule_sphere(kin: ArmKinematics, offset_m: float) -> None:
+    g4 = int(kin.index.arm_geoms[3])
+    a, b, radius = _capsule_axis(kin, g4)
+    mid = 0.5 * (a + b)
+    axis = (b - a) / np.linalg.norm(b - a)
+    side = np.cross(axis, [0.0, 0.0, 1.0])
+    side /= np.linalg.norm(side)
+    c = mid + offset_m * side
+    (res,) = nearest_obstacle_distance(kin, [c], robot_geoms=[g4], distmax_m=1.0)
+    expected = _analytic(a, b, radius, c)
+    assert res.active
+    assert res.robot_geom == g4 and res.robot_body == kin.model.geom_bodyid[g4]
+    assert res.distance_m == pytest.approx(expected, abs=1e-9)
+    assert np.linalg.norm(res.p_world_obstacle_m - c) == pytest.approx(OBSTACLE_RADIUS_M, abs=1e-9)
+    # robot witness point on the capsule's surface
+    s = np.dot(res.p_world_robot_m - a, axis)
+    radial = np.linalg.norm(res.p_world_robot_m - (a + s * axis))
+    assert radial == pytest.approx(radius, abs=1e-9)
+
+
+def test_minimum_over_all_links_matches_analytic(kin: ArmKinematics) -> None:
+    capsules = [
+        int(g)
+        for g in kin.index.arm_geoms
+        if kin.model.geom_type[g] == mujoco.mjtGeom.mjGEOM_CAPSULE
+    ]
+    elbow = kin.data.site_xpos[kin.index.elbow_site]
+    c = elbow + np.array([0.0, 0.14, 0.05])
+    (res,) = nearest_obstacle_distance(kin, [c], robot_geoms=capsules, distmax_m=1.0)
+    expected = min(_analytic(*_capsule_axis(kin, g), c) for g in capsules)
+    assert res.distance_m == pytest.approx(expected, abs=1e-9)
+
+
+def _fd_gradient(kin: ArmKinematics, q: np.ndarray, c: np.ndarray, h: float = 1e-6) -> np.ndarray:
+    grad = np.zeros(7)
+    for j in range(7):
+        dq = np.zeros(7)
+        dq[j] = h
+        kin.update(q + dq)
+        (plus,) = nearest_obstacle_distance(kin, [c], distmax_m=1.0)
+        kin.update(q - dq)
+        (minus,) = nearest_obstacle_distance(kin, [c], distmax_m=1.0)
+        grad[j] = (plus.distance_m - minus.distance_m) / (2 * h)
+    kin.update(q)
+    return grad
+
+
+@pytest.mark.parametrize(
+    ("dq", "offset_m", "geom_index"),
+    [
+        ([0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0], [0.0, 0.15, 0.0], 3),  # beside link 4
+        ([0.3, -0.2, 0.5, 0.3, -0.4, 0.2, 0.1], [0.1, -0.1, 0.1], 2),  # link 3, other pose
+        ([-0.5, 0.4, -0.3, -0.2, 0.6, 0.5, 0.0], [0.0, 0.0, 0.14], 4),  # link 5
+        ([0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0], [0.0, 0.08, 0.0], 3),  # penetration of link 4
+    ],
+)
+def test_gradient_matches_central_differences(
+    kin: ArmKinematics, dq: list[float], offset_m: list[float], geom_index: int
+) -> None:
+    q = home_qpos(kin.model)[kin.index.arm_qpos] + np.array(dq)
+    kin.update(q)
+    g = int(kin.index.arm_geoms[geom_index])
+    c = kin.data.geom_xpos[g] + np.array(offset_m)
+    (res,) = nearest_obstacle_distance(kin, [c], distmax_m=1.0)
+    fd = _fd_gradient(kin, q, c)
+    assert np.linalg.norm(res.gradient_1_per_rad) > 0.05  # a non-trivial row
+    np.testing.assert_allclose(res.gradient_1_per_rad, fd, atol=1e-5)
+
+
+def test_beyond_distmax_is_inactive_and_several_obstacles(kin: ArmKinematics) -> None:
+    g4 = int(kin.index.arm_geoms[3])
+    near = kin.data.geom_xpos[g4] + np.array([0.0, 0.0, 0.2])
+    far = np.array([2.0, 2.0, 2.0])
+    res = nearest_obstacle_distance(kin, [far, near, np.full(3, np.nan)], distmax_m=0.3)
+    assert len(res) == 3
+    assert not res[0].active and res[0].distance_m == 0.3 and not np.any(res[0].gradient_1_per_rad)
+    assert res[1].active and res[1].distance_m < 0.3
+    assert not res[2].active
+    # the same obstacle just beyond a smaller distmax switches off
+    (short,) = nearest_obstacle_distance(kin, [near], distmax_m=0.5 * res[1].distance_m)
+    assert not short.active
+
+
+def test_robot_model_is_not_the_simulator(default_config: Config) -> None:
+    robot = SimulatedRobot(default_config, seed=0)
+    kin = ArmKinematics(build_model(default_config, rod_as_pivot_load=True))
+    qpos_before = robot.data.qpos.copy()
+    mocap_before = robot.data.mocap_pos.copy()
+    kin.update(robot.truth().q_rad + 0.3)
+    nearest_obstacle_distance(kin, [np.array([0.4, 0.1, 0.8])], distmax_m=1.0)
+    np.testing.assert_array_equal(robot.data.qpos, qpos_before)
+    np.testing.assert_array_equal(robot.data.mocap_pos, mocap_before)
+    assert not np.array_equal(kin.data.mocap_pos, mocap_before)
