@@ -77,6 +77,58 @@ def run(
     _summary(chosen.name, result.metrics, out)
 
 
+@app.command()
+def identify(
+    out: Annotated[Path, typer.Option("--out", help="output directory")],
+    config: Annotated[Path | None, typer.Option("--config", help="TOML file of overrides")] = None,
+    set_: Annotated[
+        list[str] | None,
+        typer.Option("--set", help="override one parameter: section.key=value (repeatable)"),
+    ] = None,
+    seed: Annotated[int, typer.Option("--seed", help="random seed of the sensor noise")] = 0,
+) -> None:
+    """Identify the robot's Cartesian dynamics from circles (paper sec. 2.3, eq. 5-7); write
+    metrics.json, figures/fig3.png and compensation.toml (a `run --config` file) to --out."""
+    from nullspace_balance.config import load_config
+
+    try:
+        cfg = load_config(config, set_ or (), extra={"pendulum": {"locked": True}})
+    except ConfigError as exc:
+        _refuse(str(exc))
+        return
+    if seed < 0:
+        _refuse(f"--seed {seed}: must be a non-negative integer")
+    if not cfg.pendulum.locked:
+        _refuse("pendulum.locked: identification needs the rod locked (true), got false")
+    if out.exists() and not out.is_dir():
+        _refuse(f"--out {out}: exists and is not a directory")
+    import tomli_w
+
+    from nullspace_balance.identify.experiment import (
+        compensation_toml,
+        identification_metrics,
+        identify_robot,
+    )
+    from nullspace_balance.log import write_metrics
+    from nullspace_balance.plots.identification import identification_figure
+
+    try:
+        result = identify_robot(cfg, seed=seed)
+    except NullspaceBalanceError as exc:
+        _err.print(f"identify failed: {exc}", markup=False)
+        raise typer.Exit(code=1) from None
+    metrics = identification_metrics(result)
+    figures = out / "figures"
+    figures.mkdir(parents=True, exist_ok=True)
+    write_metrics(out / "metrics.json", metrics)
+    (out / "compensation.toml").write_text(compensation_toml(result, cfg))
+    (out / "config.toml").write_text(tomli_w.dumps(cfg.to_dict()))
+    identification_figure(result).savefig(figures / "fig3.png", dpi=110)
+    shown = {k: v for k, v in metrics.items() if k != "phase_gain_table"}
+    _summary("identify", shown, out)
+    _console.print(f"compensator config: {out / 'compensation.toml'}  ({result.verdict})")
+
+
 def _write_outputs(out: Path, cfg: object, result: object) -> None:
     import tomli_w
 

@@ -100,6 +100,10 @@ class CompensationConfig(BaseModel):
     omega_r_rad_s: Annotated[float, Field(gt=0.0, le=1e4)]
     xi_r: Annotated[float, Field(gt=0.0, le=5.0)]
     omega_ratio: Annotated[float, Field(gt=0.0, le=10.0)]
+    study_bandwidths_hz: Annotated[
+        list[Annotated[float, Field(gt=0.0, le=100.0)]], Field(min_length=1, max_length=50)
+    ]
+    study_settling_limit_s: Annotated[float, Field(gt=0.0, le=3600.0)]
 
 
 class IdentifyConfig(BaseModel):

@@ -6,13 +6,14 @@ from collections.abc import Mapping
 
 from nullspace_balance.errors import ConfigError
 from nullspace_balance.scenarios.base import Scenario
+from nullspace_balance.scenarios.compensation import COMPENSATION
 from nullspace_balance.scenarios.hold import HOLD
 from nullspace_balance.scenarios.stabilize import EQUILIBRIUM, STABILIZE
 
 
 def scenarios() -> Mapping[str, Scenario]:
     """All built-in scenarios by name, in presentation order."""
-    return {s.name: s for s in (STABILIZE, EQUILIBRIUM, HOLD)}
+    return {s.name: s for s in (STABILIZE, EQUILIBRIUM, HOLD, COMPENSATION)}
 
 
 def get_scenario(name: str) -> Scenario:

@@ -1,0 +1,232 @@
+"""`compensation`: how far the robot's bandwidth may drop with and without eq. 7 (paper sec. 2.3).
+
+The robot is studied as the paper's was: a joint loop that tracks *position* setpoints with a lag
+(``joint_control.velocity_feedforward = false``; with velocity feed-forward and an exact nominal
+model the Cartesian lag is a few tenths of a degree and there is nothing to compensate) and a
+damping ratio of 0.7 (with 1.0 the loop is a double real pole, on the boundary of what eq. 5's
+squared second order can represent, and the fit degenerates to xi_r -> infinity).
+
+For each joint bandwidth of `compensation.study_bandwidths_hz` (descending): identify omega_r, xi_r
+on the plant (circles, rod locked, `identify.*`), measure the phase lag at 1 and 2 Hz with eq. 7 on,
+then run `stabilize` for the requested duration without and with the identified compensator.
+A run *settles* if the rod never falls and settling_time_s <= `compensation.study_settling_limit_s`.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+
+from nullspace_balance.config import Config
+from nullspace_balance.identify.experiment import (
+    REPORT_FREQUENCIES_HZ,
+    IdentificationResult,
+    config_with,
+    identify_robot,
+)
+from nullspace_balance.log import TimeSeries, TimeSeriesLog
+from nullspace_balance.plots.identification import compensation_study_figure
+from nullspace_balance.scenarios.base import RunRequest, Scenario, ScenarioResult
+from nullspace_balance.scenarios.closed_loop import balancing_metrics, run_closed_loop
+
+STUDY_JOINT_CONTROL = {"velocity_feedforward": False, "damping_ratio": 0.7}
+"""The joint loop of the study (see module docstring)."""
+
+
+@dataclass(frozen=True)
+class StabilizeOutcome:
+    """One `stabilize` run of the study."""
+
+    fell: bool
+    settling_time_s: float
+    tilt_rms_deg_last_5s: float
+    tcp_max_excursion_m: float
+    settled: bool
+
+
+@dataclass(frozen=True)
+class BandwidthRow:
+    """One joint bandwidth of the study: identification, phase lags and both stabilize runs."""
+
+    bandwidth_hz: float
+    identification: IdentificationResult
+    without: StabilizeOutcome
+    with_compensation: StabilizeOutcome | None  # None: eq. 7 could not be built from the fit
+
+    def phase_lag_deg(self, frequency_hz: float, compensated: bool) -> float:
+        """Lag measured on the plant at `frequency_hz` [deg] (NaN if not measured)."""
+        return self.identification.phase_lag_deg(frequency_hz, compensated)
+
+
+@dataclass(frozen=True)
+class CompensationStudy:
+    """All rows, descending bandwidth, and the settling limit used."""
+
+    rows: tuple[BandwidthRow, ...]
+    settling_limit_s: float
+
+    def lowest_settling_bandwidth_hz(self, compensated: bool) -> float:
+        """Lowest bandwidth down to which every bandwidth of the grid settles (NaN if none)."""
+        lowest = math.nan
+        for row in self.rows:
+            run = row.with_compensation if compensated else row.without
+            if run is None or not run.settled:
+                break
+            lowest = row.bandwidth_hz
+        return lowest
+
+
+def _stabilize(config: Config, seed: int, duration_s: float, limit_s: float) -> StabilizeOutcome:
+    result = run_closed_loop(RunRequest(config=config, seed=seed, duration_s=duration_s))
+    m = balancing_metrics(result, config.control.fall_threshold_deg)
+    t_settle = float(m["settling_time_s"])
+    fell = bool(m["fell"])
+    return StabilizeOutcome(
+        fell=fell,
+        settling_time_s=t_settle,
+        tilt_rms_deg_last_5s=float(m["tilt_rms_deg_last_5s"]),
+        tcp_max_excursion_m=float(m["tcp_max_excursion_m"]),
+        settled=(not fell) and math.isfinite(t_settle) and t_settle <= limit_s,
+    )
+
+
+def run_study(
+    config: Config,
+    bandwidths_hz: tuple[float, ...],
+    *,
+    seed: int = 0,
+    duration_s: float = 10.0,
+    settling_limit_s: float = 5.0,
+    stop_when_both_fail: bool = True,
+) -> CompensationStudy:
+    """The study of the module docstring on `config` (its joint loop is used as given, except the
+    bandwidth). Descends `bandwidths_hz`; stops once neither variant settles any more."""
+    rows: list[BandwidthRow] = []
+    for bw in sorted(bandwidths_hz, reverse=True):
+        cfg = config_with(config, joint_control={"bandwidth_hz": bw})
+        ident = identify_robot(
+            cfg,
+            seed=seed,
+            check_frequencies_hz=REPORT_FREQUENCIES_HZ,
+            check_even_if_unacceptable=True,
+        )
+        plain = config_with(cfg, compensation={"enabled": False}, pendulum={"locked": False})
+        without = _stabilize(plain, seed, duration_s, settling_limit_s)
+        with_comp: StabilizeOutcome | None = None
+        if ident.compensated:  # eq. 7 was buildable from the fit and checked on the plant
+            p = ident.pooled
+            comp = config_with(
+                plain,
+                compensation={"enabled": True, "omega_r_rad_s": p.omega_r_rad_s, "xi_r": p.xi_r},
+            )
+            with_comp = _stabilize(comp, seed, duration_s, settling_limit_s)
+        rows.append(BandwidthRow(bw, ident, without, with_comp))
+        if stop_when_both_fail and not without.settled and not (with_comp and with_comp.settled):
+            break
+    return CompensationStudy(tuple(rows), settling_limit_s)
+
+
+def study_metrics(study: CompensationStudy) -> dict[str, Any]:
+    """Headline figures and the per-bandwidth table (plain numbers, units in the names)."""
+    low_without = study.lowest_settling_bandwidth_hz(compensated=False)
+    low_with = study.lowest_settling_bandwidth_hz(compensated=True)
+    metrics: dict[str, Any] = {
+        "settling_limit_s": study.settling_limit_s,
+        "lowest_settling_bandwidth_hz_without_compensation": low_without,
+        "lowest_settling_bandwidth_hz_with_compensation": low_with,
+        "bandwidth_reduction_fraction": 1.0 - low_with / low_without,
+    }
+    # phase lags at the lowest bandwidth that still balances without compensation
+    ref = next((r for r in study.rows if r.bandwidth_hz == low_without), study.rows[-1])
+    metrics["phase_lag_reference_bandwidth_hz"] = ref.bandwidth_hz
+    for f in REPORT_FREQUENCIES_HZ:
+        tag = f"{f:g}hz"
+        without = ref.phase_lag_deg(f, compensated=False)
+        with_ = ref.phase_lag_deg(f, compensated=True)
+        metrics[f"phase_lag_deg_{tag}_without"] = without
+        metrics[f"phase_lag_deg_{tag}_with"] = with_
+        metrics[f"phase_lag_reduction_fraction_{tag}"] = 1.0 - abs(with_) / without
+    table: dict[str, dict[str, Any]] = {}
+    for r in study.rows:
+        p = r.identification.pooled
+        wc = r.with_compensation
+        table[f"bw_{r.bandwidth_hz:g}_hz"] = {
+            "bandwidth_hz": r.bandwidth_hz,
+            "omega_r_rad_s": p.omega_r_rad_s,
+            "xi_r": p.xi_r,
+            "rms_residual": p.rms_residual,
+            "fit_acceptable": r.identification.acceptable,
+            "phase_lag_deg_1hz_without": r.phase_lag_deg(1.0, False),
+            "phase_lag_deg_1hz_with": r.phase_lag_deg(1.0, True),
+            "phase_lag_deg_2hz_without": r.phase_lag_deg(2.0, False),
+            "phase_lag_deg_2hz_with": r.phase_lag_deg(2.0, True),
+            "settled_without": r.without.settled,
+            "fell_without": r.without.fell,
+            "settling_time_s_without": r.without.settling_time_s,
+            "settled_with": bool(wc and wc.settled),
+            "fell_with": bool(wc and wc.fell),
+            "settling_time_s_with": wc.settling_time_s if wc else math.nan,
+        }
+    metrics["per_bandwidth"] = table
+    return metrics
+
+
+def _study_log(study: CompensationStudy) -> TimeSeries:
+    log = TimeSeriesLog()
+    for r in study.rows:
+        wc = r.with_compensation
+        log.append(
+            bandwidth_hz=r.bandwidth_hz,
+            omega_r_rad_s=r.identification.pooled.omega_r_rad_s,
+            xi_r=r.identification.pooled.xi_r,
+            phase_lag_deg_1hz_without=r.phase_lag_deg(1.0, False),
+            phase_lag_deg_1hz_with=r.phase_lag_deg(1.0, True),
+            phase_lag_deg_2hz_without=r.phase_lag_deg(2.0, False),
+            phase_lag_deg_2hz_with=r.phase_lag_deg(2.0, True),
+            settling_time_s_without=r.without.settling_time_s,
+            settling_time_s_with=wc.settling_time_s if wc else math.nan,
+            settled_without=float(r.without.settled),
+            settled_with=float(bool(wc and wc.settled)),
+        )
+    return TimeSeries({k: np.asarray(v) for k, v in log.arrays().items()})
+
+
+def run_compensation(request: RunRequest) -> ScenarioResult:
+    """The scenario: `--duration` is the duration of every `stabilize` run of the study."""
+    c = request.config.compensation
+    study = run_study(
+        request.config,
+        tuple(c.study_bandwidths_hz),
+        seed=request.seed,
+        duration_s=request.duration_s,
+        settling_limit_s=c.study_settling_limit_s,
+    )
+    metrics = study_metrics(study)
+    metrics["stabilize_duration_s"] = request.duration_s
+    return ScenarioResult(
+        metrics=metrics,
+        log=_study_log(study),
+        figures={"compensation_study": compensation_study_figure(study)},
+    )
+
+
+COMPENSATION = Scenario(
+    name="compensation",
+    description=(
+        "Lower the joint bandwidth (position-tracking joint loop): lowest that still balances, "
+        "with and without the eq. 7 compensator; phase lag at 1-2 Hz."
+    ),
+    default_duration_s=10.0,
+    run=run_compensation,
+    config_defaults={
+        "joint_control": STUDY_JOINT_CONTROL,
+        "identify": {
+            "frequencies_hz": [0.3, 0.6, 1.0, 1.5, 2.0, 3.0],
+            "amplitudes_m": [0.01],
+            "cycles": 2,
+        },
+    },
+)
