@@ -33,41 +33,6 @@ PUSH_POINT_M = np.array([0.0, 0.1, 0.0])  # on link4, 0.1 m along the forearm
 Q_PUSH_RAD = np.array([0.3, 0.3, 0.4, -0.9, 0.3, -1.2, 0.0])
 
 
-class _FixedInterpolationRobot(SimulatedRobot):
-    """Stock plant except for one off-by-one: `SimulatedRobot._setpoint` zeroes the velocity
-    feed-forward already on the last physics step of every control period (`>=` instead of `>`), a
-    ~100 Nm kick per period while moving that the single torque sample per frame always catches.
-    Reported upstream; with it fixed the moving-arm test measures the estimators, not that kick."""
-
-    def _setpoint(self) -> tuple[np.ndarray, np.ndarray]:
-        s = min(self._cycle_step, self._steps_per_cycle) / self._steps_per_cycle
-        q_d = self._target_start + s * (self._target_end - self._target_start)
-        qd_d = (self._target_end - self._target_start) / (self._steps_per_cycle * self._dt)
-        if self._cycle_step > self._steps_per_cycle:
-            qd_d = np.zeros(7)
-        return q_d, qd_d
-
-
-class _CycleMeanTorqueRobot(_FixedInterpolationRobot):
-    """Also reports the control period's mean motor torque (an anti-aliased torque sensor)."""
-
-    def _physics_step(self) -> None:
-        super()._physics_step()
-        self.torque_sum_nm += self._last_tau_nm
-        self.torque_steps += 1
-
-    def wait_for_next_cycle(self) -> None:
-        self.torque_sum_nm = np.zeros(7)
-        self.torque_steps = 0
-        super().wait_for_next_cycle()
-
-    def read(self) -> SensorFrame:
-        frame = super().read()
-        if getattr(self, "torque_steps", 0) == 0:
-            return frame
-        return dataclasses.replace(frame, tau_sensed_nm=self.torque_sum_nm / self.torque_steps)
-
-
 @dataclass(frozen=True)
 class Run:
     t_s: np.ndarray  # (n,)
@@ -83,11 +48,10 @@ def _run(
     *,
     push_start_s: float | None = None,
     moving: bool = False,
-    robot_type: type[SimulatedRobot] = SimulatedRobot,
     seed: int = 3,
     q_start_rad: np.ndarray | None = None,
 ) -> Run:
-    robot = robot_type(config, seed=seed)
+    robot = SimulatedRobot(config, seed=seed)
     if q_start_rad is not None:
         qpos = robot.data.qpos.copy()
         qpos[robot.index.arm_qpos] = q_start_rad
@@ -235,34 +199,16 @@ def _static_error_rms(run: Run, config: Config, t_from_s: float) -> np.ndarray:
     return np.sqrt(np.mean(np.array(errs) ** 2, axis=0))
 
 
-def test_moving_arm_with_period_mean_torque(locked: Config) -> None:
-    """Sinusoid 0.2 rad at 0.5 Hz on joints 1, 2, 4 plus the push; torque sensor = period mean:
-    both dynamic estimators within 0.5 Nm RMS per joint, a static model far outside."""
-    run = _run(locked, 2.0, push_start_s=0.0, moving=True, robot_type=_CycleMeanTorqueRobot)
+def test_moving_arm(locked: Config) -> None:
+    """Sinusoid 0.2 rad at 0.5 Hz on joints 1, 2, 4 plus the push (the plant's torque sensor reads
+    the period mean): both dynamic estimators within 0.5 Nm RMS per joint, a static model far
+    outside."""
+    run = _run(locked, 2.0, push_start_s=0.0, moving=True)
     for kind in KINDS:
         rms = _rms_error(run, kind, 0.6)
         assert np.all(rms < 0.5), (kind, rms)  # measured <= 0.22 (MO), 0.16 (ID) Nm, joint 2
     static = _static_error_rms(run, locked, 0.6)
     assert np.max(static) > 1.5  # the inertial torque of the motion: ~4 Nm RMS on joint 2
-
-
-def test_moving_arm_with_sampled_torque(locked: Config) -> None:
-    """The same with the plant's single torque sample per frame (last physics step): the joint
-    loop's intra-period torque ripple aliases into ~1.2 Nm RMS on joint 2 for both estimators; what
-    holds is <= 1.5 Nm per joint and <= 0.7 Nm pooled (measured 1.24 / 0.54)."""
-    run = _run(locked, 2.0, push_start_s=0.0, moving=True, robot_type=_FixedInterpolationRobot)
-    for kind in KINDS:
-        rms = _rms_error(run, kind, 0.6)
-        assert np.all(rms < 1.5), (kind, rms)
-        assert np.sqrt(np.mean(rms**2)) < 0.7, (kind, rms)
-
-
-@pytest.mark.xfail(
-    strict=True, reason="plant drops the velocity feed-forward on each period's last step"
-)
-def test_moving_arm_stock_plant(locked: Config) -> None:
-    run = _run(locked, 1.0, push_start_s=0.0, moving=True)
-    assert np.all(_rms_error(run, "momentum", 0.6) < 1.5)
 
 
 def _nan_frame(frame: SensorFrame, field: str) -> SensorFrame:

@@ -87,6 +87,8 @@ class SimulatedRobot:
         self._cycle_step = 0
         self._stage1_current = False
         self._last_tau_nm = np.zeros(7)
+        self._tau_sum_nm = np.zeros(7)
+        self._tau_steps = 0
         self._jac_p = np.zeros((3, self.model.nv))
         self.reset()
 
@@ -107,7 +109,7 @@ class SimulatedRobot:
             qd_rad_s=noisy(
                 d.sensordata[ix.velocity_adr], self._noise.velocity_std_rad_s, self._rng
             ),
-            tau_sensed_nm=noisy(self._last_tau_nm, self._noise.torque_std_nm, self._rng),
+            tau_sensed_nm=noisy(self._period_mean_tau_nm(), self._noise.torque_std_nm, self._rng),
             tilt_rad=tilt,
             tilt_fresh=True,
         )
@@ -123,6 +125,8 @@ class SimulatedRobot:
 
     def wait_for_next_cycle(self) -> None:
         """Advance the physics by one control period."""
+        self._tau_sum_nm[:] = 0.0
+        self._tau_steps = 0
         for _ in range(self._steps_per_cycle):
             self._physics_step()
         mujoco.mj_step1(self.model, self.data)
@@ -140,6 +144,8 @@ class SimulatedRobot:
         self._target_end = self._target_start.copy()
         self._cycle_step = 0
         self._last_tau_nm = self._hold_torque()
+        self._tau_sum_nm[:] = 0.0
+        self._tau_steps = 0
         d.ctrl[:] = self._last_tau_nm
         self._tilt_sensor = TiltSensor(self._noise, self._rng)
         self._tilt_sensor.record(d.qpos[self._ix.pendulum_qpos])
@@ -201,6 +207,14 @@ class SimulatedRobot:
         return self._ix
 
     # --- internals ------------------------------------------------------------------------
+    def _period_mean_tau_nm(self) -> np.ndarray:
+        """The torque sensors' reading: the link-side torque averaged over the last control period
+        (the sensor electronics' anti-aliasing; one raw 1 kHz sample would alias the joint loop's
+        intra-period ripple into the 6 ms readings)."""
+        if self._tau_steps == 0:
+            return self._last_tau_nm.copy()
+        return self._tau_sum_nm / self._tau_steps
+
     def _hold_torque(self) -> np.ndarray:
         q = self.data.qpos[self._ix.arm_qpos]
         zero = np.zeros(7)
@@ -210,7 +224,7 @@ class SimulatedRobot:
         s = min(self._cycle_step, self._steps_per_cycle) / self._steps_per_cycle
         q_d = self._target_start + s * (self._target_end - self._target_start)
         qd_d = (self._target_end - self._target_start) / (self._steps_per_cycle * self._dt)
-        if self._cycle_step >= self._steps_per_cycle:
+        if self._cycle_step > self._steps_per_cycle:  # past the period: hold the target
             qd_d = np.zeros(7)
         return q_d, qd_d
 
@@ -226,6 +240,8 @@ class SimulatedRobot:
         tau = self._joint_controller.torque(q_meas, qd_meas, q_d, qd_d)
         d.ctrl[:] = tau
         self._last_tau_nm = tau
+        self._tau_sum_nm += tau
+        self._tau_steps += 1
         self._apply_external_forces()
         mujoco.mj_step2(m, d)
         self._tilt_sensor.record(d.qpos[ix.pendulum_qpos])

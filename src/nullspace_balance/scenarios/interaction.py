@@ -1,0 +1,369 @@
+"""Interactive nullspace motion while balancing (paper sec. 3.2-3.4, figs. 7-9).
+
+`command`: a teach device moves the elbow; `touch`: a person pushes link 4 (a physical force in the
+simulator, sensed only through the joint torque sensors); `avoid`: a tracked sphere moves into the
+elbow's path; `interact`: all three at once. Each run is paired with a baseline of the same seed
+without the interaction (for `avoid`: the obstacle moves but the subtask is off).
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+from typing import Any
+
+import mujoco
+import numpy as np
+
+from nullspace_balance.config import Config
+from nullspace_balance.controller.loop import ControlStep, NullspaceBalanceController
+from nullspace_balance.devices.base import ScriptedDevice
+from nullspace_balance.ik.subtasks import (
+    CollisionAvoidance,
+    CommandedFrameMotion,
+    Subtask,
+    TouchYield,
+)
+from nullspace_balance.model.build import build_model
+from nullspace_balance.plots.balancing import tilt_figure
+from nullspace_balance.plots.interaction import (
+    avoidance_figure,
+    command_figure,
+    touch_figure,
+)
+from nullspace_balance.scenarios.base import RunRequest, Scenario, ScenarioResult
+from nullspace_balance.scenarios.closed_loop import (
+    ClosedLoopResult,
+    balancing_metrics,
+    base_subtasks,
+    run_closed_loop,
+)
+from nullspace_balance.sensing.external_torque import make_external_torque_estimator
+from nullspace_balance.sim.interface import SensorFrame
+from nullspace_balance.sim.plant import SimulatedRobot
+
+INTERACTION_START_S = 2.0  # the rod has settled by then (stabilize: settling < 1 s)
+
+# command: elbow out by 0.15 m along +y (perpendicular to the arm's plane), back, then -0.10 m and back
+COMMAND_LEGS = ((2.0, 2.0, 0.15), (4.0, 2.0, -0.15), (6.0, 2.0, -0.10), (8.0, 2.0, 0.10))
+
+# touch: 20 N along +y on link 4, perpendicular to the plane of the arm, for 2 s
+PUSH_FORCE_N = np.array([0.0, 20.0, 0.0])
+PUSH_POINT_LINK4_M = np.array([0.0, 0.09, 0.0])  # middle of link 4 (its capsule axis)
+PUSH_START_S, PUSH_END_S = 2.5, 4.5
+
+# avoid: a 5 cm sphere comes from +y toward the elbow, stops where it would cut links 3-5 (and
+# stays clear of the shoulder, which no self motion can move away), then leaves
+OBSTACLE_START_OFFSET_M = np.array([0.05, 0.45, 0.05])
+OBSTACLE_STOP_OFFSET_M = np.array([0.05, 0.06, 0.05])
+OBSTACLE_APPROACH = (2.0, 7.0)  # start, end of the approach [s] (slow: the paper assumes it)
+OBSTACLE_LEAVE = (9.0, 11.0)
+
+
+def _smooth_leg_velocity(t_s: float, legs: tuple[tuple[float, float, float], ...]) -> float:
+    """Velocity [m/s] of raised-cosine legs (start, duration, displacement)."""
+    v = 0.0
+    for start, duration, disp in legs:
+        if start <= t_s < start + duration:
+            v += disp / duration * (1.0 - math.cos(2.0 * math.pi * (t_s - start) / duration))
+    return v
+
+
+def _smooth_step(t_s: float, t0: float, t1: float) -> float:
+    """0 before t0, 1 after t1, a cosine ramp between."""
+    if t_s <= t0:
+        return 0.0
+    if t_s >= t1:
+        return 1.0
+    return 0.5 - 0.5 * math.cos(math.pi * (t_s - t0) / (t1 - t0))
+
+
+def teach_twist(t_s: float) -> np.ndarray:
+    """The scripted teach device: a world-frame twist [vx, vy, vz, wx, wy, wz] for the elbow."""
+    twist = np.zeros(6)
+    twist[1] = _smooth_leg_velocity(t_s, COMMAND_LEGS)
+    return twist
+
+
+def obstacle_position(t_s: float, elbow_home_m: np.ndarray) -> np.ndarray:
+    """The scripted tracker: the sphere's center [m] over time."""
+    s_in = _smooth_step(t_s, *OBSTACLE_APPROACH)
+    s_out = _smooth_step(t_s, *OBSTACLE_LEAVE)
+    offset = OBSTACLE_START_OFFSET_M + s_in * (OBSTACLE_STOP_OFFSET_M - OBSTACLE_START_OFFSET_M)
+    offset = offset + s_out * (OBSTACLE_START_OFFSET_M - OBSTACLE_STOP_OFFSET_M)
+    return elbow_home_m + offset
+
+
+@dataclass(frozen=True)
+class InteractionPlan:
+    """Which interactions are on (the plant events and the subtasks)."""
+
+    command: bool = False
+    touch: bool = False
+    avoid_obstacle_moves: bool = False
+    avoid_subtask: bool = False
+
+    @property
+    def any(self) -> bool:
+        """True if the plan changes anything compared to plain balancing."""
+        return self.command or self.touch or self.avoid_obstacle_moves
+
+
+def _elbow_home(config: Config) -> np.ndarray:
+    robot = SimulatedRobot(config, seed=0)
+    return robot.truth().p_world_elbow_m
+
+
+def true_obstacle_distance_m(robot: SimulatedRobot) -> float:
+    """Signed distance between the arm's link geoms and obstacle 0 in the plant (truth, metrics)."""
+    ix = robot.index
+    fromto = np.zeros(6)
+    return min(
+        mujoco.mj_geomDistance(robot.model, robot.data, int(g), int(ix.obstacle_geom), 1.0, fromto)
+        for g in ix.arm_geoms[1:]
+    )
+
+
+def run_plan(request: RunRequest, plan: InteractionPlan) -> ClosedLoopResult:
+    """One closed-loop run with the interactions of `plan`."""
+    config = request.config
+    c = config.interaction
+    elbow_home = _elbow_home(config)
+    teach = ScriptedDevice("teach_device", teach_twist, period_s=0.01, start_s=0.0)
+    tracker = ScriptedDevice(
+        "tracker", lambda t: obstacle_position(t, elbow_home), period_s=0.01, start_s=0.0
+    )
+    estimators = {
+        kind: make_external_torque_estimator(
+            kind,
+            build_model(config, rod_as_pivot_load=True),
+            config.control.sample_time_s,
+            momentum_gain_1_s=c.momentum_observer_gain_1_s,
+            acceleration_filter_hz=c.acceleration_filter_hz,
+        )
+        for kind in ("momentum", "inverse_dynamics")
+    }
+    touch: TouchYield | None = None
+
+    def stack(
+        robot: SimulatedRobot, frame: SensorFrame, controller: NullspaceBalanceController
+    ) -> list[Subtask]:
+        nonlocal touch
+        subtasks = base_subtasks(config, controller)
+        for est in estimators.values():
+            est.reset(frame)
+        if plan.command:
+            mask = (0, 1, 2) if c.command_position_only else (0, 1, 2, 3, 4, 5)
+            subtasks.append(
+                CommandedFrameMotion(
+                    teach,
+                    body_id=robot.model.body(f"link{c.command_joint}").id,
+                    weight=c.command_weight,
+                    timeout_s=c.device_timeout_s,
+                    mask=mask,
+                )
+            )
+        if plan.touch:
+            touch = TouchYield(
+                estimators[c.touch_estimator],
+                np.full(7, c.touch_gain_rad_per_nm),
+                c.touch_deadband_nm,
+                c.touch_weight,
+            )
+            subtasks.append(touch)
+        if plan.avoid_subtask:
+            subtasks.append(
+                CollisionAvoidance(
+                    tracker,
+                    influence_m=c.avoidance_influence_m,
+                    weight=c.avoidance_weight,
+                    rate=c.avoidance_rate,
+                    timeout_s=c.device_timeout_s,
+                    robot_geoms=robot.index.arm_geoms[1:],
+                )
+            )
+        return subtasks
+
+    def events(t_s: float, robot: SimulatedRobot, controller: NullspaceBalanceController) -> None:
+        if plan.touch:
+            on = PUSH_START_S <= t_s < PUSH_END_S
+            robot.apply_force(
+                "push", "link4", PUSH_FORCE_N if on else np.zeros(3), PUSH_POINT_LINK4_M
+            )
+        if plan.avoid_obstacle_moves:
+            robot.set_obstacle_position(obstacle_position(t_s, elbow_home))
+
+    def extra(
+        robot: SimulatedRobot,
+        controller: NullspaceBalanceController,
+        frame: SensorFrame,
+        step: ControlStep,
+    ) -> dict[str, Any]:
+        signals: dict[str, Any] = {"obstacle_distance_m": true_obstacle_distance_m(robot)}
+        active = touch.last_tau_ext_nm if touch is not None else None
+        for kind, est in estimators.items():
+            if touch is not None and kind == c.touch_estimator and active is not None:
+                signals[f"tau_ext_{kind}_nm"] = active
+            else:
+                signals[f"tau_ext_{kind}_nm"] = est.update(frame)
+        return signals
+
+    return run_closed_loop(request, subtasks=stack, events=events, extra_log=extra)
+
+
+def interaction_metrics(
+    run: ClosedLoopResult, baseline: ClosedLoopResult, config: Config
+) -> dict[str, Any]:
+    """Balancing metrics plus the nullspace-interaction metrics of issue 4."""
+    metrics = balancing_metrics(run, config.control.fall_threshold_deg)
+    log, base = run.log, baseline.log
+    t = log["t_s"]
+    window = t >= INTERACTION_START_S
+    elbow = log["p_world_elbow_m"]
+    q = log["q_rad"]
+
+    def tilt_rms(series: np.ndarray, mask: np.ndarray) -> float:
+        norm = np.hypot(series[mask, 0], series[mask, 1])
+        return float(np.sqrt(np.mean(norm**2)))
+
+    n = min(len(t), len(base["t_s"]))
+    base_window = base["t_s"][:n] >= INTERACTION_START_S
+    metrics.update(
+        {
+            "elbow_displacement_max_m": float(np.max(np.linalg.norm(elbow - elbow[0], axis=1))),
+            "nullspace_joint_motion_rad": float(np.max(np.linalg.norm(q - q[0], axis=1))),
+            "tilt_rms_deg_during_interaction": tilt_rms(log["tilt_true_deg"], window),
+            "tilt_rms_deg_baseline": tilt_rms(base["tilt_true_deg"][:n], base_window),
+            "baseline_main_task_position_error_max_mm": balancing_metrics(
+                baseline, config.control.fall_threshold_deg
+            )["main_task_position_error_max_mm"],
+            "baseline_main_task_orientation_error_max_deg": balancing_metrics(
+                baseline, config.control.fall_threshold_deg
+            )["main_task_orientation_error_max_deg"],
+        }
+    )
+    return metrics
+
+
+def touch_metrics(run: ClosedLoopResult, config: Config) -> dict[str, Any]:
+    """Yield direction and the accuracy of both external-torque estimators during the push."""
+    log = run.log
+    t = log["t_s"]
+    i0 = int(np.searchsorted(t, PUSH_START_S))
+    i1 = int(np.searchsorted(t, PUSH_END_S)) - 1
+    elbow = log["p_world_elbow_m"]
+    disp = elbow[i1] - elbow[i0]
+    push_dir = PUSH_FORCE_N / np.linalg.norm(PUSH_FORCE_N)
+    cos = float(disp @ push_dir / max(np.linalg.norm(disp), 1e-12))
+    steady = (t >= PUSH_START_S + 0.1) & (t < PUSH_END_S)
+    truth = log["tau_ext_true_nm"]
+    out: dict[str, Any] = {
+        "yield_direction_cos": cos,
+        "push_force_n": float(np.linalg.norm(PUSH_FORCE_N)),
+        "elbow_yield_during_push_m": float(np.linalg.norm(disp)),
+    }
+    for kind in ("momentum", "inverse_dynamics"):
+        # the estimate is in the paper's sign, tau_sens - tau_nom = -J^T F
+        err = log[f"tau_ext_{kind}_nm"][steady] + truth[steady]
+        out[f"tau_ext_error_rms_nm_{kind}"] = float(np.sqrt(np.mean(err**2)))
+    out["tau_ext_error_rms_nm"] = out[f"tau_ext_error_rms_nm_{config.interaction.touch_estimator}"]
+    out["touch_estimator"] = config.interaction.touch_estimator
+    return out
+
+
+def _run_pair(
+    request: RunRequest, plan: InteractionPlan, baseline_plan: InteractionPlan
+) -> tuple[ClosedLoopResult, ClosedLoopResult]:
+    return run_plan(request, plan), run_plan(request, baseline_plan)
+
+
+def run_command(request: RunRequest) -> ScenarioResult:
+    """The teach device moves the elbow while balancing (fig. 7)."""
+    run, base = _run_pair(request, InteractionPlan(command=True), InteractionPlan())
+    metrics = interaction_metrics(run, base, request.config)
+    figures = {
+        "fig7_command": command_figure(run.log),
+        "fig5_tilt": tilt_figure(run.log, "command"),
+    }
+    return ScenarioResult(metrics=metrics, log=run.log, figures=figures)
+
+
+def run_touch(request: RunRequest) -> ScenarioResult:
+    """A 20 N push on link 4 makes the arm yield through its nullspace (fig. 8)."""
+    run, base = _run_pair(request, InteractionPlan(touch=True), InteractionPlan())
+    metrics = interaction_metrics(run, base, request.config)
+    metrics.update(touch_metrics(run, request.config))
+    figures = {"fig8_touch": touch_figure(run.log, PUSH_START_S, PUSH_END_S)}
+    return ScenarioResult(metrics=metrics, log=run.log, figures=figures)
+
+
+def run_avoid(request: RunRequest) -> ScenarioResult:
+    """A tracked sphere moves into the elbow's path; the arm avoids it (fig. 9)."""
+    run, base = _run_pair(
+        request,
+        InteractionPlan(avoid_obstacle_moves=True, avoid_subtask=True),
+        InteractionPlan(avoid_obstacle_moves=True, avoid_subtask=False),
+    )
+    metrics = interaction_metrics(run, base, request.config)
+    metrics.update(
+        {
+            "min_obstacle_distance_m": float(np.min(run.log["obstacle_distance_m"])),
+            "min_obstacle_distance_without_subtask_m": float(
+                np.min(base.log["obstacle_distance_m"])
+            ),
+            "influence_distance_m": request.config.interaction.avoidance_influence_m,
+        }
+    )
+    figures = {
+        "fig9_avoid": avoidance_figure(
+            run.log, base.log, request.config.interaction.avoidance_influence_m
+        )
+    }
+    return ScenarioResult(metrics=metrics, log=run.log, figures=figures)
+
+
+def run_interact(request: RunRequest) -> ScenarioResult:
+    """Command, touch and avoidance at once."""
+    run, base = _run_pair(
+        request,
+        InteractionPlan(command=True, touch=True, avoid_obstacle_moves=True, avoid_subtask=True),
+        InteractionPlan(avoid_obstacle_moves=True),
+    )
+    metrics = interaction_metrics(run, base, request.config)
+    metrics.update(touch_metrics(run, request.config))
+    metrics["min_obstacle_distance_m"] = float(np.min(run.log["obstacle_distance_m"]))
+    metrics["influence_distance_m"] = request.config.interaction.avoidance_influence_m
+    figures = {
+        "fig7_command": command_figure(run.log),
+        "fig8_touch": touch_figure(run.log, PUSH_START_S, PUSH_END_S),
+        "fig9_avoid": avoidance_figure(
+            run.log, base.log, request.config.interaction.avoidance_influence_m
+        ),
+    }
+    return ScenarioResult(metrics=metrics, log=run.log, figures=figures)
+
+
+COMMAND = Scenario(
+    name="command",
+    description="Teach device moves the elbow 0.15 m out and back while balancing (fig. 7).",
+    default_duration_s=11.0,
+    run=run_command,
+)
+TOUCH = Scenario(
+    name="touch",
+    description="20 N push on link 4 for 2 s, sensed by the torque sensors: the arm yields (fig. 8).",
+    default_duration_s=7.0,
+    run=run_touch,
+)
+AVOID = Scenario(
+    name="avoid",
+    description="A tracked 5 cm sphere moves into the elbow's path; nullspace avoidance (fig. 9).",
+    default_duration_s=12.0,
+    run=run_avoid,
+)
+INTERACT = Scenario(
+    name="interact",
+    description="Teach device, touch and obstacle avoidance at once while balancing.",
+    default_duration_s=11.0,
+    run=run_interact,
+)
