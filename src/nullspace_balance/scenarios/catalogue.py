@@ -8,12 +8,13 @@ from nullspace_balance.errors import ConfigError
 from nullspace_balance.scenarios.base import Scenario
 from nullspace_balance.scenarios.compensation import COMPENSATION
 from nullspace_balance.scenarios.hold import HOLD
+from nullspace_balance.scenarios.interaction import AVOID, COMMAND, INTERACT, TOUCH
 from nullspace_balance.scenarios.stabilize import EQUILIBRIUM, STABILIZE
 
 
 def scenarios() -> Mapping[str, Scenario]:
     """All built-in scenarios by name, in presentation order."""
-    return {s.name: s for s in (STABILIZE, EQUILIBRIUM, HOLD, COMPENSATION)}
+    return {s.name: s for s in (STABILIZE, EQUILIBRIUM, COMMAND, TOUCH, AVOID, INTERACT, HOLD, COMPENSATION)}
 
 
 def get_scenario(name: str) -> Scenario:
