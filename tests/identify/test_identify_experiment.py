@@ -55,7 +55,7 @@ def test_omega_r_consistent_across_amplitudes(result: IdentificationResult) -> N
 
 def test_omega_r_is_plausible_for_the_joint_loop(config: Config) -> None:
     """Low-frequency lag of eq. 5 (b1 = 4 xi_r / omega_r) = that of the joint PD loop, 2 zeta /
-    omega_n, minus the one-period lead of the IK interface (Ta); omega_r a few times omega_n."""
+    omega_n (the IK interface adds neither lag nor lead); omega_r a few times omega_n."""
     res = identify_robot(
         config,
         seed=1,
@@ -66,7 +66,7 @@ def test_omega_r_is_plausible_for_the_joint_loop(config: Config) -> None:
     )
     jc = config.joint_control
     omega_n = 2.0 * math.pi * jc.bandwidth_hz
-    b1_expected = 2.0 * jc.damping_ratio / omega_n - config.control.sample_time_s
+    b1_expected = 2.0 * jc.damping_ratio / omega_n
     p = res.pooled
     assert 4.0 * p.xi_r / p.omega_r_rad_s == pytest.approx(b1_expected, rel=0.15)
     assert 1.5 * omega_n < p.omega_r_rad_s < 3.0 * omega_n

@@ -22,22 +22,22 @@ REDUCED = [
 def test_compensation_balances_a_slower_robot() -> None:
     config = load_config(extra=COMPENSATION.config_defaults, overrides=REDUCED)
     assert not config.joint_control.velocity_feedforward  # the lagging joint loop is studied
-    study = run_study(config, (4.0, 2.0), seed=3, duration_s=6.0, settling_limit_s=4.0)
+    study = run_study(config, (8.0, 3.0), seed=3, duration_s=6.0, settling_limit_s=4.0)
     m = study_metrics(study)
     low_without = m["lowest_settling_bandwidth_hz_without_compensation"]
     low_with = m["lowest_settling_bandwidth_hz_with_compensation"]
     assert math.isfinite(low_with) and math.isfinite(low_without)
     assert low_with < low_without
-    row_2hz = m["per_bandwidth"]["bw_2_hz"]
-    assert row_2hz["settled_with"] and not row_2hz["settled_without"]
+    row_slow = m["per_bandwidth"]["bw_3_hz"]
+    assert row_slow["settled_with"] and not row_slow["settled_without"]
     # the identified lag is larger on the slower robot, and eq. 7 removes at least half of it
     assert (
-        row_2hz["phase_lag_deg_1hz_without"]
-        > m["per_bandwidth"]["bw_4_hz"]["phase_lag_deg_1hz_without"]
+        row_slow["phase_lag_deg_1hz_without"]
+        > m["per_bandwidth"]["bw_8_hz"]["phase_lag_deg_1hz_without"]
     )
     for f in ("1hz", "2hz"):
         assert (
-            abs(row_2hz[f"phase_lag_deg_{f}_with"]) <= 0.5 * row_2hz[f"phase_lag_deg_{f}_without"]
+            abs(row_slow[f"phase_lag_deg_{f}_with"]) <= 0.5 * row_slow[f"phase_lag_deg_{f}_without"]
         )
 
 

@@ -72,7 +72,7 @@ class ControlStep:
     command: JointCommand
     balance: BalanceCommand
     ik: IkStep
-    x_d_xy_m: np.ndarray  # desired EE position sent to the IK (after compensation, if on)
+    x_d_xy_m: np.ndarray  # desired EE position due at the end of this period (compensated, if on)
     stopped: bool
     stop_reason: StopReason
     step_time_us: float
@@ -89,11 +89,10 @@ class NullspaceBalanceController:
     ) -> None:
         self.balance = BalanceController(balance_settings_from_config(config))
         self.ik = RedundantIk(config, description, subtasks)
+        self._T = config.control.sample_time_s
         comp = compensator_settings_from_config(config)
-        # one filter for the position, one for the velocity (the same linear filter, eq. 7)
-        self._compensators = (
-            None if comp is None else (CartesianCompensator(comp), CartesianCompensator(comp))
-        )
+        self._compensator = None if comp is None else CartesianCompensator(comp)
+        self._x_d_now = np.zeros(2)  # the trajectory's position due at the current instant t_k
         self.supervisor = Supervisor(
             description,
             SupervisorSettings(fall_threshold_rad=math.radians(config.control.fall_threshold_deg)),
@@ -128,21 +127,32 @@ class NullspaceBalanceController:
         ee_xy = self.ik.reset(frame.q_rad)[:2]
         self.balance.set_equilibrium(ee_xy)
         self.balance.reset(ee_xy, frame.tilt_rad)
-        if self._compensators is not None:
-            self._compensators[0].reset(ee_xy)
-            self._compensators[1].reset(np.zeros(2))
+        if self._compensator is not None:
+            self._compensator.reset(ee_xy)
+        self._x_d_now = ee_xy.copy()
         self.supervisor.reset(self.ik.q_cmd_rad)
+
+    def follow(self, frame: SensorFrame, x_next_xy_m: np.ndarray) -> tuple[IkStep, np.ndarray]:
+        """Drive the flange toward the horizontal position due at the end of this period (eq. 17,
+        22), through the compensator (eq. 7) if configured. Returns the IK step and the target sent.
+
+        Eq. 17 takes the position due now and the velocity over the coming period, so that
+        x_d + x_d_dot Ta is the next target; feeding it the next target and its velocity would run
+        the commanded arm one period ahead of the trajectory."""
+        x_next = np.asarray(x_next_xy_m, dtype=float)
+        if self._compensator is not None:
+            x_next = self._compensator.step(x_next)
+        x_d = self._x_d_now
+        xd_dot = (x_next - x_d) / self._T
+        self._x_d_now = np.array(x_next, dtype=float)
+        return self.ik.step(frame, x_d, xd_dot), self._x_d_now.copy()
 
     def step(self, frame: SensorFrame) -> ControlStep:
         """One control period Ta."""
         t0 = time.perf_counter()
         ee_xy = self.ik.flange_position(frame.q_rad)[:2]
-        bal = self.balance.step(frame.tilt_rad, ee_xy)
-        x_d, xd_dot = bal.x_d_xy_m, bal.xd_dot_xy_m_s
-        if self._compensators is not None:
-            x_d = self._compensators[0].step(x_d)
-            xd_dot = self._compensators[1].step(xd_dot)
-        ik = self.ik.step(frame, x_d, xd_dot)
+        bal = self.balance.step(frame.tilt_rad, ee_xy)  # its x_d is due at t_{k+1}
+        ik, x_target = self.follow(frame, bal.x_d_xy_m)
         tilt_est = np.array([bal.state_alpha[0], bal.state_beta[0]])
         verdict = self.supervisor.check(
             self.ik.q_cmd_rad + ik.dq_rad, tilt_est, self.balance.consecutive_predict_only
@@ -152,7 +162,7 @@ class NullspaceBalanceController:
             command=verdict.command,
             balance=bal,
             ik=ik,
-            x_d_xy_m=np.asarray(x_d, dtype=float).copy(),
+            x_d_xy_m=x_target,
             stopped=verdict.stopped,
             stop_reason=verdict.reason,
             step_time_us=1e6 * (time.perf_counter() - t0),

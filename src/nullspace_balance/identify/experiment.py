@@ -26,7 +26,7 @@ from nullspace_balance.config import Config
 from nullspace_balance.controller.loop import NullspaceBalanceController
 from nullspace_balance.errors import DesignError
 from nullspace_balance.identify.fit import IdentifiedDynamics, fit_second_order_squared
-from nullspace_balance.pendulum.compensation import CartesianCompensator, CompensatorSettings
+from nullspace_balance.pendulum.compensation import CompensatorSettings
 from nullspace_balance.scenarios.closed_loop import base_subtasks
 from nullspace_balance.sim.interface import JointCommand
 from nullspace_balance.sim.plant import SimulatedRobot
@@ -157,11 +157,11 @@ def compensator_settings(
     )
 
 
-def _smoothstep(s: float) -> tuple[float, float]:
-    """(h, dh/ds) of h = 3 s^2 - 2 s^3 on [0, 1], constant outside."""
+def _smoothstep(s: float) -> float:
+    """h = 3 s^2 - 2 s^3 on [0, 1], constant outside."""
     if s >= 1.0:
-        return 1.0, 0.0
-    return s * s * (3.0 - 2.0 * s), 6.0 * s * (1.0 - s)
+        return 1.0
+    return s * s * (3.0 - 2.0 * s)
 
 
 def _phasors(t_s: np.ndarray, xy_m: np.ndarray, omega_rad_s: float) -> np.ndarray:
@@ -181,23 +181,26 @@ class _CircleRig:
             raise DesignError("identification needs the rod locked: set pendulum.locked = true")
         self.config = config
         self.robot = SimulatedRobot(config, seed=seed)
-        no_comp = config_with(config, compensation={"enabled": False})
-        self.controller = NullspaceBalanceController(no_comp, self.robot.description)
 
     def run(
         self, frequency_hz: float, amplitude_m: float, cycles: int, comp: CompensatorSettings | None
     ) -> CircleResponse:
         """Command one circle and measure its phasors (see module docstring)."""
-        robot, ik, T = self.robot, self.controller.ik, self.config.control.sample_time_s
+        robot, T = self.robot, self.config.control.sample_time_s
+        compensation: dict[str, Any] = {"enabled": comp is not None}
+        if comp is not None:
+            compensation.update(
+                omega_r_rad_s=comp.omega_r_rad_s, xi_r=comp.xi_r, omega_ratio=comp.omega_ratio
+            )
+        controller = NullspaceBalanceController(
+            config_with(self.config, compensation=compensation), robot.description
+        )
+        ik = controller.ik
         robot.reset()
         frame = robot.read()
-        p0 = ik.reset(frame.q_rad)[:2]
-        self.controller.subtasks = base_subtasks(self.config, self.controller)
-        filters = None
-        if comp is not None:
-            filters = (CartesianCompensator(comp), CartesianCompensator(comp))
-            filters[0].reset(p0)
-            filters[1].reset(np.zeros(2))
+        controller.reset(frame)
+        p0 = ik.flange_position(ik.q_cmd_rad)[:2]
+        controller.subtasks = base_subtasks(self.config, controller)
         w = 2.0 * math.pi * frequency_hz
         settle_cycles = max(1, math.ceil(MIN_SETTLE_S * frequency_hz))
         t_settle = settle_cycles / frequency_hz
@@ -211,14 +214,10 @@ class _CircleRig:
                 meas.append(ik.flange_position(frame.q_rad)[:2] - p0)
                 true.append(robot.truth().p_world_flange_m[:2] - p0)
             t = frame.t_s + T  # the target is due at the end of this period (as x_d of eq. 4)
-            h, dh = _smoothstep(t / t_settle)
+            h = _smoothstep(t / t_settle)
             c, s = math.cos(w * t), math.sin(w * t)
-            x_d = p0 + amplitude_m * h * np.array([c, s])
-            xd_dot = amplitude_m * (dh / t_settle * np.array([c, s]) + h * w * np.array([-s, c]))
-            if filters is not None:
-                x_d = filters[0].step(x_d)
-                xd_dot = filters[1].step(xd_dot)
-            step = ik.step(frame, x_d, xd_dot)
+            x_target = p0 + amplitude_m * h * np.array([c, s])
+            step, _ = controller.follow(frame, x_target)
             ik.q_cmd_rad = ik.q_cmd_rad + step.dq_rad
             robot.write(JointCommand(ik.q_cmd_rad.copy()))
             robot.wait_for_next_cycle()

@@ -14,7 +14,10 @@ from nullspace_balance.scenarios.stabilize import EQUILIBRIUM, STABILIZE
 
 def scenarios() -> Mapping[str, Scenario]:
     """All built-in scenarios by name, in presentation order."""
-    return {s.name: s for s in (STABILIZE, EQUILIBRIUM, COMMAND, TOUCH, AVOID, INTERACT, HOLD, COMPENSATION)}
+    return {
+        s.name: s
+        for s in (STABILIZE, EQUILIBRIUM, COMMAND, TOUCH, AVOID, INTERACT, HOLD, COMPENSATION)
+    }
 
 
 def get_scenario(name: str) -> Scenario:
