@@ -36,7 +36,7 @@ class TimeSeriesLog:
         return out
 
 
-@dataclass(frozen=True)
+@dataclass(frozen=True, eq=False)
 class TimeSeries:
     """A finished log: named arrays sharing their first axis."""
 

@@ -65,7 +65,7 @@ def compensator_settings_from_config(config: Config) -> CompensatorSettings | No
     )
 
 
-@dataclass(frozen=True)
+@dataclass(frozen=True, eq=False)
 class ControlStep:
     """Everything one control step decided, as data (for logs, tests and the supervisor)."""
 

@@ -15,7 +15,7 @@ from typing import Protocol
 import numpy as np
 
 
-@dataclass(frozen=True)
+@dataclass(frozen=True, eq=False)
 class DeviceSample:
     """A device reading and the time it was taken [s, controller clock]."""
 
@@ -44,7 +44,7 @@ def fresh_value(device: Device, t_s: float, timeout_s: float) -> np.ndarray | No
     return sample.value
 
 
-@dataclass(frozen=True)
+@dataclass(frozen=True, eq=False)
 class ScriptedDevice:
     """A device that publishes `signal(t)` every `period_s`, from `start_s` until `stop_s`.
 

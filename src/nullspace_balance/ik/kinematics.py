@@ -14,7 +14,7 @@ import numpy as np
 from nullspace_balance.model.build import ModelIndex
 
 
-@dataclass(frozen=True)
+@dataclass(frozen=True, eq=False)
 class FramePose:
     """Pose of a frame in the world: position [m] and rotation matrix."""
 

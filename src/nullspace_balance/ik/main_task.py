@@ -12,7 +12,7 @@ from nullspace_balance.ik.kinematics import ArmKinematics, rotation_error_world
 MAIN_TASK_ROWS = np.array([0, 1, 3, 4, 5])
 
 
-@dataclass(frozen=True)
+@dataclass(frozen=True, eq=False)
 class MainTaskRows:
     """S J (5 x 7) and the desired increment dx_mod (5,) of eq. 22, with the current errors."""
 

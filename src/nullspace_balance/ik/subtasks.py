@@ -21,7 +21,7 @@ if TYPE_CHECKING:
     from nullspace_balance.sensing.external_torque import ExternalTorqueEstimator
 
 
-@dataclass(frozen=True)
+@dataclass(frozen=True, eq=False)
 class SubtaskContext:
     """What a subtask may look at: the IK's configuration, its kinematics, the latest sensors."""
 
@@ -45,7 +45,7 @@ class Subtask(Protocol):
         ...
 
 
-@dataclass(frozen=True)
+@dataclass(frozen=True, eq=False)
 class MinimumNorm:
     """A = I, a = 0 (eq. 19 with h = |dq|^2 / 2 around the current step): the pseudo-inverse
     solution of eq. 11 when alone, a small regularisation otherwise."""
@@ -58,7 +58,7 @@ class MinimumNorm:
         return LinearCondition(np.eye(n), np.zeros(n), self.weight, self.name)
 
 
-@dataclass(frozen=True)
+@dataclass(frozen=True, eq=False)
 class HeightHold:
     """Keep the flange height near z0: eq. 21 frees z, so nullspace motion would let it drift.
 
@@ -77,7 +77,7 @@ class HeightHold:
         )
 
 
-@dataclass(frozen=True)
+@dataclass(frozen=True, eq=False)
 class JointLimitAvoidance:
     """Gradient subtask of eq. 19: A = I, a = -step * dh/dq with
     h(q) = sum_i ((q_i - q_mid,i) / (q_max,i - q_min,i))^2 (quadratic distance from mid-range)."""
@@ -107,7 +107,7 @@ class JointLimitAvoidance:
         )
 
 
-@dataclass(frozen=True)
+@dataclass(frozen=True, eq=False)
 class CommandedFrameMotion:
     """Self motion by command (eq. 23-24): a frame fixed to a joint follows a teach-device twist.
 

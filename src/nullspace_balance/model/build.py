@@ -74,7 +74,7 @@ def build_model(
     return model
 
 
-@dataclass(frozen=True)
+@dataclass(frozen=True, eq=False)
 class ModelIndex:
     """Addresses of the named elements in a compiled model (resolved once, used in the hot loop)."""
 

@@ -23,7 +23,7 @@ class StopReason(Enum):
     NON_FINITE_COMMAND = "non_finite_command"
 
 
-@dataclass(frozen=True)
+@dataclass(frozen=True, eq=False)
 class SupervisorSettings:
     """Thresholds of the supervisor."""
 
@@ -32,7 +32,7 @@ class SupervisorSettings:
     max_non_finite_cycles: int = 3
 
 
-@dataclass(frozen=True)
+@dataclass(frozen=True, eq=False)
 class SupervisedCommand:
     """The command actually sent and the supervisor's verdict."""
 

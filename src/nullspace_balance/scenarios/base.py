@@ -12,7 +12,7 @@ from nullspace_balance.config import Config
 from nullspace_balance.log import TimeSeries
 
 
-@dataclass(frozen=True)
+@dataclass(frozen=True, eq=False)
 class RunRequest:
     """What the user asked for: validated configuration, seed, duration."""
 
@@ -21,7 +21,7 @@ class RunRequest:
     duration_s: float
 
 
-@dataclass(frozen=True)
+@dataclass(frozen=True, eq=False)
 class ScenarioResult:
     """Metrics (plain numbers with units in their names), the time series and the figures."""
 
@@ -30,7 +30,7 @@ class ScenarioResult:
     figures: Mapping[str, Figure] = field(default_factory=dict)
 
 
-@dataclass(frozen=True)
+@dataclass(frozen=True, eq=False)
 class Scenario:
     """A reproducible experiment of the paper."""
 

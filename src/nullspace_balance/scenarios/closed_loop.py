@@ -57,7 +57,7 @@ def base_subtasks(config: Config, controller: NullspaceBalanceController) -> lis
     return stack
 
 
-@dataclass(frozen=True)
+@dataclass(frozen=True, eq=False)
 class ClosedLoopResult:
     """The run's time series and the controller's end state."""
 

@@ -12,7 +12,7 @@ from typing import Protocol
 import numpy as np
 
 
-@dataclass(frozen=True)
+@dataclass(frozen=True, eq=False)
 class RobotDescription:
     """Static facts a controller may rely on: limits and rates."""
 
@@ -29,7 +29,7 @@ class RobotDescription:
         return len(self.joint_names)
 
 
-@dataclass(frozen=True)
+@dataclass(frozen=True, eq=False)
 class SensorFrame:
     """What a torque-sensing arm with an inclination sensor reports at one control instant."""
 
@@ -41,7 +41,7 @@ class SensorFrame:
     tilt_fresh: bool  # a new inclination sample arrived for this frame
 
 
-@dataclass(frozen=True)
+@dataclass(frozen=True, eq=False)
 class JointCommand:
     """Joint position target to be reached at the end of the next control period."""
 

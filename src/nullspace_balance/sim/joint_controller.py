@@ -17,7 +17,7 @@ from nullspace_balance.config import JointControlConfig
 from nullspace_balance.model.build import ModelIndex
 
 
-@dataclass(frozen=True)
+@dataclass(frozen=True, eq=False)
 class JointGains:
     """Per-joint PD gains of the error dynamics e'' + kd e' + kp e = 0."""
 

@@ -28,7 +28,7 @@ from nullspace_balance.sim.joint_controller import ComputedTorqueController, Joi
 from nullspace_balance.sim.sensors import SensorNoise, TiltSensor, noisy
 
 
-@dataclass(frozen=True)
+@dataclass(frozen=True, eq=False)
 class PlantTruth:
     """Simulator ground truth, for logs and metrics only: never given to the controller."""
 

@@ -10,7 +10,7 @@ import numpy as np
 from nullspace_balance.config import SensorsConfig
 
 
-@dataclass(frozen=True)
+@dataclass(frozen=True, eq=False)
 class SensorNoise:
     """Standard deviations and offsets, SI units."""
 

@@ -1,0 +1,115 @@
+"""Faults of DESIGN.md section 10 in the closed loop: the controller never sends NaN, never leaves
+the joint limits, and says why it stopped."""
+
+from __future__ import annotations
+
+import dataclasses
+
+import mujoco
+import numpy as np
+import pytest
+
+from nullspace_balance.config import load_config
+from nullspace_balance.controller.loop import NullspaceBalanceController
+from nullspace_balance.errors import SimulationError
+from nullspace_balance.safety.supervisor import StopReason, Supervisor, SupervisorSettings
+from nullspace_balance.scenarios.closed_loop import base_subtasks
+from nullspace_balance.sim.interface import JointCommand, SensorFrame
+from nullspace_balance.sim.plant import SimulatedRobot
+
+
+def _loop(
+    robot: SimulatedRobot, controller: NullspaceBalanceController, seconds: float, corrupt=None
+):
+    steps = []
+    for k in range(round(seconds / robot.description.sample_time_s)):
+        frame = robot.read()
+        if corrupt is not None:
+            frame = corrupt(k, frame)
+        step = controller.step(frame)
+        assert np.all(np.isfinite(step.command.q_target_rad))
+        d = robot.description
+        assert np.all(step.command.q_target_rad >= d.q_min_rad)
+        assert np.all(step.command.q_target_rad <= d.q_max_rad)
+        robot.write(step.command)
+        robot.wait_for_next_cycle()
+        steps.append(step)
+    return steps
+
+
+def _setup(overrides: list[str] | None = None) -> tuple[SimulatedRobot, NullspaceBalanceController]:
+    config = load_config(overrides=overrides or [])
+    robot = SimulatedRobot(config, seed=0)
+    controller = NullspaceBalanceController(config, robot.description)
+    frame = robot.read()
+    controller.reset(frame)
+    controller.subtasks = base_subtasks(config, controller)
+    return robot, controller
+
+
+def test_short_tilt_dropouts_are_bridged_by_the_observer() -> None:
+    robot, controller = _setup()
+
+    def drop_every_fourth(k: int, frame: SensorFrame) -> SensorFrame:
+        if k % 4 == 3:
+            return dataclasses.replace(frame, tilt_rad=np.full(2, np.nan), tilt_fresh=False)
+        return frame
+
+    steps = _loop(robot, controller, 4.0, drop_every_fourth)
+    assert not steps[-1].stopped
+    assert abs(robot.truth().tilt_rad).max() < np.radians(0.5)
+
+
+def test_lost_tilt_sensor_stops_and_holds_the_arm() -> None:
+    robot, controller = _setup()
+
+    def lose_after_2s(k: int, frame: SensorFrame) -> SensorFrame:
+        if frame.t_s >= 2.0:
+            return dataclasses.replace(frame, tilt_rad=np.full(2, np.nan), tilt_fresh=False)
+        return frame
+
+    steps = _loop(robot, controller, 2.5, lose_after_2s)
+    stopped = [s for s in steps if s.stopped]
+    assert stopped and stopped[0].stop_reason is StopReason.TILT_SENSOR_STALE
+    # it stopped within a few cycles of the loss and then held the same target
+    first = next(i for i, s in enumerate(steps) if s.stopped)
+    assert 2.0 <= first * 0.006 <= 2.0 + 7 * 0.006
+    held = np.array([s.command.q_target_rad for s in stopped])
+    assert np.ptp(held, axis=0).max() == 0.0
+
+
+def test_fallen_rod_stops_balancing() -> None:
+    # the joint loop is too slow to balance this rod: it falls, and the supervisor says so
+    robot, controller = _setup(
+        ["joint_control.bandwidth_hz=0.5", "joint_control.velocity_feedforward=false"]
+    )
+    steps = _loop(robot, controller, 3.0)
+    assert steps[-1].stopped and steps[-1].stop_reason is StopReason.PENDULUM_FALLEN
+
+
+def test_supervisor_never_passes_nan_or_limits() -> None:
+    config = load_config()
+    robot = SimulatedRobot(config, seed=0)
+    d = robot.description
+    sup = Supervisor(d, SupervisorSettings(fall_threshold_rad=0.26, max_non_finite_cycles=2))
+    q0 = robot.truth().q_rad
+    sup.reset(q0)
+    out = sup.check(np.full(7, np.nan), np.zeros(2), 0)
+    np.testing.assert_array_equal(out.command.q_target_rad, q0)  # the last good command
+    far = d.q_max_rad + 1.0
+    out = sup.check(far, np.zeros(2), 0)
+    assert out.clipped and np.all(out.command.q_target_rad <= d.q_max_rad)
+    for _ in range(3):
+        out = sup.check(np.full(7, np.inf), np.zeros(2), 0)
+    assert out.stopped and out.reason is StopReason.NON_FINITE_COMMAND
+    assert np.all(np.isfinite(out.command.q_target_rad))
+
+
+def test_diverging_simulation_raises_a_clear_error() -> None:
+    robot = SimulatedRobot(load_config(overrides=["pendulum.locked=true"]), seed=0)
+    robot.data.qvel[0] = 1e12  # an absurd state, as after a numerical blow-up
+    with pytest.raises(SimulationError, match="diverged"):
+        for _ in range(5):
+            robot.write(JointCommand(robot.truth().q_rad))
+            robot.wait_for_next_cycle()
+    assert mujoco.mjtWarning.mjWARN_BADQVEL is not None
