@@ -146,15 +146,21 @@ def _write_outputs(out: Path, cfg: object, result: object) -> None:
         fig.savefig(figures / f"{name}.png", dpi=110)
 
 
+def _format_value(value: object) -> str:
+    if isinstance(value, float):
+        return f"{value:.4g}"
+    if isinstance(value, dict):
+        if all(not isinstance(v, dict) for v in value.values()):
+            return ", ".join(f"{k}={_format_value(v)}" for k, v in value.items())
+        return f"({len(value)} entries, see metrics.json)"
+    return str(value)
+
+
 def _summary(name: str, metrics: object, out: Path) -> None:
     assert isinstance(metrics, dict)
     table = Table("metric", "value", title=f"{name}")
     for key, value in metrics.items():
-        if isinstance(value, dict):
-            value = ", ".join(f"{k}={v}" for k, v in value.items())
-        elif isinstance(value, float):
-            value = f"{value:.4g}"
-        table.add_row(key, str(value))
+        table.add_row(key, _format_value(value))
     _console.print(table)
     _console.print(f"metrics: {out / 'metrics.json'}   figures: {out / 'figures'}/")
 

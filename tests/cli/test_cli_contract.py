@@ -59,3 +59,34 @@ def test_bad_input_exits_2_and_touches_nothing(
     assert "Traceback" not in text
     assert keep.read_text() == '{"earlier": 1}'
     assert sorted(p.name for p in out.iterdir()) == ["metrics.json"]
+
+
+def test_identify_writes_a_config_that_run_accepts(tmp_path: Path) -> None:
+    out = tmp_path / "ident"
+    sets = [
+        "joint_control.velocity_feedforward=false",
+        "joint_control.damping_ratio=0.7",
+        "identify.frequencies_hz=[0.5, 1.0, 2.0, 3.0]",
+        "identify.amplitudes_m=[0.01]",
+        "identify.cycles=1",
+    ]
+    result = runner.invoke(
+        app, ["identify", "--out", str(out), *[a for s in sets for a in ("--set", s)]]
+    )
+    assert result.exit_code == 0, result.output
+    metrics = json.loads((out / "metrics.json").read_text())
+    assert metrics["omega_r_rad_s"] > 0
+    from nullspace_balance.config import load_config
+
+    cfg = load_config(out / "compensation.toml")
+    assert cfg.compensation.enabled
+    assert abs(cfg.compensation.omega_r_rad_s - metrics["omega_r_rad_s"]) < 1e-9
+    assert not cfg.joint_control.velocity_feedforward  # identified on this joint loop
+
+
+def test_identify_refuses_bad_input(tmp_path: Path) -> None:
+    out = tmp_path / "ident"
+    result = runner.invoke(app, ["identify", "--out", str(out), "--set", "identify.cycles=0"])
+    assert result.exit_code == 2
+    assert "identify.cycles" in result.output + (result.stderr or "")
+    assert not out.exists()
