@@ -19,6 +19,15 @@ app = typer.Typer(
     help="A redundant 7-DOF arm balances an inverted pendulum while you move its nullspace.",
 )
 _console = Console()
+
+# the options `run` and `identify` share
+OutOption = Annotated[Path, typer.Option("--out", help="output directory")]
+ConfigOption = Annotated[Path | None, typer.Option("--config", help="TOML file of overrides")]
+SetOption = Annotated[
+    list[str] | None,
+    typer.Option("--set", help="override one parameter: section.key=value (repeatable)"),
+]
+SeedOption = Annotated[int, typer.Option("--seed", help="random seed of the sensor noise")]
 _err = Console(stderr=True)
 
 
@@ -41,13 +50,10 @@ def list_scenarios() -> None:
 @app.command()
 def run(
     scenario: Annotated[str, typer.Argument(help="scenario name (see `list`)")],
-    out: Annotated[Path, typer.Option("--out", help="output directory")],
-    config: Annotated[Path | None, typer.Option("--config", help="TOML file of overrides")] = None,
-    set_: Annotated[
-        list[str] | None,
-        typer.Option("--set", help="override one parameter: section.key=value (repeatable)"),
-    ] = None,
-    seed: Annotated[int, typer.Option("--seed", help="random seed of the sensor noise")] = 0,
+    out: OutOption,
+    config: ConfigOption = None,
+    set_: SetOption = None,
+    seed: SeedOption = 0,
     duration: Annotated[float | None, typer.Option("--duration", help="simulated time [s]")] = None,
 ) -> None:
     """Run SCENARIO headless; write metrics.json, figures/*.png and timeseries.csv to --out."""
@@ -79,13 +85,10 @@ def run(
 
 @app.command()
 def identify(
-    out: Annotated[Path, typer.Option("--out", help="output directory")],
-    config: Annotated[Path | None, typer.Option("--config", help="TOML file of overrides")] = None,
-    set_: Annotated[
-        list[str] | None,
-        typer.Option("--set", help="override one parameter: section.key=value (repeatable)"),
-    ] = None,
-    seed: Annotated[int, typer.Option("--seed", help="random seed of the sensor noise")] = 0,
+    out: OutOption,
+    config: ConfigOption = None,
+    set_: SetOption = None,
+    seed: SeedOption = 0,
 ) -> None:
     """Identify the robot's Cartesian dynamics from circles (paper sec. 2.3, eq. 5-7); write
     metrics.json, figures/fig3.png and compensation.toml (a `run --config` file) to --out."""

@@ -137,6 +137,19 @@ class IdentificationResult:
         return float(np.mean(lags)) if lags else math.nan
 
 
+def phase_lag_metrics(result: IdentificationResult) -> dict[str, float]:
+    """Measured phase lag at each report frequency without / with eq. 7, and the reduction."""
+    metrics: dict[str, float] = {}
+    for f in REPORT_FREQUENCIES_HZ:
+        tag = f"{f:g}hz"
+        without = result.phase_lag_deg(f, compensated=False)
+        with_ = result.phase_lag_deg(f, compensated=True)
+        metrics[f"phase_lag_deg_{tag}_without"] = without
+        metrics[f"phase_lag_deg_{tag}_with"] = with_
+        metrics[f"phase_lag_reduction_fraction_{tag}"] = 1.0 - abs(with_) / without
+    return metrics
+
+
 def config_with(config: Config, **sections: dict[str, Any]) -> Config:
     """A validated copy of `config` with some keys of some sections replaced."""
     data = config.to_dict()
@@ -371,13 +384,7 @@ def identification_metrics(result: IdentificationResult) -> dict[str, Any]:
             f"a_{a.amplitude_m:g}_m": a.dynamics.xi_r for a in result.per_amplitude
         },
     }
-    for f in REPORT_FREQUENCIES_HZ:
-        tag = f"{f:g}hz"
-        without = result.phase_lag_deg(f, compensated=False)
-        with_ = result.phase_lag_deg(f, compensated=True)
-        metrics[f"phase_lag_deg_{tag}_without"] = without
-        metrics[f"phase_lag_deg_{tag}_with"] = with_
-        metrics[f"phase_lag_reduction_fraction_{tag}"] = 1.0 - abs(with_) / without
+    metrics.update(phase_lag_metrics(result))
     table: dict[str, dict[str, float | bool]] = {}
     for r in (*result.responses, *result.compensated):
         key = f"{'comp' if r.compensated else 'raw'}_f_{r.frequency_hz:g}_hz_a_{r.amplitude_m:g}_m"

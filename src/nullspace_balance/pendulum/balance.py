@@ -20,7 +20,6 @@ for eq. 17) and the ``u`` applied over ``[t_k, t_k+1]``.
 
 from __future__ import annotations
 
-import math
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -30,7 +29,6 @@ from nullspace_balance.pendulum.lqr import (
     DEFAULT_Q_U,
     DEFAULT_Q_X,
     LqrDesign,
-    check_finite_matrix,
     design_lqr,
     zoh_discretize,
 )
@@ -44,6 +42,7 @@ from nullspace_balance.pendulum.observer import (
     measurement_noise_matrix,
     process_noise_model,
 )
+from nullspace_balance.pendulum.validation import check_finite_matrix, positive_finite
 
 __all__ = ["BalanceCommand", "BalanceController", "BalanceSettings"]
 
@@ -81,14 +80,7 @@ class BalanceSettings:
         if not isinstance(self.noise, NoiseParameters):
             raise DesignError(f"noise must be a NoiseParameters, got {type(self.noise).__name__}")
         for name in ("sample_time_s", "max_accel_m_s2"):
-            v = getattr(self, name)
-            try:
-                fv = float(v)
-            except (TypeError, ValueError) as exc:
-                raise DesignError(f"{name} must be a positive finite number, got {v!r}") from exc
-            if not math.isfinite(fv) or fv <= 0.0:
-                raise DesignError(f"{name} must be a positive finite number, got {v!r}")
-            object.__setattr__(self, name, fv)
+            object.__setattr__(self, name, positive_finite(name, getattr(self, name)))
         q = check_finite_matrix("Q_x", self.Q_x, (4, 4))
         q.setflags(write=False)
         object.__setattr__(self, "Q_x", q)

@@ -24,6 +24,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from nullspace_balance.errors import DesignError
+from nullspace_balance.pendulum.validation import positive_finite
 
 __all__ = [
     "DEFAULT_OMEGA_RATIO",
@@ -40,16 +41,6 @@ DEFAULT_OMEGA_RATIO = 1.23
 """``w_e / w_r`` of eq. 7 (paper sec. 2.3)."""
 
 
-def _pos(name: str, value: float) -> float:
-    try:
-        v = float(value)
-    except (TypeError, ValueError) as exc:
-        raise DesignError(f"{name} must be a positive finite number, got {value!r}") from exc
-    if not math.isfinite(v) or v <= 0.0:
-        raise DesignError(f"{name} must be a positive finite number, got {value!r}")
-    return v
-
-
 def fourth_order_coefficients(
     omega_r_rad_s: float, xi_r: float
 ) -> tuple[float, float, float, float]:
@@ -57,8 +48,8 @@ def fourth_order_coefficients(
 
     ``b1 = 4 xi/w``, ``b2 = (4 xi^2 + 2)/w^2``, ``b3 = 4 xi/w^3``, ``b4 = 1/w^4`` (``b0 = 1``).
     """
-    w = _pos("omega_r_rad_s", omega_r_rad_s)
-    xi = _pos("xi_r", xi_r)
+    w = positive_finite("omega_r_rad_s", omega_r_rad_s)
+    xi = positive_finite("xi_r", xi_r)
     return 4.0 * xi / w, (4.0 * xi * xi + 2.0) / w**2, 4.0 * xi / w**3, 1.0 / w**4
 
 
@@ -79,7 +70,7 @@ class CompensatorSettings:
 
     def __post_init__(self) -> None:
         for name in ("omega_r_rad_s", "xi_r", "sample_time_s", "omega_ratio"):
-            object.__setattr__(self, name, _pos(name, getattr(self, name)))
+            object.__setattr__(self, name, positive_finite(name, getattr(self, name)))
         if self.omega_r_rad_s * self.sample_time_s >= math.pi / 2:
             raise DesignError(
                 f"omega_r_rad_s * sample_time_s = {self.omega_r_rad_s * self.sample_time_s:.3g} "

@@ -13,12 +13,16 @@ import scipy.linalg
 
 from nullspace_balance.errors import DesignError
 from nullspace_balance.pendulum.model import RodParameters
+from nullspace_balance.pendulum.validation import (
+    check_finite_matrix,
+    check_state_space,
+    positive_finite,
+)
 
 __all__ = [
     "DEFAULT_Q_U",
     "DEFAULT_Q_X",
     "LqrDesign",
-    "check_finite_matrix",
     "default_weights_for_rod",
     "design_lqr",
     "zoh_discretize",
@@ -31,34 +35,12 @@ DEFAULT_Q_U: float = 0.1
 """Input weight ``q_u`` per plane [s^4/m^2]."""
 
 
-def check_finite_matrix(
-    name: str, value: object, shape: tuple[int, ...] | None = None
-) -> np.ndarray:
-    """Return ``value`` as a float array, refusing non-finite entries or a wrong shape."""
-    try:
-        arr = np.array(value, dtype=float)
-    except (TypeError, ValueError) as exc:
-        raise DesignError(f"{name} must be a numeric array, got {value!r}") from exc
-    if shape is not None and arr.shape != shape:
-        raise DesignError(f"{name} must have shape {shape}, got {arr.shape}")
-    if not np.all(np.isfinite(arr)):
-        raise DesignError(f"{name} must contain only finite values, got {arr!r}")
-    return arr
-
-
 def zoh_discretize(
     A: np.ndarray, B: np.ndarray, sample_time_s: float
 ) -> tuple[np.ndarray, np.ndarray]:
     """Zero-order-hold discretisation: ``expm([[A, B], [0, 0]] T) = [[A_d, B_d], [0, I]]``."""
-    A = check_finite_matrix("A", A)
-    if A.ndim != 2 or A.shape[0] != A.shape[1]:
-        raise DesignError(f"A must be square, got shape {A.shape}")
+    A, B = check_state_space(A, B)
     n = A.shape[0]
-    B = check_finite_matrix("B", B)
-    if B.ndim == 1:
-        B = B.reshape(n, 1)
-    if B.ndim != 2 or B.shape[0] != n:
-        raise DesignError(f"B must have {n} rows, got shape {B.shape}")
     T = float(sample_time_s)
     if not np.isfinite(T) or T <= 0.0:
         raise DesignError(f"sample_time_s must be a positive finite number, got {sample_time_s!r}")
@@ -106,13 +88,8 @@ def design_lqr(A_d: np.ndarray, B_d: np.ndarray, Q_x: np.ndarray, q_u: float) ->
     ``Q_x``, ``q_u <= 0``, an unstabilisable pair, a DARE without stabilising solution, or a
     closed loop with spectral radius >= 1.
     """
-    A_d = check_finite_matrix("A_d", A_d)
-    if A_d.ndim != 2 or A_d.shape[0] != A_d.shape[1]:
-        raise DesignError(f"A_d must be square, got shape {A_d.shape}")
+    A_d, B_d = check_state_space(A_d, B_d, ("A_d", "B_d"))
     n = A_d.shape[0]
-    B_d = check_finite_matrix("B_d", B_d)
-    if B_d.ndim == 1:
-        B_d = B_d.reshape(n, 1)
     if B_d.shape != (n, 1):
         raise DesignError(f"B_d must have shape ({n},) or ({n}, 1) (one input), got {B_d.shape}")
     Q = check_finite_matrix("Q_x", Q_x, (n, n))
@@ -122,12 +99,7 @@ def design_lqr(A_d: np.ndarray, B_d: np.ndarray, Q_x: np.ndarray, q_u: float) ->
     min_eig = float(np.min(np.linalg.eigvalsh(Q)))
     if min_eig < -1e-10 * max(1.0, float(np.max(np.abs(Q)))):
         raise DesignError(f"Q_x must be positive semidefinite, smallest eigenvalue {min_eig:.3g}")
-    try:
-        qu = float(q_u)
-    except (TypeError, ValueError) as exc:
-        raise DesignError(f"q_u must be a positive finite number, got {q_u!r}") from exc
-    if not np.isfinite(qu) or qu <= 0.0:
-        raise DesignError(f"q_u must be a positive finite number (input weight), got {q_u!r}")
+    qu = positive_finite("q_u", q_u)
     _check_stabilisable(A_d, B_d)
     R = np.array([[qu]])
     try:

@@ -27,6 +27,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from nullspace_balance.errors import DesignError
+from nullspace_balance.pendulum.validation import positive_finite
 
 __all__ = [
     "PlaneModel",
@@ -34,16 +35,6 @@ __all__ = [
     "alpha_plane",
     "beta_plane",
 ]
-
-
-def _check_positive_finite(name: str, value: float) -> float:
-    try:
-        v = float(value)
-    except (TypeError, ValueError) as exc:
-        raise DesignError(f"{name} must be a positive finite number, got {value!r}") from exc
-    if not math.isfinite(v) or v <= 0.0:
-        raise DesignError(f"{name} must be a positive finite number, got {value!r}")
-    return v
 
 
 @dataclass(frozen=True)
@@ -59,7 +50,7 @@ class RodParameters:
 
     def __post_init__(self) -> None:
         for name in ("length_m", "mass_kg", "gravity_m_s2"):
-            object.__setattr__(self, name, _check_positive_finite(name, getattr(self, name)))
+            object.__setattr__(self, name, positive_finite(name, getattr(self, name)))
 
     @property
     def com_distance_m(self) -> float:

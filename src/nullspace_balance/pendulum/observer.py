@@ -29,7 +29,12 @@ import numpy as np
 import scipy.linalg
 
 from nullspace_balance.errors import DesignError
-from nullspace_balance.pendulum.lqr import check_finite_matrix, zoh_discretize
+from nullspace_balance.pendulum.lqr import zoh_discretize
+from nullspace_balance.pendulum.validation import (
+    check_finite_matrix,
+    check_state_space,
+    positive_finite,
+)
 
 __all__ = [
     "MEASUREMENT_MATRIX",
@@ -43,18 +48,6 @@ __all__ = [
 
 MEASUREMENT_MATRIX = np.array([[1.0, 0.0, 0.0, 0.0], [0.0, 0.0, 1.0, 0.0]])
 """``C``: measured angle [rad] and position ``r - r0`` [m]."""
-
-
-def _positive(name: str, value: float, *, allow_zero: bool = False) -> float:
-    try:
-        v = float(value)
-    except (TypeError, ValueError) as exc:
-        raise DesignError(f"{name} must be a finite number, got {value!r}") from exc
-    ok = math.isfinite(v) and (v >= 0.0 if allow_zero else v > 0.0)
-    if not ok:
-        what = "a non-negative" if allow_zero else "a positive"
-        raise DesignError(f"{name} must be {what} finite number, got {value!r}")
-    return v
 
 
 @dataclass(frozen=True)
@@ -73,10 +66,16 @@ class NoiseParameters:
     angle_accel_std_rad_s2: float = 0.0
 
     def __post_init__(self) -> None:
-        object.__setattr__(self, "angle_std_rad", _positive("angle_std_rad", self.angle_std_rad))
-        object.__setattr__(self, "position_std_m", _positive("position_std_m", self.position_std_m))
+        object.__setattr__(
+            self, "angle_std_rad", positive_finite("angle_std_rad", self.angle_std_rad)
+        )
+        object.__setattr__(
+            self, "position_std_m", positive_finite("position_std_m", self.position_std_m)
+        )
         for name in ("input_accel_std_m_s2", "angle_accel_std_rad_s2"):
-            object.__setattr__(self, name, _positive(name, getattr(self, name), allow_zero=True))
+            object.__setattr__(
+                self, name, positive_finite(name, getattr(self, name), allow_zero=True)
+            )
         if self.input_accel_std_m_s2 == 0.0 and self.angle_accel_std_rad_s2 == 0.0:
             raise DesignError(
                 "input_accel_std_m_s2 and angle_accel_std_rad_s2 are both 0: at least one process "
@@ -149,15 +148,8 @@ def design_kalman(
     Refuses (``DesignError``): non-finite or wrongly shaped matrices, non-symmetric / indefinite
     ``Qn``, ``Rn`` not positive definite, an undetectable ``(A_d, C)``, or an unstable estimator.
     """
-    A_d = check_finite_matrix("A_d", A_d)
-    if A_d.ndim != 2 or A_d.shape[0] != A_d.shape[1]:
-        raise DesignError(f"A_d must be square, got shape {A_d.shape}")
+    A_d, B_d = check_state_space(A_d, B_d, ("A_d", "B_d"))
     n = A_d.shape[0]
-    B_d = check_finite_matrix("B_d", B_d)
-    if B_d.ndim == 1:
-        B_d = B_d.reshape(n, 1)
-    if B_d.ndim != 2 or B_d.shape[0] != n:
-        raise DesignError(f"B_d must have {n} rows, got shape {B_d.shape}")
     C = check_finite_matrix("C", C)
     if C.ndim != 2 or C.shape[1] != n:
         raise DesignError(f"C must have shape (p, {n}), got {C.shape}")

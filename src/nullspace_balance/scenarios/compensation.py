@@ -26,6 +26,7 @@ from nullspace_balance.identify.experiment import (
     IdentificationResult,
     config_with,
     identify_robot,
+    phase_lag_metrics,
 )
 from nullspace_balance.log import TimeSeries, TimeSeriesLog
 from nullspace_balance.plots.identification import compensation_study_figure
@@ -142,13 +143,7 @@ def study_metrics(study: CompensationStudy) -> dict[str, Any]:
     # phase lags at the lowest bandwidth that still balances without compensation
     ref = next((r for r in study.rows if r.bandwidth_hz == low_without), study.rows[-1])
     metrics["phase_lag_reference_bandwidth_hz"] = ref.bandwidth_hz
-    for f in REPORT_FREQUENCIES_HZ:
-        tag = f"{f:g}hz"
-        without = ref.phase_lag_deg(f, compensated=False)
-        with_ = ref.phase_lag_deg(f, compensated=True)
-        metrics[f"phase_lag_deg_{tag}_without"] = without
-        metrics[f"phase_lag_deg_{tag}_with"] = with_
-        metrics[f"phase_lag_reduction_fraction_{tag}"] = 1.0 - abs(with_) / without
+    metrics.update(phase_lag_metrics(ref.identification))
     table: dict[str, dict[str, Any]] = {}
     for r in study.rows:
         p = r.identification.pooled
