@@ -1,0 +1,108 @@
+"""Time the 6 ms control step and its parts on frames recorded from a closed-loop `stabilize` run.
+
+    python benchmarks/bench_control_step.py [n_steps]
+
+Prints median and p90 [us] of the whole step and of each stage, measured by replaying the recorded
+sensor frames into a fresh controller (the same inputs for every variant). The machine is noisy:
+compare medians and ratios, not single numbers.
+"""
+
+from __future__ import annotations
+
+import sys
+import time
+from collections.abc import Callable
+
+import numpy as np
+
+from nullspace_balance.config import load_config
+from nullspace_balance.controller.loop import NullspaceBalanceController
+from nullspace_balance.ik.subtasks import SubtaskContext
+from nullspace_balance.scenarios.closed_loop import base_subtasks
+from nullspace_balance.sim.interface import SensorFrame
+from nullspace_balance.sim.plant import SimulatedRobot
+
+
+def record(n_steps: int) -> tuple[list[SensorFrame], SimulatedRobot]:
+    config = load_config()
+    robot = SimulatedRobot(config, seed=0)
+    controller = NullspaceBalanceController(config, robot.description)
+    frame = robot.read()
+    controller.reset(frame)
+    controller.subtasks = base_subtasks(config, controller)
+    frames = [frame]
+    for _ in range(n_steps):
+        frame = robot.read()
+        frames.append(frame)
+        robot.write(controller.step(frame).command)
+        robot.wait_for_next_cycle()
+    return frames, robot
+
+
+def fresh_controller(robot: SimulatedRobot, first: SensorFrame) -> NullspaceBalanceController:
+    config = load_config()
+    controller = NullspaceBalanceController(config, robot.description)
+    controller.reset(first)
+    controller.subtasks = base_subtasks(config, controller)
+    return controller
+
+
+def timed(fn: Callable[[], object], repeats: int = 1) -> float:
+    t0 = time.perf_counter_ns()
+    for _ in range(repeats):
+        fn()
+    return (time.perf_counter_ns() - t0) / 1e3 / repeats
+
+
+def main(n_steps: int) -> None:
+    frames, robot = record(n_steps)
+    first, rest = frames[0], frames[1:]
+    # whole step
+    c = fresh_controller(robot, first)
+    whole = [timed(lambda f=f: c.step(f)) for f in rest]
+    # stages, on the same replay
+    c = fresh_controller(robot, first)
+    stages: dict[str, list[float]] = {
+        k: []
+        for k in (
+            "flange FK (measured q)",
+            "balance (Kalman + LQR)",
+            "main task rows",
+            "subtask rows",
+            "joint-step bounds + solve",
+            "supervisor",
+        )
+    }
+    for f in rest:
+        stages["flange FK (measured q)"].append(timed(lambda f=f: c.ik.flange_position(f.q_rad)))
+        ee = c.ik.flange_position(f.q_rad)[:2]
+        t0 = time.perf_counter_ns()
+        bal = c.balance.step(f.tilt_rad, ee)
+        stages["balance (Kalman + LQR)"].append((time.perf_counter_ns() - t0) / 1e3)
+        kin = c.ik.kinematics
+        kin.update(c.ik.q_cmd_rad)
+        assert c.ik._main_task is not None
+        stages["main task rows"].append(
+            timed(lambda: c.ik._main_task.rows(kin, bal.x_d_xy_m, bal.xd_dot_xy_m_s))  # type: ignore[union-attr]
+        )
+        ctx = SubtaskContext(f.t_s, c.ik.q_cmd_rad, kin, f, 0.006)
+        stages["subtask rows"].append(timed(lambda ctx=ctx: [s.rows(ctx) for s in c.subtasks]))
+        t0 = time.perf_counter_ns()
+        ik, _ = c.follow(f, bal.x_d_xy_m)
+        total_follow = (time.perf_counter_ns() - t0) / 1e3
+        stages["joint-step bounds + solve"].append(
+            total_follow - stages["main task rows"][-1] - stages["subtask rows"][-1]
+        )
+        t0 = time.perf_counter_ns()
+        verdict = c.supervisor.check(c.ik.q_cmd_rad + ik.dq_rad, np.zeros(2), 0)
+        stages["supervisor"].append((time.perf_counter_ns() - t0) / 1e3)
+        c.ik.q_cmd_rad = np.array(verdict.command.q_target_rad)
+    print(f"control step of the default `stabilize` stack, {len(rest)} recorded frames")
+    print(f"{'stage':32s} {'median us':>10s} {'p90 us':>10s}")
+    for name, values in [("whole step", whole), *stages.items()]:
+        v = np.array(values)
+        print(f"{name:32s} {np.median(v):10.1f} {np.percentile(v, 90):10.1f}")
+
+
+if __name__ == "__main__":
+    main(int(sys.argv[1]) if len(sys.argv) > 1 else 1000)
