@@ -81,9 +81,11 @@ def main(n_steps: int) -> None:
         stages["balance (Kalman + LQR)"].append((time.perf_counter_ns() - t0) / 1e3)
         kin = c.ik.kinematics
         kin.update(c.ik.q_cmd_rad)
-        assert c.ik._main_task is not None
+        task = c.ik._main_task
+        assert task is not None
+        x_d, xd_dot = bal.x_d_xy_m, bal.xd_dot_xy_m_s
         stages["main task rows"].append(
-            timed(lambda: c.ik._main_task.rows(kin, bal.x_d_xy_m, bal.xd_dot_xy_m_s))  # type: ignore[union-attr]
+            timed(lambda task=task, kin=kin, x_d=x_d, v=xd_dot: task.rows(kin, x_d, v))
         )
         ctx = SubtaskContext(f.t_s, c.ik.q_cmd_rad, kin, f, 0.006)
         stages["subtask rows"].append(timed(lambda ctx=ctx: [s.rows(ctx) for s in c.subtasks]))
