@@ -11,7 +11,7 @@ import typer
 from rich.console import Console
 from rich.table import Table
 
-from nullspace_balance.errors import ConfigError, NullspaceBalanceError
+from nullspace_balance.errors import NullspaceBalanceError
 
 app = typer.Typer(
     add_completion=False,
@@ -28,7 +28,7 @@ SetOption = Annotated[
     typer.Option("--set", help="override one parameter: section.key=value (repeatable)"),
 ]
 SeedOption = Annotated[int, typer.Option("--seed", help="random seed of the sensor noise")]
-_err = Console(stderr=True)
+_err = Console(stderr=True, soft_wrap=True)
 
 
 def _refuse(message: str) -> None:
@@ -58,13 +58,15 @@ def run(
 ) -> None:
     """Run SCENARIO headless; write metrics.json, figures/*.png and timeseries.csv to --out."""
     from nullspace_balance.config import load_config
+    from nullspace_balance.controller.loop import check_design
     from nullspace_balance.scenarios.base import RunRequest
     from nullspace_balance.scenarios.catalogue import get_scenario
 
     try:
         chosen = get_scenario(scenario)
         cfg = load_config(config, set_ or (), extra=chosen.config_defaults)
-    except ConfigError as exc:
+        check_design(cfg)  # an unstabilisable LQR, a missing solver, ... refused before the run
+    except NullspaceBalanceError as exc:
         _refuse(str(exc))
         return
     if seed < 0:
@@ -93,10 +95,12 @@ def identify(
     """Identify the robot's Cartesian dynamics from circles (paper sec. 2.3, eq. 5-7); write
     metrics.json, figures/fig3.png and compensation.toml (a `run --config` file) to --out."""
     from nullspace_balance.config import load_config
+    from nullspace_balance.controller.loop import check_design
 
     try:
         cfg = load_config(config, set_ or (), extra={"pendulum": {"locked": True}})
-    except ConfigError as exc:
+        check_design(cfg)
+    except NullspaceBalanceError as exc:
         _refuse(str(exc))
         return
     if seed < 0:

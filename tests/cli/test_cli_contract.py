@@ -43,6 +43,20 @@ def test_run_hold_writes_outputs(tmp_path: Path) -> None:
         (["run", "hold", "--set", "pendulum.mass_kg=nan"], "pendulum.mass_kg"),
         (["run", "hold", "--set", "pendulum.mass_kg=-0.1"], "pendulum.mass_kg"),
         (["run", "hold", "--duration", "-1"], "--duration"),
+        # designs that cannot work are refused before the run, naming the fields
+        (["run", "stabilize", "--set", "control.lqr_q_diag=[0, 0, 0, 0]"], "control.lqr_q_diag"),
+        (["run", "stabilize", "--set", "ik.solver=osqp"], "ik.solver"),
+        (
+            [
+                "run",
+                "stabilize",
+                "--set",
+                "compensation.enabled=true",
+                "--set",
+                "compensation.omega_r_rad_s=5000",
+            ],
+            "compensation",
+        ),
     ],
 )
 def test_bad_input_exits_2_and_touches_nothing(

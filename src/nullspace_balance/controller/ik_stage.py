@@ -22,6 +22,15 @@ from nullspace_balance.model.build import build_model
 from nullspace_balance.sim.interface import RobotDescription, SensorFrame
 
 
+def ik_solver_settings_from_config(config: Config) -> IkSolverSettings:
+    """Solver name, damping and soft-mode weight of the IK (eq. 14-20)."""
+    return IkSolverSettings(
+        solver=config.ik.solver,
+        damping=config.ik.damping,
+        soft_main_task_weight=config.ik.soft_main_task_weight,
+    )
+
+
 class RedundantIk:
     """Main task as a hard equality, subtasks in the cost, joint-step bounds (eq. 14-22)."""
 
@@ -33,15 +42,7 @@ class RedundantIk:
         self._T = config.control.sample_time_s
         self.kinematics = ArmKinematics(build_model(config))
         self.subtasks: list[Subtask] = list(subtasks)
-        self._solver = IkSolver(
-            description.n_joints,
-            5,
-            IkSolverSettings(
-                solver=config.ik.solver,
-                damping=config.ik.damping,
-                soft_main_task_weight=config.ik.soft_main_task_weight,
-            ),
-        )
+        self._solver = IkSolver(description.n_joints, 5, ik_solver_settings_from_config(config))
         self._main_task: MainTask | None = None
         self.q_cmd_rad = np.zeros(description.n_joints)
         self.mode_counts = {m.name.lower(): 0 for m in IkMode}

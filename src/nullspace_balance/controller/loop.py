@@ -12,15 +12,17 @@ from __future__ import annotations
 
 import math
 import time
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 
 import numpy as np
 
 from nullspace_balance.config import Config
-from nullspace_balance.controller.ik_stage import RedundantIk
+from nullspace_balance.controller.ik_stage import RedundantIk, ik_solver_settings_from_config
+from nullspace_balance.errors import ConfigError, NullspaceBalanceError
 from nullspace_balance.ik.kinematics import ArmKinematics
 from nullspace_balance.ik.linear import IkStep
+from nullspace_balance.ik.solve import IkSolver
 from nullspace_balance.ik.subtasks import Subtask
 from nullspace_balance.pendulum.balance import BalanceCommand, BalanceController, BalanceSettings
 from nullspace_balance.pendulum.compensation import CartesianCompensator, CompensatorSettings
@@ -63,6 +65,29 @@ def compensator_settings_from_config(config: Config) -> CompensatorSettings | No
         sample_time_s=config.control.sample_time_s,
         omega_ratio=c.omega_ratio,
     )
+
+
+def check_design(config: Config) -> None:
+    """Design everything the controller designs (LQR, Kalman, compensator, IK solver) and raise the
+    first `NullspaceBalanceError` (DesignError, IkInputError) before anything runs."""
+    stages: tuple[tuple[str, Callable[[], object]], ...] = (
+        (
+            "control.lqr_q_diag / lqr_q_u / observer_* (pendulum.length_m, mass_kg)",
+            lambda: BalanceController(balance_settings_from_config(config)),
+        ),
+        ("compensation", lambda: _compensator_or_none(config)),
+        ("ik.solver", lambda: IkSolver(7, 5, ik_solver_settings_from_config(config))),
+    )
+    for fields, design in stages:
+        try:
+            design()
+        except NullspaceBalanceError as exc:
+            raise ConfigError(f"{fields}: {exc}") from None
+
+
+def _compensator_or_none(config: Config) -> CartesianCompensator | None:
+    comp = compensator_settings_from_config(config)
+    return None if comp is None else CartesianCompensator(comp)
 
 
 @dataclass(frozen=True, eq=False)
