@@ -103,11 +103,6 @@ class InteractionPlan:
     avoid_obstacle_moves: bool = False
     avoid_subtask: bool = False
 
-    @property
-    def any(self) -> bool:
-        """True if the plan changes anything compared to plain balancing."""
-        return self.command or self.touch or self.avoid_obstacle_moves
-
 
 def _elbow_home(config: Config) -> np.ndarray:
     robot = SimulatedRobot(config, seed=0)
