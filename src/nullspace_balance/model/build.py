@@ -74,6 +74,12 @@ def build_model(
     return model
 
 
+def build_nominal_model(config: Config, *, mass_scale: float = 1.0) -> mujoco.MjModel:
+    """The model a robot's inverse dynamics should use: the rod as what it passes to the flange, a
+    pure force at the pivot while its hinges are free, a rigid payload while it is locked."""
+    return build_model(config, mass_scale=mass_scale, rod_as_pivot_load=not config.pendulum.locked)
+
+
 @dataclass(frozen=True, eq=False)
 class ModelIndex:
     """Addresses of the named elements in a compiled model (resolved once, used in the hot loop)."""

@@ -24,7 +24,7 @@ from nullspace_balance.ik.subtasks import (
     Subtask,
     TouchYield,
 )
-from nullspace_balance.model.build import build_model
+from nullspace_balance.model.build import build_nominal_model
 from nullspace_balance.plots.balancing import tilt_figure
 from nullspace_balance.plots.interaction import (
     avoidance_figure,
@@ -131,7 +131,7 @@ def run_plan(request: RunRequest, plan: InteractionPlan) -> ClosedLoopResult:
     estimators = {
         kind: make_external_torque_estimator(
             kind,
-            build_model(config, rod_as_pivot_load=True),
+            build_nominal_model(config),
             config.control.sample_time_s,
             momentum_gain_1_s=c.momentum_observer_gain_1_s,
             acceleration_filter_hz=c.acceleration_filter_hz,

@@ -21,6 +21,7 @@ from nullspace_balance.model.build import (
     JOINT_VELOCITY_LIMITS_RAD_S,
     ModelIndex,
     build_model,
+    build_nominal_model,
     home_qpos,
 )
 from nullspace_balance.sim.interface import JointCommand, RobotDescription, SensorFrame
@@ -63,10 +64,8 @@ class SimulatedRobot:
         self._rng = np.random.default_rng(seed)
         self._noise = SensorNoise.from_config(config.sensors, config.sim.timestep_s)
         self._tilt_sensor = TiltSensor(self._noise, self._rng)
-        nominal = build_model(
-            config,
-            mass_scale=1.0 + config.joint_control.mass_error_fraction,
-            rod_as_pivot_load=True,
+        nominal = build_nominal_model(
+            config, mass_scale=1.0 + config.joint_control.mass_error_fraction
         )
         self._joint_controller = ComputedTorqueController(
             nominal, JointGains.from_config(config.joint_control), JOINT_TORQUE_LIMITS_NM
