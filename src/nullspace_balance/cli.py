@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import math
 import os
+import sys
 from pathlib import Path
 from typing import Annotated
 
@@ -134,6 +135,49 @@ def identify(
     shown = {k: v for k, v in metrics.items() if k != "phase_gain_table"}
     _summary("identify", shown, out)
     _console.print(f"compensator config: {out / 'compensation.toml'}  ({result.verdict})")
+
+
+@app.command()
+def live(
+    config: ConfigOption = None,
+    set_: SetOption = None,
+    seed: SeedOption = 0,
+    duration: Annotated[
+        float | None, typer.Option("--duration", help="simulated time [s]; default: until closed")
+    ] = None,
+) -> None:
+    """Balance in real time in the MuJoCo viewer. Ctrl + right-drag on a link pushes the arm (it
+    yields through its nullspace); Ctrl + right-drag on the green sphere moves the tracked obstacle
+    (the arm avoids it). Needs a display."""
+    from nullspace_balance.config import load_config
+    from nullspace_balance.controller.loop import check_design
+
+    try:
+        cfg = load_config(config, set_ or ())
+        check_design(cfg)
+    except NullspaceBalanceError as exc:
+        _refuse(str(exc))
+        return
+    if duration is not None and not (math.isfinite(duration) and duration > 0.0):
+        _refuse(f"--duration {duration}: must be a positive finite number of seconds")
+    if sys.platform.startswith("linux") and not (
+        os.environ.get("DISPLAY") or os.environ.get("WAYLAND_DISPLAY")
+    ):
+        _refuse("live needs a display (DISPLAY is not set): run it on a desktop or under xvfb-run")
+    from nullspace_balance.live.desktop import run_live
+
+    def stopped(reason: str) -> None:
+        _console.print(f"[bold red]supervisor stop:[/] {reason} (the arm is held)")
+
+    try:
+        summary = run_live(cfg, seed=seed, duration_s=duration, on_stop=stopped)
+    except NullspaceBalanceError as exc:
+        _err.print(f"live failed: {exc}", markup=False)
+        raise typer.Exit(code=1) from None
+    table = Table("live session", "value")
+    for key, value in vars(summary).items():
+        table.add_row(key, _format_value(value))
+    _console.print(table)
 
 
 def _write_outputs(out: Path, cfg: object, result: object) -> None:

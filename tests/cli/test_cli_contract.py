@@ -104,3 +104,11 @@ def test_identify_refuses_bad_input(tmp_path: Path) -> None:
     assert result.exit_code == 2
     assert "identify.cycles" in result.output + (result.stderr or "")
     assert not out.exists()
+
+
+def test_live_without_a_display_is_refused(monkeypatch: pytest.MonkeyPatch) -> None:
+    monkeypatch.delenv("DISPLAY", raising=False)
+    monkeypatch.delenv("WAYLAND_DISPLAY", raising=False)
+    result = runner.invoke(app, ["live", "--duration", "1"])
+    assert result.exit_code == 2
+    assert "display" in result.output + (result.stderr or "")

@@ -81,6 +81,7 @@ class SimulatedRobot:
             sample_time_s=config.control.sample_time_s,
         )
         self._forces: dict[str, _ExternalForce] = {}
+        self._outside_xfrc = np.zeros((self.model.nbody, 6))
         self._target_start = np.zeros(7)
         self._target_end = np.zeros(7)
         self._cycle_step = 0
@@ -88,7 +89,6 @@ class SimulatedRobot:
         self._last_tau_nm = np.zeros(7)
         self._tau_sum_nm = np.zeros(7)
         self._tau_steps = 0
-        self._jac_p = np.zeros((3, self.model.nv))
         self.reset()
 
     # --- RobotInterface -------------------------------------------------------------------
@@ -126,8 +126,10 @@ class SimulatedRobot:
         """Advance the physics by one control period."""
         self._tau_sum_nm[:] = 0.0
         self._tau_steps = 0
+        self._outside_xfrc[:] = self.data.xfrc_applied  # e.g. a viewer's mouse push, kept as is
         for _ in range(self._steps_per_cycle):
             self._physics_step()
+        self.data.xfrc_applied[:] = self._outside_xfrc  # scripted forces are re-added each step
         mujoco.mj_step1(self.model, self.data)
         self._stage1_current = True
         self._check_state()
@@ -137,6 +139,7 @@ class SimulatedRobot:
         """Home keyframe (or `qpos`), zero velocity, targets at the current joint positions."""
         m, d = self.model, self.data
         mujoco.mj_resetData(m, d)
+        self._outside_xfrc[:] = 0.0
         d.qpos[:] = home_qpos(m) if qpos is None else qpos
         mujoco.mj_forward(m, d)
         self._target_start = d.qpos[self._ix.arm_qpos].copy()
@@ -245,25 +248,30 @@ class SimulatedRobot:
         mujoco.mj_step2(m, d)
         self._tilt_sensor.record(d.qpos[ix.pendulum_qpos])
 
-    def _apply_external_forces(self) -> None:
+    def _total_wrenches(self) -> np.ndarray:
+        """(nbody, 6) body wrenches at the COMs: what came from outside (a viewer's mouse push)
+        plus the scripted forces of `apply_force` at their current points."""
         d = self.data
-        d.xfrc_applied[:] = 0.0
+        total = self._outside_xfrc.copy()
         for f in self._forces.values():
             R = d.xmat[f.body_id].reshape(3, 3)
             p_world = d.xpos[f.body_id] + R @ f.point_body_m
-            torque = np.cross(p_world - d.xipos[f.body_id], f.force_world_n)
-            d.xfrc_applied[f.body_id, :3] += f.force_world_n
-            d.xfrc_applied[f.body_id, 3:] += torque
+            total[f.body_id, :3] += f.force_world_n
+            total[f.body_id, 3:] += np.cross(p_world - d.xipos[f.body_id], f.force_world_n)
+        return total
+
+    def _apply_external_forces(self) -> None:
+        self.data.xfrc_applied[:] = self._total_wrenches()
 
     def _external_joint_torque(self) -> np.ndarray:
+        """J^T of every applied wrench (mj_applyFT at each body's COM), on the arm's joints."""
         d = self.data
-        total = np.zeros(7)
-        for f in self._forces.values():
-            R = d.xmat[f.body_id].reshape(3, 3)
-            p_world = d.xpos[f.body_id] + R @ f.point_body_m
-            mujoco.mj_jac(self.model, d, self._jac_p, None, p_world, f.body_id)
-            total += self._jac_p[:, self._ix.arm_dof].T @ f.force_world_n
-        return total
+        qfrc = np.zeros(self.model.nv)
+        wrenches = self._total_wrenches()
+        for body in np.nonzero(np.any(wrenches != 0.0, axis=1))[0]:
+            b = int(body)
+            mujoco.mj_applyFT(self.model, d, wrenches[b, :3], wrenches[b, 3:], d.xipos[b], b, qfrc)
+        return qfrc[self._ix.arm_dof]
 
     def _check_state(self) -> None:
         d = self.data

@@ -1,0 +1,151 @@
+"""`nullspace-balance live`: balance the rod in real time in the MuJoCo viewer and interact with the
+arm as in the paper: push it with the mouse (Ctrl + right-drag on a link applies a force that only
+the joint torque sensors report) and it yields through its nullspace; drag the green sphere (Ctrl +
+right-drag on it, a tracked object) toward the elbow and the arm avoids it; the rod stays up.
+
+The loop is the same controller as the headless scenarios; the viewer is injected, so tests drive
+it with a stand-in.
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from collections.abc import Callable
+from contextlib import AbstractContextManager
+from dataclasses import dataclass
+from typing import Any, Protocol
+
+import mujoco
+import numpy as np
+
+from nullspace_balance.config import Config
+from nullspace_balance.controller.loop import NullspaceBalanceController
+from nullspace_balance.ik.subtasks import CollisionAvoidance, Subtask, TouchYield
+from nullspace_balance.model.build import build_nominal_model
+from nullspace_balance.scenarios.closed_loop import base_subtasks
+from nullspace_balance.scenarios.interaction import true_obstacle_distance_m
+from nullspace_balance.sensing.external_torque import make_external_torque_estimator
+from nullspace_balance.sim.devices import SimulatedTracker
+from nullspace_balance.sim.plant import SimulatedRobot
+
+# where the draggable obstacle waits at start: beside the elbow, outside the influence distance
+OBSTACLE_START_OFFSET_M = np.array([0.05, 0.40, 0.05])
+
+
+class Viewer(Protocol):
+    """The part of `mujoco.viewer.Handle` the live loop uses."""
+
+    def is_running(self) -> bool: ...
+
+    def sync(self) -> None: ...
+
+    def lock(self) -> AbstractContextManager[Any]: ...
+
+
+ViewerFactory = Callable[[mujoco.MjModel, mujoco.MjData], AbstractContextManager[Any]]
+
+
+@dataclass(frozen=True, eq=False)
+class LiveSummary:
+    """How a live session went."""
+
+    control_steps: int
+    simulated_time_s: float
+    wall_time_s: float
+    overruns: int  # control periods whose computation + physics took longer than Ta
+    stop_reason: str
+    tilt_max_deg: float
+    elbow_displacement_max_m: float
+    min_obstacle_distance_m: float  # ground truth, arm links to the sphere
+
+
+def live_subtasks(
+    config: Config, robot: SimulatedRobot, controller: NullspaceBalanceController
+) -> list[Subtask]:
+    """The default stack plus touch (eq. 25) and avoidance of the tracked sphere (eq. 26-28)."""
+    c = config.interaction
+    frame = robot.read()
+    estimator = make_external_torque_estimator(
+        c.touch_estimator,
+        build_nominal_model(config),
+        config.control.sample_time_s,
+        momentum_gain_1_s=c.momentum_observer_gain_1_s,
+        acceleration_filter_hz=c.acceleration_filter_hz,
+    )
+    estimator.reset(frame)
+    return [
+        *base_subtasks(config, controller),
+        TouchYield(
+            estimator, np.full(7, c.touch_gain_rad_per_nm), c.touch_deadband_nm, c.touch_weight
+        ),
+        CollisionAvoidance(
+            SimulatedTracker(robot),
+            influence_m=c.avoidance_influence_m,
+            weight=c.avoidance_weight,
+            rate=c.avoidance_rate,
+            timeout_s=c.device_timeout_s,
+            robot_geoms=robot.index.arm_geoms[1:],
+        ),
+    ]
+
+
+def run_live(
+    config: Config,
+    *,
+    seed: int = 0,
+    duration_s: float | None = None,
+    viewer_factory: ViewerFactory | None = None,
+    real_time: bool = True,
+    on_stop: Callable[[str], None] | None = None,
+) -> LiveSummary:
+    """Run until the viewer closes (or `duration_s` of simulated time passes)."""
+    if viewer_factory is None:
+        import mujoco.viewer
+
+        viewer_factory = mujoco.viewer.launch_passive
+    robot = SimulatedRobot(config, seed=seed)
+    controller = NullspaceBalanceController(config, robot.description)
+    controller.reset(robot.read())
+    elbow0 = robot.truth().p_world_elbow_m
+    robot.set_obstacle_position(elbow0 + OBSTACLE_START_OFFSET_M)
+    controller.subtasks = live_subtasks(config, robot, controller)
+    T = config.control.sample_time_s
+    steps = overruns = 0
+    tilt_max = elbow_max = 0.0
+    min_distance = math.inf
+    reported = False
+    wall0 = time.perf_counter()
+    with viewer_factory(robot.model, robot.data) as viewer:
+        while viewer.is_running() and (duration_s is None or robot.data.time < duration_s):
+            t0 = time.perf_counter()
+            with viewer.lock():
+                frame = robot.read()
+                step = controller.step(frame)
+                robot.write(step.command)
+                robot.wait_for_next_cycle()
+                truth = robot.truth()
+            viewer.sync()
+            steps += 1
+            tilt_max = max(tilt_max, float(np.max(np.abs(np.degrees(truth.tilt_rad)))))
+            elbow_max = max(elbow_max, float(np.linalg.norm(truth.p_world_elbow_m - elbow0)))
+            min_distance = min(min_distance, true_obstacle_distance_m(robot))
+            if step.stopped and not reported:
+                reported = True
+                if on_stop is not None:
+                    on_stop(step.stop_reason.value)
+            elapsed = time.perf_counter() - t0
+            if elapsed > T:
+                overruns += 1
+            elif real_time:
+                time.sleep(T - elapsed)
+    return LiveSummary(
+        control_steps=steps,
+        simulated_time_s=float(robot.data.time),
+        wall_time_s=time.perf_counter() - wall0,
+        overruns=overruns,
+        stop_reason=controller.supervisor.reason.value,
+        tilt_max_deg=tilt_max,
+        elbow_displacement_max_m=elbow_max,
+        min_obstacle_distance_m=min_distance,
+    )
