@@ -90,6 +90,17 @@ def live_subtasks(
     ]
 
 
+def _frame_the_scene(viewer: object) -> None:
+    """Point the viewer's free camera at arm and rod (a stand-in viewer may have no camera)."""
+    cam = getattr(viewer, "cam", None)
+    if cam is None:
+        return
+    cam.lookat[:] = (0.35, 0.0, 0.95)
+    cam.distance = 2.4
+    cam.azimuth = 125.0
+    cam.elevation = -12.0
+
+
 def run_live(
     config: Config,
     *,
@@ -101,9 +112,14 @@ def run_live(
 ) -> LiveSummary:
     """Run until the viewer closes (or `duration_s` of simulated time passes)."""
     if viewer_factory is None:
+        import functools
+
         import mujoco.viewer
 
-        viewer_factory = mujoco.viewer.launch_passive
+        # a clean view of arm and rod; Tab / Shift+Tab bring the viewer's panels back
+        viewer_factory = functools.partial(
+            mujoco.viewer.launch_passive, show_left_ui=False, show_right_ui=False
+        )
     robot = SimulatedRobot(config, seed=seed)
     controller = NullspaceBalanceController(config, robot.description)
     controller.reset(robot.read())
@@ -117,6 +133,7 @@ def run_live(
     reported = False
     wall0 = time.perf_counter()
     with viewer_factory(robot.model, robot.data) as viewer:
+        _frame_the_scene(viewer)
         while viewer.is_running() and (duration_s is None or robot.data.time < duration_s):
             t0 = time.perf_counter()
             with viewer.lock():
