@@ -12,9 +12,9 @@ from collections.abc import Sequence
 import numpy as np
 
 from nullspace_balance.config import Config
-from nullspace_balance.ik.bounds import joint_step_bounds
+from nullspace_balance.ik.bounds import JointStepBounds, joint_step_bounds
 from nullspace_balance.ik.kinematics import ArmKinematics
-from nullspace_balance.ik.linear import IkMode, IkStep
+from nullspace_balance.ik.linear import IkInputError, IkMode, IkStep
 from nullspace_balance.ik.main_task import MainTask, MainTaskRows
 from nullspace_balance.ik.solve import IkSolver, IkSolverSettings
 from nullspace_balance.ik.subtasks import Subtask, SubtaskContext
@@ -47,6 +47,20 @@ class RedundantIk:
         self.q_cmd_rad = np.zeros(description.n_joints)
         self.mode_counts = {m.name.lower(): 0 for m in IkMode}
         self.last_rows: MainTaskRows | None = None
+        # eq. 18's limits and settings, validated and precomputed once. If they are refused, every
+        # step calls `joint_step_bounds`, which raises the same error there (as it always did).
+        self._bounds: JointStepBounds | None
+        try:
+            self._bounds = JointStepBounds(
+                description.q_min_rad,
+                description.q_max_rad,
+                description.qd_max_rad_s,
+                self._T,
+                position_margin_rad=config.ik.position_margin_rad,
+                velocity_scale=config.ik.velocity_scale,
+            )
+        except IkInputError:
+            self._bounds = None
 
     def reset(self, q_rad: np.ndarray) -> np.ndarray:
         """Start at `q_rad`; its flange orientation is the one to keep (eq. 22, phi(0)).
@@ -71,16 +85,19 @@ class RedundantIk:
         self.last_rows = rows
         ctx = SubtaskContext(frame.t_s, self.q_cmd_rad, kin, frame, self._T)
         conditions = [c for c in (s.rows(ctx) for s in self.subtasks) if c is not None]
-        d = self._description
-        lo, hi = joint_step_bounds(
-            self.q_cmd_rad,
-            d.q_min_rad,
-            d.q_max_rad,
-            d.qd_max_rad_s,
-            self._T,
-            position_margin_rad=self._config.ik.position_margin_rad,
-            velocity_scale=self._config.ik.velocity_scale,
-        )
+        if self._bounds is not None:
+            lo, hi = self._bounds(self.q_cmd_rad)
+        else:
+            d = self._description
+            lo, hi = joint_step_bounds(
+                self.q_cmd_rad,
+                d.q_min_rad,
+                d.q_max_rad,
+                d.qd_max_rad_s,
+                self._T,
+                position_margin_rad=self._config.ik.position_margin_rad,
+                velocity_scale=self._config.ik.velocity_scale,
+            )
         ik = self._solver.solve(rows.J_main, rows.dx_main, conditions, lo, hi)
         self.mode_counts[ik.mode.name.lower()] += 1
         return ik

@@ -19,7 +19,7 @@ import numpy as np
 
 from nullspace_balance.ik.linear import IkInputError
 
-__all__ = ["joint_step_bounds"]
+__all__ = ["JointStepBounds", "joint_step_bounds"]
 
 
 def _vector(value: object, name: str, n: int | None) -> np.ndarray:
@@ -56,51 +56,99 @@ def joint_step_bounds(
     NaN bounds for that joint, which `IkSolver.solve` turns into HOLD naming the bounds.
     """
     q = _vector(q_rad, "q_rad", None)
-    n = q.shape[0]
-    q_min = _vector(q_min_rad, "q_min_rad", n)
-    q_max = _vector(q_max_rad, "q_max_rad", n)
-    qd_max = _vector(qd_max_rad_s, "qd_max_rad_s", n)
-    T = float(sample_time_s)
-    margin = float(position_margin_rad)
-    scale = float(velocity_scale)
-    recovery = float(recovery_fraction)
-    if not (np.isfinite(q_min).all() and np.isfinite(q_max).all()):
-        raise IkInputError("joint_step_bounds: q_min_rad and q_max_rad must be finite")
-    if not (np.isfinite(qd_max).all() and (qd_max > 0.0).all()):
-        raise IkInputError("joint_step_bounds: qd_max_rad_s must be finite and > 0")
-    if not (math.isfinite(T) and T > 0.0):
-        raise IkInputError(f"joint_step_bounds: sample_time_s must be finite and > 0, got {T}")
-    if not (math.isfinite(margin) and margin >= 0.0):
-        raise IkInputError(f"joint_step_bounds: position_margin_rad must be >= 0, got {margin}")
-    if not 0.0 <= scale <= 1.0:
-        raise IkInputError(f"joint_step_bounds: velocity_scale must be in [0, 1], got {scale}")
-    if not 0.0 <= recovery <= 1.0:
-        raise IkInputError(
-            f"joint_step_bounds: recovery_fraction must be in [0, 1], got {recovery}"
-        )
-    soft_lo = q_min + margin
-    soft_hi = q_max - margin
-    if not (soft_lo < soft_hi).all():
-        joints = np.flatnonzero(~(soft_lo < soft_hi)).tolist()
-        raise IkInputError(
-            "joint_step_bounds: q_min_rad + position_margin_rad must be < q_max_rad - "
-            f"position_margin_rad (joints {joints})"
-        )
+    limits = JointStepBounds(
+        q_min_rad,
+        q_max_rad,
+        qd_max_rad_s,
+        sample_time_s,
+        position_margin_rad,
+        velocity_scale,
+        recovery_fraction=recovery_fraction,
+        n_joints=q.shape[0],
+    )
+    return limits.of_checked(q)
 
-    v = scale * qd_max * T  # velocity part of eq. 18 [rad per step]
-    p_lo = soft_lo - q  # > 0: joint below its lower soft limit
-    p_hi = soft_hi - q  # < 0: joint above its upper soft limit
-    step_back = recovery * v
 
-    # inside the soft range: [max(-v, p_lo), min(v, p_hi)] contains 0
-    dq_min = np.maximum(-v, p_lo)
-    dq_max = np.minimum(v, p_hi)
-    # below the lower soft limit: must move up by min(d, step_back), may move up to v
-    below = p_lo > 0.0
-    dq_min = np.where(below, np.minimum(p_lo, step_back), dq_min)
-    dq_max = np.where(below, np.minimum(v, p_hi), dq_max)
-    # above the upper soft limit: mirrored
-    above = p_hi < 0.0
-    dq_max = np.where(above, np.maximum(p_hi, -step_back), dq_max)
-    dq_min = np.where(above, np.maximum(-v, p_lo), dq_min)
-    return dq_min, dq_max
+class JointStepBounds:
+    """Eq. 18 for fixed limits and settings: validated and precomputed once, evaluated per step.
+
+    The arguments are those of `joint_step_bounds` (same checks, same `IkInputError` messages);
+    the limits are copied. ``bounds(q_rad)`` equals ``joint_step_bounds(q_rad, ...)``.
+    """
+
+    def __init__(
+        self,
+        q_min_rad: np.ndarray,
+        q_max_rad: np.ndarray,
+        qd_max_rad_s: np.ndarray,
+        sample_time_s: float,
+        position_margin_rad: float = 0.05,
+        velocity_scale: float = 1.0,
+        *,
+        recovery_fraction: float = 0.5,
+        n_joints: int | None = None,
+    ) -> None:
+        q_min = _vector(q_min_rad, "q_min_rad", n_joints)
+        n = q_min.shape[0]
+        q_max = _vector(q_max_rad, "q_max_rad", n)
+        qd_max = _vector(qd_max_rad_s, "qd_max_rad_s", n)
+        T = float(sample_time_s)
+        margin = float(position_margin_rad)
+        scale = float(velocity_scale)
+        recovery = float(recovery_fraction)
+        if not (np.isfinite(q_min).all() and np.isfinite(q_max).all()):
+            raise IkInputError("joint_step_bounds: q_min_rad and q_max_rad must be finite")
+        if not (np.isfinite(qd_max).all() and (qd_max > 0.0).all()):
+            raise IkInputError("joint_step_bounds: qd_max_rad_s must be finite and > 0")
+        if not (math.isfinite(T) and T > 0.0):
+            raise IkInputError(f"joint_step_bounds: sample_time_s must be finite and > 0, got {T}")
+        if not (math.isfinite(margin) and margin >= 0.0):
+            raise IkInputError(f"joint_step_bounds: position_margin_rad must be >= 0, got {margin}")
+        if not 0.0 <= scale <= 1.0:
+            raise IkInputError(f"joint_step_bounds: velocity_scale must be in [0, 1], got {scale}")
+        if not 0.0 <= recovery <= 1.0:
+            raise IkInputError(
+                f"joint_step_bounds: recovery_fraction must be in [0, 1], got {recovery}"
+            )
+        soft_lo = q_min + margin
+        soft_hi = q_max - margin
+        if not (soft_lo < soft_hi).all():
+            joints = np.flatnonzero(~(soft_lo < soft_hi)).tolist()
+            raise IkInputError(
+                "joint_step_bounds: q_min_rad + position_margin_rad must be < q_max_rad - "
+                f"position_margin_rad (joints {joints})"
+            )
+        self.n_joints = n
+        self._args = (q_min.copy(), q_max.copy(), qd_max.copy(), T, margin, scale)
+        self._recovery = recovery
+        self._soft_lo = soft_lo
+        self._soft_hi = soft_hi
+        v = scale * qd_max * T  # velocity part of eq. 18 [rad per step]
+        self._v = v
+        self._minus_v = -v
+        step_back = recovery * v
+        self._step_back = step_back
+        self._minus_step_back = -step_back
+
+    def __call__(self, q_rad: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """(dq_min_rad, dq_max_rad) at `q_rad` (n,); raises `IkInputError` on a bad q_rad."""
+        q = q_rad
+        if type(q) is not np.ndarray or q.dtype != np.float64 or q.shape != (self.n_joints,):
+            # anything but a float64 (n,) array: the function's checks and messages
+            return joint_step_bounds(q_rad, *self._args, recovery_fraction=self._recovery)
+        return self.of_checked(q)
+
+    def of_checked(self, q: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """The bounds at a float64 (n,) array `q` (shape not checked again)."""
+        p_lo = self._soft_lo - q  # > 0: joint below its lower soft limit
+        p_hi = self._soft_hi - q  # < 0: joint above its upper soft limit
+        # inside the soft range: [max(-v, p_lo), min(v, p_hi)] contains 0
+        dq_min = np.maximum(self._minus_v, p_lo)
+        dq_max = np.minimum(self._v, p_hi)
+        # below the lower soft limit: must move up by min(d, step_back), may move up to v (that
+        # upper end is min(v, p_hi) already); NaN compares False, so a NaN joint keeps NaN bounds
+        np.minimum(p_lo, self._step_back, out=dq_min, where=p_lo > 0.0)
+        # above the upper soft limit: mirrored. No joint is both below and above (the soft range
+        # is not empty), so the two masks never overlap.
+        np.maximum(p_hi, self._minus_step_back, out=dq_max, where=p_hi < 0.0)
+        return dq_min, dq_max

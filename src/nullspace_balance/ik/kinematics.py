@@ -23,7 +23,12 @@ class FramePose:
 
 
 class ArmKinematics:
-    """FK and world-frame Jacobians [linear; angular] (6 x 7) of the arm's sites and points."""
+    """FK and world-frame Jacobians [linear; angular] (6 x 7) of the arm's sites and points.
+
+    The flange pose and Jacobian are computed at most once per `update` and shared by every caller
+    of that configuration (the main task and the height-hold subtask, eq. 21-22): `flange` and
+    `flange_jacobian` return read-only arrays that stay valid (unchanged) after later updates.
+    """
 
     def __init__(self, model: mujoco.MjModel) -> None:
         self.model = model
@@ -32,13 +37,20 @@ class ArmKinematics:
         self._jp = np.zeros((3, model.nv))
         self._jr = np.zeros((3, model.nv))
         self.q_rad = np.full(7, np.nan)
+        # contiguous addresses (the usual case) index as slices: a view instead of a gather
+        self._qpos_index = _as_slice(self.index.arm_qpos)
+        self._dof_index = _as_slice(self.index.arm_dof)
+        self._flange_pose: FramePose | None = None
+        self._flange_jacobian: np.ndarray | None = None
 
     def update(self, q_rad: np.ndarray) -> None:
         """Set the arm joints (pendulum hinges stay upright) and compute kinematics."""
         self.q_rad = np.array(q_rad, dtype=float)
-        self.data.qpos[self.index.arm_qpos] = self.q_rad
+        self.data.qpos[self._qpos_index] = self.q_rad
         mujoco.mj_kinematics(self.model, self.data)
         mujoco.mj_comPos(self.model, self.data)
+        self._flange_pose = None
+        self._flange_jacobian = None
 
     def site_pose(self, site_id: int) -> FramePose:
         """World pose of a site at the last `update`."""
@@ -48,28 +60,54 @@ class ArmKinematics:
     def site_jacobian(self, site_id: int) -> np.ndarray:
         """(6, 7) world-frame Jacobian [J_p; J_r] of a site (eq. 10, geometric)."""
         mujoco.mj_jacSite(self.model, self.data, self._jp, self._jr, site_id)
-        dof = self.index.arm_dof
-        return np.vstack((self._jp[:, dof], self._jr[:, dof]))
+        return self._stack_arm_columns()
 
     def body_jacobian(self, body_id: int) -> np.ndarray:
         """(6, 7) world-frame Jacobian [J_p; J_r] of a body frame's origin (eq. 23's J_m)."""
         mujoco.mj_jacBody(self.model, self.data, self._jp, self._jr, body_id)
-        dof = self.index.arm_dof
-        return np.vstack((self._jp[:, dof], self._jr[:, dof]))
+        return self._stack_arm_columns()
+
+    def _stack_arm_columns(self) -> np.ndarray:
+        """[J_p; J_r] restricted to the arm's dofs, as a new (6, 7) array."""
+        dof = self._dof_index
+        J = np.empty((6, 7))
+        J[:3] = self._jp[:, dof]
+        J[3:] = self._jr[:, dof]
+        return J
 
     def point_jacobian(self, p_world_m: np.ndarray, body_id: int) -> np.ndarray:
         """(3, 7) translational Jacobian of a world point rigidly attached to `body_id`."""
         mujoco.mj_jac(self.model, self.data, self._jp, None, p_world_m, body_id)
-        return self._jp[:, self.index.arm_dof].copy()
+        return self._jp[:, self._dof_index].copy()
 
     @property
     def flange(self) -> FramePose:
-        """Pose of the flange site (the pendulum pivot)."""
-        return self.site_pose(self.index.flange_site)
+        """Pose of the flange site (the pendulum pivot); read-only arrays, computed once per
+        `update`."""
+        pose = self._flange_pose
+        if pose is None:
+            pose = self.site_pose(self.index.flange_site)
+            pose.p_world_m.flags.writeable = False
+            pose.R_world.flags.writeable = False
+            self._flange_pose = pose
+        return pose
 
     def flange_jacobian(self) -> np.ndarray:
-        """(6, 7) Jacobian of the flange site."""
-        return self.site_jacobian(self.index.flange_site)
+        """(6, 7) Jacobian of the flange site; read-only, computed once per `update`."""
+        J = self._flange_jacobian
+        if J is None:
+            J = self.site_jacobian(self.index.flange_site)
+            J.flags.writeable = False
+            self._flange_jacobian = J
+        return J
+
+
+def _as_slice(index: np.ndarray) -> slice | np.ndarray:
+    """`index` as an equivalent slice if it is a contiguous ascending run, else unchanged."""
+    start = int(index[0]) if index.size else 0
+    if index.size and np.array_equal(index, np.arange(start, start + index.size)):
+        return slice(start, start + index.size)
+    return index
 
 
 def rotation_error_world(R_desired: np.ndarray, R_actual: np.ndarray) -> np.ndarray:

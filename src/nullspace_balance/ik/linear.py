@@ -32,6 +32,9 @@ class IkMode(enum.Enum):
     """Both failed (or an input was invalid): dq = clip(0, dq_min, dq_max)."""
 
 
+_FLOAT64 = np.dtype(np.float64)
+
+
 def _frozen_float_array(value: object, field: str, ndim: int) -> np.ndarray:
     try:
         arr = np.array(value, dtype=np.float64, copy=True, order="C")
@@ -82,6 +85,44 @@ class LinearCondition:
         object.__setattr__(self, "A", A)
         object.__setattr__(self, "a", a)
         object.__setattr__(self, "weight", weight)
+
+    @classmethod
+    def from_owned_arrays(
+        cls, A: np.ndarray, a: np.ndarray, weight: float, name: str = ""
+    ) -> LinearCondition:
+        """Per-step constructor for arrays the caller has just built and hands over (no copy).
+
+        When `A` is a float64 (k, n) and `a` a float64 (k,) ndarray, both finite, and `weight` a
+        float in [0, inf), the condition takes the arrays as they are (made read-only) instead of
+        copying them; the caller must not keep writing to them (or to their base). Anything else
+        goes through the validating constructor, so the result and the errors are those of
+        ``LinearCondition(A, a, weight, name)``.
+        """
+        if (
+            type(A) is np.ndarray
+            and type(a) is np.ndarray
+            and A.dtype == _FLOAT64
+            and a.dtype == _FLOAT64
+            and A.ndim == 2
+            and A.shape[0] >= 1
+            and A.shape[1] >= 1
+            and a.shape == (A.shape[0],)
+            and type(weight) is float
+            and 0.0 <= weight < math.inf  # False for NaN
+            and type(name) is str
+            # x.x is finite iff x is (or it overflows: then the constructor decides precisely)
+            and math.isfinite(np.vdot(A, A))
+            and math.isfinite(np.vdot(a, a))
+        ):
+            A.flags.writeable = False
+            a.flags.writeable = False
+            condition = object.__new__(cls)
+            object.__setattr__(condition, "A", A)
+            object.__setattr__(condition, "a", a)
+            object.__setattr__(condition, "weight", weight)
+            object.__setattr__(condition, "name", name)
+            return condition
+        return cls(A, a, weight, name)
 
     @property
     def n_rows(self) -> int:

@@ -7,7 +7,7 @@ a plain list, so new interaction types are new classes, nothing else changes.
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from typing import TYPE_CHECKING, Protocol
 
 import numpy as np
@@ -45,6 +45,16 @@ class Subtask(Protocol):
         ...
 
 
+def _identity(cache: dict[int, np.ndarray], n: int) -> np.ndarray:
+    """A read-only (n, n) identity, built once per size and shared (it is never written)."""
+    eye = cache.get(n)
+    if eye is None:
+        eye = np.eye(n)
+        eye.flags.writeable = False
+        cache[n] = eye
+    return eye
+
+
 @dataclass(frozen=True, eq=False)
 class MinimumNorm:
     """A = I, a = 0 (eq. 19 with h = |dq|^2 / 2 around the current step): the pseudo-inverse
@@ -52,10 +62,19 @@ class MinimumNorm:
 
     weight: float = 1.0
     name: str = "minimum_norm"
+    # the condition is the same every step: validated once per joint count, then reused (its
+    # arrays are read-only, so sharing it between steps is safe)
+    _conditions: dict[int, LinearCondition] = field(
+        default_factory=dict, init=False, repr=False, compare=False
+    )
 
     def rows(self, ctx: SubtaskContext) -> LinearCondition:
         n = ctx.q_rad.shape[0]
-        return LinearCondition(np.eye(n), np.zeros(n), self.weight, self.name)
+        condition = self._conditions.get(n)
+        if condition is None:
+            condition = LinearCondition(np.eye(n), np.zeros(n), self.weight, self.name)
+            self._conditions[n] = condition
+        return condition
 
 
 @dataclass(frozen=True, eq=False)
@@ -70,9 +89,11 @@ class HeightHold:
     name: str = "height_hold"
 
     def rows(self, ctx: SubtaskContext) -> LinearCondition:
+        # the flange Jacobian and pose are computed once per kinematics update (shared with the
+        # main task) and are read-only, so the z row can be handed over as a view
         J = ctx.kin.flange_jacobian()
         z = ctx.kin.flange.p_world_m[2]
-        return LinearCondition(
+        return LinearCondition.from_owned_arrays(
             J[2:3], np.array([self.gain * (self.z0_m - z)]), self.weight, self.name
         )
 
@@ -87,6 +108,9 @@ class JointLimitAvoidance:
     weight: float = 0.1
     step_size: float = 1e-3
     name: str = "joint_limit_avoidance"
+    _identities: dict[int, np.ndarray] = field(
+        default_factory=dict, init=False, repr=False, compare=False
+    )
 
     def cost(self, q_rad: np.ndarray) -> float:
         """h(q) [-]."""
@@ -102,8 +126,11 @@ class JointLimitAvoidance:
 
     def rows(self, ctx: SubtaskContext) -> LinearCondition:
         n = ctx.q_rad.shape[0]
-        return LinearCondition(
-            np.eye(n), -self.step_size * self.gradient(ctx.q_rad), self.weight, self.name
+        return LinearCondition.from_owned_arrays(
+            _identity(self._identities, n),
+            -self.step_size * self.gradient(ctx.q_rad),
+            self.weight,
+            self.name,
         )
 
 
@@ -130,7 +157,7 @@ class CommandedFrameMotion:
             dx = np.zeros(len(self.mask))
         else:
             dx = np.asarray(twist, dtype=float)[list(self.mask)] * ctx.sample_time_s
-        return LinearCondition(J_m, dx, self.weight, self.name)
+        return LinearCondition.from_owned_arrays(J_m, dx, self.weight, self.name)  # new arrays
 
 
 def deadband(values: np.ndarray, width: float) -> np.ndarray:
@@ -160,13 +187,16 @@ class TouchYield:
         self.deadband_nm = deadband_nm
         self.weight = weight
         self.last_tau_ext_nm = np.zeros_like(self.gains_rad_per_nm)
+        self._identities: dict[int, np.ndarray] = {}
 
     def rows(self, ctx: SubtaskContext) -> LinearCondition:
         tau_ext = self.estimator.update(ctx.frame)
         self.last_tau_ext_nm = tau_ext
         n = ctx.q_rad.shape[0]
-        a = -self.gains_rad_per_nm * deadband(tau_ext, self.deadband_nm)
-        return LinearCondition(np.eye(n), a, self.weight, self.name)
+        a = -self.gains_rad_per_nm * deadband(tau_ext, self.deadband_nm)  # a new array
+        return LinearCondition.from_owned_arrays(
+            _identity(self._identities, n), a, self.weight, self.name
+        )
 
 
 class CollisionAvoidance:
@@ -220,4 +250,6 @@ class CollisionAvoidance:
             a_rows.append(-self.rate * V)
         if not A_rows:
             return None
-        return LinearCondition(np.array(A_rows), np.array(a_rows), self.weight, self.name)
+        return LinearCondition.from_owned_arrays(
+            np.array(A_rows), np.array(a_rows), self.weight, self.name
+        )
