@@ -74,15 +74,15 @@ def run_hold(request: RunRequest) -> ScenarioResult:
     for k in range(n_steps):
         robot.advance_physics(1)
         response[k] = (robot.truth().q_rad - q_home) / STEP_SIZE_RAD
+    # the -3 dB bandwidth of a fitted 2nd-order model is robust; its omega_n and zeta are not (the
+    # 1 kHz semi-implicit Euler step leads a continuous model by about one step), so only it is reported
     fits = [fit_step_bandwidth(t, response[:, j]) for j in range(7)]
-    bandwidth = min(f[0] for f in fits)
+    bandwidth = min(f[0] for f in fits)  # the slowest joint
     series = log.arrays()
     metrics = {
         "flange_drift_max_mm": float(np.max(series["flange_drift_mm"])),
         "joint_tracking_bandwidth_rad_s": bandwidth,
         "joint_tracking_bandwidth_hz": bandwidth / (2.0 * math.pi),
-        "joint_natural_frequency_rad_s": min(f[1] for f in fits),
-        "joint_damping_ratio_fitted": float(np.median([f[2] for f in fits])),
         "real_time_factor": request.duration_s / wall if wall > 0 else float("inf"),
     }
 
