@@ -20,6 +20,7 @@ for eq. 17) and the ``u`` applied over ``[t_k, t_k+1]``.
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -120,6 +121,8 @@ def _finite_or(values: np.ndarray, fallback: np.ndarray) -> np.ndarray:
 
 
 def _as_pair(name: str, value: object) -> np.ndarray:
+    if type(value) is np.ndarray and value.dtype == np.float64 and value.shape == (2,):
+        return value  # already what the conversion below would give (it is only read)
     arr = np.asarray(value, dtype=float).reshape(-1)
     if arr.shape != (2,):
         raise DesignError(f"{name} must have shape (2,), got {arr.shape}")
@@ -258,7 +261,12 @@ class BalanceController:
         """One control step from the measured tilt ``[alpha, beta]`` and EE position ``[x, y]``."""
         tilt = _as_pair("tilt_alpha_beta_rad", tilt_alpha_beta_rad)
         ee = _as_pair("ee_xy_m", ee_xy_m)
-        finite = bool(np.all(np.isfinite(tilt)) and np.all(np.isfinite(ee)))
+        # the two planes' scalars as Python floats: the same IEEE operations as on the arrays,
+        # without numpy's per-call overhead on 2-element arrays
+        tilt_a, tilt_b = tilt.tolist()
+        ee_x, ee_y = ee.tolist()
+        isfinite = math.isfinite
+        finite = isfinite(tilt_a) and isfinite(tilt_b) and isfinite(ee_x) and isfinite(ee_y)
         if not finite:
             self.non_finite_count += 1
         if not self._initialized:
@@ -266,26 +274,39 @@ class BalanceController:
                 return self._waiting_command(tilt, ee)
             self.reset(ee, tilt)
         T = self._T
-        y_alpha = np.array([tilt[0], ee[1] - self._r0[1]])
-        y_beta = np.array([tilt[1], ee[0] - self._r0[0]])
-        xa = self._obs_alpha.update(y_alpha, self._u_prev[1])
-        xb = self._obs_beta.update(y_beta, self._u_prev[0])
-        u_raw = np.array([float(self.lqr_beta.k @ xb), float(self.lqr_alpha.k @ xa)])
-        u_raw = _finite_or(u_raw, np.zeros(2))
+        r0_x, r0_y = self._r0.tolist()
+        u_prev_x, u_prev_y = self._u_prev.tolist()
+        y_alpha = np.array([tilt_a, ee_y - r0_y])
+        y_beta = np.array([tilt_b, ee_x - r0_x])
+        xa = self._obs_alpha.update(y_alpha, u_prev_y)
+        xb = self._obs_beta.update(y_beta, u_prev_x)
+        u_raw_x = float(self.lqr_beta.k.dot(xb))
+        u_raw_y = float(self.lqr_alpha.k.dot(xa))
+        if not isfinite(u_raw_x):
+            u_raw_x = 0.0
+        if not isfinite(u_raw_y):
+            u_raw_y = 0.0
         lim = self._settings.max_accel_m_s2
-        u = np.clip(u_raw, -lim, lim)
-        clipped = np.abs(u_raw) > lim
-        if np.any(clipped):
+        u_x = min(max(u_raw_x, -lim), lim)  # np.clip on a finite value
+        u_y = min(max(u_raw_y, -lim), lim)
+        clipped_x = abs(u_raw_x) > lim
+        clipped_y = abs(u_raw_y) > lim
+        if clipped_x or clipped_y:
             self.clip_count += 1
-        self._x_d = self._x_d + self._xd_dot * T + 0.5 * u * T * T
-        self._xd_dot = self._xd_dot + u * T
+        x_d_x, x_d_y = self._x_d.tolist()
+        v_x, v_y = self._xd_dot.tolist()
+        self._x_d = np.array(
+            [x_d_x + v_x * T + 0.5 * u_x * T * T, x_d_y + v_y * T + 0.5 * u_y * T * T]
+        )
+        self._xd_dot = np.array([v_x + u_x * T, v_y + u_y * T])
+        u = np.array([u_x, u_y])
         self._u_prev = u
         cmd = BalanceCommand(
             x_d_xy_m=self._x_d.copy(),
             xd_dot_xy_m_s=self._xd_dot.copy(),
             u_xy_m_s2=u.copy(),
-            u_unclipped_xy_m_s2=u_raw,
-            clipped_xy=clipped,
+            u_unclipped_xy_m_s2=np.array([u_raw_x, u_raw_y]),
+            clipped_xy=np.array([clipped_x, clipped_y]),
             state_alpha=xa,
             state_beta=xb,
             measurement_used=np.array(

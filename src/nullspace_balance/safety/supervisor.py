@@ -6,6 +6,7 @@ inclination sensor, and says why it stopped. Once stopped, the arm is held where
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 from enum import Enum
 
@@ -74,15 +75,17 @@ class Supervisor:
         """Pass, clip or replace the proposed joint target; latch a stop when a condition fires."""
         assert self._last_good is not None, "Supervisor.reset() first"
         d = self._description
-        if not self.stopped:
-            if float(np.max(np.abs(tilt_estimate_rad))) > self._settings.fall_threshold_rad:
+        if self.reason is StopReason.NONE:
+            # NaN propagates through max (and then compares False), as with np.max
+            if float(np.abs(tilt_estimate_rad).max()) > self._settings.fall_threshold_rad:
                 self.reason = StopReason.PENDULUM_FALLEN
             elif predict_only_cycles > self._settings.max_predict_only_cycles:
                 self.reason = StopReason.TILT_SENSOR_STALE
-        if self.stopped:
+        if self.reason is not StopReason.NONE:
             return SupervisedCommand(JointCommand(self._last_good.copy()), True, self.reason, False)
         q = np.asarray(q_proposed_rad, dtype=float)
-        if not np.all(np.isfinite(q)):
+        # q.q is finite iff every entry is (an overflowing sum falls back to the entry-wise test)
+        if not (math.isfinite(np.vdot(q, q)) or np.isfinite(q).all()):
             self._non_finite += 1
             if self._non_finite > self._settings.max_non_finite_cycles:
                 self.reason = StopReason.NON_FINITE_COMMAND
@@ -90,7 +93,8 @@ class Supervisor:
                 JointCommand(self._last_good.copy()), self.stopped, self.reason, False
             )
         self._non_finite = 0
-        q_clipped = np.clip(q, d.q_min_rad, d.q_max_rad)
-        clipped = bool(np.any(q_clipped != q))
+        # np.clip(q, q_min, q_max) for a finite q, without np.clip's dispatch overhead
+        q_clipped = np.minimum(np.maximum(q, d.q_min_rad), d.q_max_rad)
+        clipped = bool((q_clipped != q).any())
         self._last_good = q_clipped
         return SupervisedCommand(JointCommand(q_clipped.copy()), False, self.reason, clipped)
