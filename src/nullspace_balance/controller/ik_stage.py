@@ -46,6 +46,7 @@ class RedundantIk:
         self._main_task: MainTask | None = None
         self.q_cmd_rad = np.zeros(description.n_joints)
         self.mode_counts = {m.name.lower(): 0 for m in IkMode}
+        self._mode_key = {m: m.name.lower() for m in IkMode}
         self.last_rows: MainTaskRows | None = None
         # eq. 18's limits and settings, validated and precomputed once. If they are refused, every
         # step calls `joint_step_bounds`, which raises the same error there (as it always did).
@@ -73,8 +74,9 @@ class RedundantIk:
 
     def flange_position(self, q_rad: np.ndarray) -> np.ndarray:
         """World flange position at `q_rad` (forward kinematics, eq. 8)."""
-        self.kinematics.update(q_rad)
-        return self.kinematics.flange.p_world_m.copy()
+        kin = self.kinematics
+        kin.update(q_rad)
+        return kin.data.site_xpos[kin.index.flange_site].copy()  # = kin.flange.p_world_m
 
     def step(self, frame: SensorFrame, x_d_xy_m: np.ndarray, xd_dot_xy_m_s: np.ndarray) -> IkStep:
         """Solve one step toward (x_d, x_d_dot) from q_cmd; the caller decides whether to apply it."""
@@ -99,5 +101,5 @@ class RedundantIk:
                 velocity_scale=self._config.ik.velocity_scale,
             )
         ik = self._solver.solve(rows.J_main, rows.dx_main, conditions, lo, hi)
-        self.mode_counts[ik.mode.name.lower()] += 1
+        self.mode_counts[self._mode_key[ik.mode]] += 1
         return ik

@@ -87,8 +87,8 @@ class ArmKinematics:
         pose = self._flange_pose
         if pose is None:
             pose = self.site_pose(self.index.flange_site)
-            pose.p_world_m.flags.writeable = False
-            pose.R_world.flags.writeable = False
+            pose.p_world_m.setflags(write=False)
+            pose.R_world.setflags(write=False)
             self._flange_pose = pose
         return pose
 
@@ -97,7 +97,7 @@ class ArmKinematics:
         J = self._flange_jacobian
         if J is None:
             J = self.site_jacobian(self.index.flange_site)
-            J.flags.writeable = False
+            J.setflags(write=False)
             self._flange_jacobian = J
         return J
 

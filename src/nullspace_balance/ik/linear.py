@@ -44,7 +44,7 @@ def _frozen_float_array(value: object, field: str, ndim: int) -> np.ndarray:
         raise IkInputError(f"{field}: expected a {ndim}-D array, got shape {arr.shape}")
     if not np.isfinite(arr).all():
         raise IkInputError(f"{field}: contains NaN or inf")
-    arr.flags.writeable = False
+    arr.setflags(write=False)
     return arr
 
 
@@ -114,8 +114,8 @@ class LinearCondition:
             and math.isfinite(np.vdot(A, A))
             and math.isfinite(np.vdot(a, a))
         ):
-            A.flags.writeable = False
-            a.flags.writeable = False
+            A.setflags(write=False)
+            a.setflags(write=False)
             condition = object.__new__(cls)
             object.__setattr__(condition, "A", A)
             object.__setattr__(condition, "a", a)

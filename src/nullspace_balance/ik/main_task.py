@@ -38,9 +38,15 @@ class MainTask:
         """Eq. 22: dx_mod = x_d_dot Ta + k (x_d - x) for x, y; k * orientation error for rx, ry, rz."""
         pose = kin.flange
         J = kin.flange_jacobian()
-        e_xy = np.asarray(x_d_xy_m) - pose.p_world_m[:2]
         e_rot = rotation_error_world(self.R_desired, pose.R_world)
-        dx = np.empty(5)
-        dx[:2] = np.asarray(xd_dot_xy_m_s) * self.sample_time_s + self.gain * e_xy
-        dx[2:] = self.gain * e_rot
-        return MainTaskRows(J[MAIN_TASK_ROWS], dx, e_xy, e_rot)
+        # element by element as Python floats: the same IEEE operations as on the small arrays
+        p_x, p_y = pose.p_world_m[:2].tolist()
+        x_d_x, x_d_y = np.asarray(x_d_xy_m, dtype=float).tolist()
+        v_x, v_y = np.asarray(xd_dot_xy_m_s, dtype=float).tolist()
+        e_x = x_d_x - p_x
+        e_y = x_d_y - p_y
+        r_x, r_y, r_z = e_rot.tolist()
+        T = self.sample_time_s
+        k = self.gain
+        dx = np.array([v_x * T + k * e_x, v_y * T + k * e_y, k * r_x, k * r_y, k * r_z])
+        return MainTaskRows(J[MAIN_TASK_ROWS], dx, np.array([e_x, e_y]), e_rot)

@@ -323,6 +323,30 @@ def _singular_values_function() -> Callable[[np.ndarray], tuple[np.ndarray, int]
     return singular_values
 
 
+def _well_conditioned_function(m: int, threshold: float) -> Callable[[np.ndarray], bool]:
+    """A cheap sufficient test of ``sigma_min(J) >= threshold`` for an (m, n) J, m <= n.
+
+    sigma_min(J)^2 is the smallest eigenvalue of J J^T, so the test holds iff
+    J J^T - threshold^2 I is positive definite: one 5x5 Cholesky (LAPACK dpotrf, about a third of
+    the cost of the singular values). Where it fails the caller computes the singular values and
+    decides on them exactly as before; rounding can only matter for sigma_min within about 1e-9
+    (relative) of the threshold.
+    """
+    from scipy.linalg import lapack
+
+    dpotrf = lapack.dpotrf
+    shift = np.eye(m) * (threshold * threshold)
+    gram = np.empty((m, m))
+
+    def well_conditioned(J: np.ndarray) -> bool:
+        np.dot(J, J.T, out=gram)
+        np.subtract(gram, shift, out=gram)
+        _c, info = dpotrf(gram, lower=0, clean=0)
+        return int(info) == 0
+
+    return well_conditioned
+
+
 def _bounds_or_none(
     dq_min_rad: object, dq_max_rad: object, n: int
 ) -> tuple[np.ndarray | None, np.ndarray | None]:
@@ -390,10 +414,15 @@ class IkSolver:
         self._allocate_stack(4 * n)
         self._r = np.empty(m)
         self._singular_values = _singular_values_function()
+        self._well_conditioned = _well_conditioned_function(m, self._sv_threshold)
+        # the condition stacked in each slot of `_W` last step: an unchanged (immutable)
+        # condition object, e.g. MinimumNorm's, need not be written again
+        self._stacked: list[tuple[LinearCondition, int]] = []
         self._tmp = np.empty(n)
 
     def _allocate_stack(self, rows: int) -> None:
         n = self.n_joints
+        self._stacked = []
         self._W = np.zeros((rows, n))
         self._W.flat[: n * n : n + 1] = math.sqrt(self._damping)
         self._Wa = np.zeros(rows)
@@ -479,8 +508,16 @@ class IkSolver:
             Wa = self._Wa[:rows]
             r0 = n
             multiply = np.multiply
-            for c in conditions:
+            stacked = self._stacked
+            for i, c in enumerate(conditions):
                 r1 = r0 + c.A.shape[0]
+                if i < len(stacked):
+                    if stacked[i][0] is c and stacked[i][1] == r0:
+                        r0 = r1
+                        continue  # the same frozen condition with read-only arrays: rows as is
+                    stacked[i] = (c, r0)
+                else:
+                    stacked.append((c, r0))
                 w = c.weight
                 multiply(c.A, w, out=W[r0:r1])
                 multiply(c.a, -w, out=Wa[r0:r1])  # -w a: gives f = -sum w^2 A'a directly
@@ -492,7 +529,7 @@ class IkSolver:
 
         # --- HARD: main task as equality (eq. 16), bounds (eq. 18) ---
         reason: str
-        if self._sv_threshold > 0.0:
+        if self._sv_threshold > 0.0 and not self._well_conditioned(J):
             sv, info = self._singular_values(J)
             sigma_min = float(sv[-1]) if info == 0 else 0.0
             if sigma_min < self._sv_threshold:

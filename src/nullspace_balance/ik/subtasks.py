@@ -50,7 +50,7 @@ def _identity(cache: dict[int, np.ndarray], n: int) -> np.ndarray:
     eye = cache.get(n)
     if eye is None:
         eye = np.eye(n)
-        eye.flags.writeable = False
+        eye.setflags(write=False)
         cache[n] = eye
     return eye
 
