@@ -179,10 +179,13 @@ class _DaqpBackend:
         lo: np.ndarray,
         hi: np.ndarray,
     ) -> _SolveResult:
+        n = self._n
         bu = self._bu_hard
         bl = self._bl_hard
-        np.concatenate((hi, dx), out=bu)
-        np.concatenate((lo, dx), out=bl)
+        bu[:n] = hi  # slice copies: cheaper than np.concatenate(..., out=) on these sizes
+        bu[n:] = dx
+        bl[:n] = lo
+        bl[n:] = dx
         return self._run(H, f, J, bu, bl, self._sense_hard)
 
     def solve_soft(
@@ -471,22 +474,24 @@ class IkSolver:
             )  # fmt: skip
         isfinite = math.isfinite
         vdot = np.vdot  # x.x is NaN/inf iff x holds a NaN/inf (or overflows: precise check then)
-        if not isfinite(vdot(J, J)):
-            msg = _first_bad("J_main", J, allow_inf=False)
-            if msg is not None:
-                return self._hold(msg, None, None, lo, hi)
-        if not isfinite(vdot(dx, dx)):
-            msg = _first_bad("dx_main", dx, allow_inf=False)
-            if msg is not None:
-                return self._hold(msg, J, None, lo, hi)
-        if not isfinite(vdot(lo, lo)):
-            msg = _first_bad("dq_min_rad", lo, allow_inf=True)
-            if msg is not None:
-                return self._hold(msg, J, dx, lo, hi)
-        if not isfinite(vdot(hi, hi)):
-            msg = _first_bad("dq_max_rad", hi, allow_inf=True)
-            if msg is not None:
-                return self._hold(msg, J, dx, lo, hi)
+        # one test for all four inputs in the usual case; the precise ones only if it fails
+        if not isfinite(vdot(J, J) + vdot(dx, dx) + vdot(lo, lo) + vdot(hi, hi)):
+            if not isfinite(vdot(J, J)):
+                msg = _first_bad("J_main", J, allow_inf=False)
+                if msg is not None:
+                    return self._hold(msg, None, None, lo, hi)
+            if not isfinite(vdot(dx, dx)):
+                msg = _first_bad("dx_main", dx, allow_inf=False)
+                if msg is not None:
+                    return self._hold(msg, J, None, lo, hi)
+            if not isfinite(vdot(lo, lo)):
+                msg = _first_bad("dq_min_rad", lo, allow_inf=True)
+                if msg is not None:
+                    return self._hold(msg, J, dx, lo, hi)
+            if not isfinite(vdot(hi, hi)):
+                msg = _first_bad("dq_max_rad", hi, allow_inf=True)
+                if msg is not None:
+                    return self._hold(msg, J, dx, lo, hi)
 
         # --- cost of eq. 15/20: H = sum w_i^2 A_i'A_i + damping I, f = -sum w_i^2 A_i'a_i ---
         if len(conditions) == 0:
