@@ -1,0 +1,134 @@
+"""Our IK step and whole control step next to mink's `solve_ik` on the same arm, in one run.
+
+    pip install -e ".[bench]" && python benchmarks/bench_peers.py [n_steps]
+
+Every path follows the same horizontal circle of the flange (radius 2 cm, 1 Hz) from `home` at the
+6 ms control period, keeping the flange orientation:
+- ours, IK only: `RedundantIk.step` (5-row main task as equality, minimum norm + height hold,
+  joint-step bounds, daqp) and the update of q;
+- ours, whole control step: Kalman + LQR + IK + supervisor (`NullspaceBalanceController.step`) on a
+  frame whose tilt is zero, so the balance controller is exercised but the circle is commanded;
+- mink 1.3 `solve_ik`: the flange FrameTask as a hard constraint (6 rows: mink cannot free world z),
+  a posture task in the cost, configuration and velocity limits, daqp; plus `integrate_inplace`.
+Medians and p90 in microseconds, and ratios to mink. The machine is noisy: run it more than once.
+"""
+
+from __future__ import annotations
+
+import math
+import sys
+import time
+
+import numpy as np
+
+from nullspace_balance.config import load_config
+from nullspace_balance.controller.ik_stage import RedundantIk
+from nullspace_balance.controller.loop import NullspaceBalanceController
+from nullspace_balance.model.build import JOINT_VELOCITY_LIMITS_RAD_S, build_model
+from nullspace_balance.model.names import ARM_JOINTS, FLANGE_SITE
+from nullspace_balance.scenarios.closed_loop import base_subtasks
+from nullspace_balance.sim.interface import SensorFrame
+from nullspace_balance.sim.plant import SimulatedRobot
+
+T_S = 0.006
+RADIUS_M = 0.02
+FREQUENCY_HZ = 1.0
+
+
+def _circle(p0: np.ndarray, k: int) -> np.ndarray:
+    phase = 2.0 * math.pi * FREQUENCY_HZ * k * T_S
+    return p0[:2] + RADIUS_M * np.array([math.cos(phase) - 1.0, math.sin(phase)])
+
+
+def _stats(samples_us: list[float]) -> tuple[float, float]:
+    v = np.array(samples_us)
+    return float(np.median(v)), float(np.percentile(v, 90))
+
+
+def ours_ik(n: int) -> tuple[list[float], float]:
+    config = load_config(overrides=["pendulum.locked=true"])
+    robot = SimulatedRobot(config, seed=0)
+    controller = NullspaceBalanceController(config, robot.description)
+    frame = robot.read()
+    controller.reset(frame)
+    controller.subtasks = base_subtasks(config, controller)
+    ik: RedundantIk = controller.ik
+    p0 = ik.flange_position(ik.q_cmd_rad)
+    times = []
+    for k in range(1, n + 1):
+        t0 = time.perf_counter_ns()
+        step, _ = controller.follow(frame, _circle(p0, k))
+        ik.q_cmd_rad = ik.q_cmd_rad + step.dq_rad
+        times.append((time.perf_counter_ns() - t0) / 1e3)
+    error = np.linalg.norm(ik.flange_position(ik.q_cmd_rad)[:2] - _circle(p0, n))
+    return times, float(error)
+
+
+def ours_whole_step(n: int) -> list[float]:
+    config = load_config(overrides=["pendulum.locked=true"])
+    robot = SimulatedRobot(config, seed=0)
+    controller = NullspaceBalanceController(config, robot.description)
+    frame = robot.read()
+    controller.reset(frame)
+    controller.subtasks = base_subtasks(config, controller)
+    times = []
+    q = frame.q_rad
+    for k in range(n):
+        f = SensorFrame(k * T_S, q, np.zeros(7), frame.tau_sensed_nm, np.zeros(2), True)
+        t0 = time.perf_counter_ns()
+        step = controller.step(f)
+        times.append((time.perf_counter_ns() - t0) / 1e3)
+        q = step.command.q_target_rad
+    return times
+
+
+def mink_ik(n: int) -> tuple[list[float], float] | None:
+    try:
+        import mink
+    except ImportError:
+        return None
+    model = build_model(load_config())
+    configuration = mink.Configuration(model, model.key("home").qpos.copy())
+    frame_task = mink.FrameTask(FLANGE_SITE, "site", position_cost=1.0, orientation_cost=1.0)
+    posture = mink.PostureTask(model, cost=1e-2)
+    posture.set_target(model.key("home").qpos)
+    velocities = dict(zip(ARM_JOINTS, JOINT_VELOCITY_LIMITS_RAD_S, strict=True))
+    limits = [mink.ConfigurationLimit(model), mink.VelocityLimit(model, velocities)]
+    start = configuration.get_transform_frame_to_world(FLANGE_SITE, "site")
+    p0 = start.translation()
+    times = []
+    for k in range(1, n + 1):
+        target = p0.copy()
+        target[:2] = _circle(p0, k)
+        frame_task.set_target(mink.SE3.from_rotation_and_translation(start.rotation(), target))
+        t0 = time.perf_counter_ns()
+        v = mink.solve_ik(
+            configuration, [posture], T_S, "daqp", limits=limits, constraints=[frame_task]
+        )
+        configuration.integrate_inplace(v, T_S)
+        times.append((time.perf_counter_ns() - t0) / 1e3)
+    reached = configuration.get_transform_frame_to_world(FLANGE_SITE, "site").translation()
+    return times, float(np.linalg.norm(reached[:2] - _circle(p0, n)))
+
+
+def main(n: int) -> None:
+    ik_times, ik_error = ours_ik(n)
+    rows = [
+        ("ours: IK step (follow)", ik_times, ik_error),
+        ("ours: whole control step", ours_whole_step(n), float("nan")),
+    ]
+    peer = mink_ik(n)
+    print(f"{n} steps of a 2 cm / 1 Hz flange circle at Ta = 6 ms")
+    print(f"{'path':34s} {'median_us':>10s} {'p90_us':>10s} {'vs mink':>8s} {'final_err_mm':>13s}")
+    base = _stats(peer[0])[0] if peer is not None else float("nan")
+    if peer is not None:
+        rows.append(("mink 1.3 solve_ik + integrate", peer[0], peer[1]))
+    else:
+        print("(mink not installed: pip install -e '.[bench]')")
+    for name, samples, error in rows:
+        med, p90 = _stats(samples)
+        print(f"{name:34s} {med:10.1f} {p90:10.1f} {med / base:8.2f} {1e3 * error:13.3f}")
+
+
+if __name__ == "__main__":
+    main(int(sys.argv[1]) if len(sys.argv) > 1 else 1000)
