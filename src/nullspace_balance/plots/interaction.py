@@ -3,18 +3,29 @@
 from __future__ import annotations
 
 import numpy as np
+from matplotlib.axes import Axes
 from matplotlib.figure import Figure
 
 from nullspace_balance.log import TimeSeries
 
 
-def _tilt_axis(ax: object, log: TimeSeries) -> None:
+def _tilt_axis(ax: Axes, log: TimeSeries) -> None:
     t = log["t_s"]
     for i, name in enumerate(("alpha", "beta")):
-        ax.plot(t, log["tilt_true_deg"][:, i], lw=1.0, label=name)  # type: ignore[attr-defined]
-    ax.set_ylabel("tilt [deg]")  # type: ignore[attr-defined]
-    ax.legend(fontsize=7, loc="upper right")  # type: ignore[attr-defined]
-    ax.grid(True, alpha=0.3)  # type: ignore[attr-defined]
+        ax.plot(t, log["tilt_true_deg"][:, i], lw=1.0, label=name)
+    ax.set_ylabel("tilt [deg]")
+    ax.legend(fontsize=7, loc="upper right")
+    ax.grid(True, alpha=0.3)
+
+
+def _joint_motion_axis(ax: Axes, log: TimeSeries) -> None:
+    t = log["t_s"]
+    q = np.degrees(log["q_rad"] - log["q_rad"][0])
+    for j in range(q.shape[1]):
+        ax.plot(t, q[:, j], lw=1.0, label=f"q{j + 1}")
+    ax.set_ylabel("joint motion [deg]")
+    ax.legend(ncols=7, fontsize=7)
+    ax.grid(True, alpha=0.3)
 
 
 def command_figure(log: TimeSeries) -> Figure:
@@ -22,12 +33,7 @@ def command_figure(log: TimeSeries) -> Figure:
     fig = Figure(figsize=(9, 8), constrained_layout=True)
     ax1, ax2, ax3 = fig.subplots(3, 1, sharex=True)
     t = log["t_s"]
-    q = np.degrees(log["q_rad"] - log["q_rad"][0])
-    for j in range(q.shape[1]):
-        ax1.plot(t, q[:, j], lw=1.0, label=f"q{j + 1}")
-    ax1.set_ylabel("joint motion [deg]")
-    ax1.legend(ncols=7, fontsize=7)
-    ax1.grid(True, alpha=0.3)
+    _joint_motion_axis(ax1, log)
     ax1.set_title("Nullspace motion by command (teach device on the elbow)")
     elbow = 1e3 * (log["p_world_elbow_m"] - log["p_world_elbow_m"][0])
     flange = 1e3 * (log["p_world_flange_m"] - log["p_world_flange_m"][0])
@@ -64,12 +70,7 @@ def touch_figure(log: TimeSeries, push_start_s: float, push_end_s: float) -> Fig
     ax1.grid(True, alpha=0.3)
     for ax in (ax1, ax2, ax3):
         ax.axvspan(push_start_s, push_end_s, color="orange", alpha=0.12)
-    q = np.degrees(log["q_rad"] - log["q_rad"][0])
-    for j in range(q.shape[1]):
-        ax2.plot(t, q[:, j], lw=1.0, label=f"q{j + 1}")
-    ax2.set_ylabel("joint motion [deg]")
-    ax2.legend(ncols=7, fontsize=7)
-    ax2.grid(True, alpha=0.3)
+    _joint_motion_axis(ax2, log)
     _tilt_axis(ax3, log)
     ax3.set_xlabel("time [s]")
     return fig
