@@ -75,6 +75,11 @@ def run(
     duration_s = chosen.default_duration_s if duration is None else duration
     if not math.isfinite(duration_s) or not 0.0 < duration_s <= 3600.0:
         _refuse(f"--duration {duration_s}: must be a finite number of seconds in (0, 3600]")
+    if duration_s < chosen.min_duration_s:
+        _refuse(
+            f"--duration {duration_s}: {chosen.name} needs at least {chosen.min_duration_s:g} s "
+            f"(its scripted events end then); accepted: [{chosen.min_duration_s:g}, 3600]"
+        )
     if out.exists() and not out.is_dir():
         _refuse(f"--out {out}: exists and is not a directory")
     try:

@@ -43,6 +43,7 @@ def test_run_hold_writes_outputs(tmp_path: Path) -> None:
         (["run", "hold", "--set", "pendulum.mass_kg=nan"], "pendulum.mass_kg"),
         (["run", "hold", "--set", "pendulum.mass_kg=-0.1"], "pendulum.mass_kg"),
         (["run", "hold", "--duration", "-1"], "--duration"),
+        (["run", "touch", "--duration", "2"], "touch needs at least 4.6 s"),
         # designs that cannot work are refused before the run, naming the fields
         (["run", "stabilize", "--set", "control.lqr_q_diag=[0, 0, 0, 0]"], "control.lqr_q_diag"),
         (["run", "stabilize", "--set", "ik.solver=osqp"], "ik.solver"),

@@ -39,3 +39,4 @@ class Scenario:
     default_duration_s: float
     run: Callable[[RunRequest], ScenarioResult]
     config_defaults: Mapping[str, Mapping[str, Any]] = field(default_factory=dict)
+    min_duration_s: float = 0.0  # shorter runs would end before the scenario's scripted events

@@ -18,6 +18,7 @@ import numpy as np
 from nullspace_balance.config import Config
 from nullspace_balance.controller.loop import ControlStep, NullspaceBalanceController
 from nullspace_balance.devices.base import ScriptedDevice
+from nullspace_balance.errors import NullspaceBalanceError
 from nullspace_balance.ik.subtasks import (
     CollisionAvoidance,
     CommandedFrameMotion,
@@ -41,6 +42,11 @@ from nullspace_balance.scenarios.closed_loop import (
 from nullspace_balance.sensing.external_torque import make_external_torque_estimator
 from nullspace_balance.sim.interface import SensorFrame
 from nullspace_balance.sim.plant import SimulatedRobot
+
+
+class ScenarioTooShortError(NullspaceBalanceError):
+    """A run too short for the scenario's scripted events."""
+
 
 INTERACTION_START_S = 2.0  # the rod has settled by then (stabilize: settling < 1 s)
 
@@ -244,6 +250,10 @@ def touch_metrics(run: ClosedLoopResult, config: Config) -> dict[str, Any]:
     """Yield direction and the accuracy of both external-torque estimators during the push."""
     log = run.log
     t = log["t_s"]
+    if t[-1] < PUSH_END_S:
+        raise ScenarioTooShortError(
+            f"the run ended at {t[-1]:.2f} s, before the push ends at {PUSH_END_S} s"
+        )
     i0 = int(np.searchsorted(t, PUSH_START_S))
     i1 = int(np.searchsorted(t, PUSH_END_S)) - 1
     elbow = log["p_world_elbow_m"]
@@ -349,16 +359,19 @@ TOUCH = Scenario(
     description="20 N push on link 4 for 2 s, sensed by the torque sensors: the arm yields (fig. 8).",
     default_duration_s=7.0,
     run=run_touch,
+    min_duration_s=PUSH_END_S + 0.1,
 )
 AVOID = Scenario(
     name="avoid",
     description="A tracked 5 cm sphere moves into the elbow's path; nullspace avoidance (fig. 9).",
     default_duration_s=12.0,
     run=run_avoid,
+    min_duration_s=OBSTACLE_APPROACH[1],
 )
 INTERACT = Scenario(
     name="interact",
     description="Teach device, touch and obstacle avoidance at once while balancing.",
     default_duration_s=11.0,
     run=run_interact,
+    min_duration_s=max(PUSH_END_S + 0.1, OBSTACLE_APPROACH[1]),
 )
