@@ -238,7 +238,7 @@ def load_config(
     if config_file is not None:
         path = Path(config_file)
         if not path.is_file():
-            raise ConfigError(f"--config {path}: no such file; give a TOML file path")
+            raise ConfigError(f"--config {path}: not a file; give the path of a TOML file")
         try:
             user = tomllib.loads(path.read_text())
         except tomllib.TOMLDecodeError as exc:

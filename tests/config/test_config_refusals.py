@@ -59,5 +59,5 @@ def test_refuses_unknown_key_in_file(tmp_path: Path) -> None:
     f.write_text("[sensors]\ntilt_noise = 0.1\n")
     with pytest.raises(ConfigError, match=r"sensors\.tilt_noise"):
         load_config(f)
-    with pytest.raises(ConfigError, match="no such file"):
+    with pytest.raises(ConfigError, match="not a file"):
         load_config(tmp_path / "missing.toml")
