@@ -135,6 +135,8 @@ class InteractionConfig(BaseModel):
     avoidance_weight: NonNegativeFloat
     avoidance_influence_m: Annotated[float, Field(gt=0.0, le=1.0)]
     avoidance_rate: Annotated[float, Field(gt=0.0, le=1.0)]
+    avoidance_has_priority: bool
+    avoidance_priority_floor: Annotated[float, Field(ge=0.0, lt=1.0)]
     device_timeout_s: Annotated[float, Field(gt=0.0, le=10.0)]
 
 

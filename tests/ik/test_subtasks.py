@@ -175,3 +175,28 @@ def test_joint_limit_gradient_matches_finite_differences(kin: ArmKinematics) -> 
     assert np.all(
         np.sign(sub.rows(_ctx(kin, q)).a) == -np.sign(q - 0.5 * (idx.q_min_rad + idx.q_max_rad))
     )
+
+
+def test_user_subtasks_yield_to_a_near_obstacle(kin: ArmKinematics) -> None:
+    from nullspace_balance.ik.subtasks import CollisionAvoidance, YieldToAvoidance
+
+    q = _home(kin)
+    kin.update(q)
+    elbow = kin.data.xpos[kin.model.body("link4").id].copy()
+    factors = []
+    for offset_m, expected in ((0.5, 1.0), (0.27, None), (0.255, None), (0.0, 0.0)):
+        tracker = ScriptedDevice("tracker", lambda t, o=offset_m: elbow + np.array([0.0, o, 0.0]))
+        avoid = CollisionAvoidance(tracker, 0.15, 100.0, 0.3, 0.1, kin.index.arm_geoms[1:])
+        teach = ScriptedDevice("teach", lambda t: np.array([0.0, 0.1, 0.0, 0, 0, 0]))
+        command = CommandedFrameMotion(teach, kin.model.body("link4").id, 3.0, 0.1)
+        gated = YieldToAvoidance(command, avoid, floor=0.8)
+        ctx = _ctx(kin, q)
+        avoid.rows(ctx)  # evaluated first in the stack
+        cond = gated.rows(ctx)
+        d = avoid.last_distance_m
+        factor = float(np.clip((d - 0.12) / 0.03, 0.0, 1.0)) if d < 0.15 else 1.0
+        if expected is not None:
+            assert gated.last_factor == expected
+        assert cond is not None and cond.weight == pytest.approx(3.0 * factor)
+        factors.append(factor)
+    assert factors[0] == 1.0 and factors[-1] == 0.0 and 0.0 < min(factors[1:3]) < 1.0

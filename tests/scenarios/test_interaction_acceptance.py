@@ -62,5 +62,6 @@ def test_avoidance_keeps_the_obstacle_out() -> None:
 def test_all_at_once_stays_up() -> None:
     m = _run(INTERACT)
     _common(m)
-    assert m["min_obstacle_distance_m"] > 0.0  # no contact, even against command and push
+    # avoidance has priority: command and push fade out inside d0 (measured 0.76 d0)
+    assert m["min_obstacle_distance_m"] >= 0.6 * m["influence_distance_m"]
     assert m["yield_direction_cos"] >= 0.5

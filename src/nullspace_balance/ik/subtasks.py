@@ -253,3 +253,35 @@ class CollisionAvoidance:
         return LinearCondition.from_owned_arrays(
             np.array(A_rows), np.array(a_rows), self.weight, self.name
         )
+
+
+class YieldToAvoidance:
+    """Safety before interaction: scales a user-driven subtask (command, touch) down while an
+    obstacle is inside the influence distance, so a push or a teach device cannot drive the arm
+    into it. Weight factor clip((d - f d0) / ((1 - f) d0), 0, 1): 1 beyond d0, 0 at f d0 and closer
+    (f = `floor`), from the avoidance subtask's distance of this step:
+    put the `CollisionAvoidance` before the gated subtasks in the stack (it is evaluated first).
+    """
+
+    def __init__(self, inner: Subtask, avoidance: CollisionAvoidance, floor: float = 0.8) -> None:
+        self.inner = inner
+        self.avoidance = avoidance
+        self.floor = floor
+        self.name = f"{inner.name}_yielding"
+        self.last_factor = 1.0
+
+    def __getattr__(self, attribute: str) -> object:
+        return getattr(self.inner, attribute)  # e.g. TouchYield.last_tau_ext_nm
+
+    def rows(self, ctx: SubtaskContext) -> LinearCondition | None:
+        condition = self.inner.rows(ctx)
+        d, d0 = self.avoidance.last_distance_m, self.avoidance.influence_m
+        self.last_factor = min(1.0, max(0.0, (d - self.floor * d0) / ((1.0 - self.floor) * d0)))
+        if condition is None or self.last_factor == 1.0:
+            return condition
+        return LinearCondition.from_owned_arrays(
+            np.array(condition.A),
+            np.array(condition.a),
+            condition.weight * self.last_factor,
+            self.name,
+        )

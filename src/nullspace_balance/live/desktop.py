@@ -21,7 +21,12 @@ import numpy as np
 
 from nullspace_balance.config import Config
 from nullspace_balance.controller.loop import NullspaceBalanceController
-from nullspace_balance.ik.subtasks import CollisionAvoidance, Subtask, TouchYield
+from nullspace_balance.ik.subtasks import (
+    CollisionAvoidance,
+    Subtask,
+    TouchYield,
+    YieldToAvoidance,
+)
 from nullspace_balance.model.build import build_nominal_model
 from nullspace_balance.scenarios.closed_loop import base_subtasks
 from nullspace_balance.scenarios.interaction import true_obstacle_distance_m
@@ -74,20 +79,20 @@ def live_subtasks(
         acceleration_filter_hz=c.acceleration_filter_hz,
     )
     estimator.reset(frame)
-    return [
-        *base_subtasks(config, controller),
-        TouchYield(
-            estimator, np.full(7, c.touch_gain_rad_per_nm), c.touch_deadband_nm, c.touch_weight
-        ),
-        CollisionAvoidance(
-            SimulatedTracker(robot),
-            influence_m=c.avoidance_influence_m,
-            weight=c.avoidance_weight,
-            rate=c.avoidance_rate,
-            timeout_s=c.device_timeout_s,
-            robot_geoms=robot.index.arm_geoms[1:],
-        ),
-    ]
+    avoidance = CollisionAvoidance(
+        SimulatedTracker(robot),
+        influence_m=c.avoidance_influence_m,
+        weight=c.avoidance_weight,
+        rate=c.avoidance_rate,
+        timeout_s=c.device_timeout_s,
+        robot_geoms=robot.index.arm_geoms[1:],
+    )
+    touch: Subtask = TouchYield(
+        estimator, np.full(7, c.touch_gain_rad_per_nm), c.touch_deadband_nm, c.touch_weight
+    )
+    if c.avoidance_has_priority:  # a push cannot drive the arm into the tracked object
+        touch = YieldToAvoidance(touch, avoidance, floor=c.avoidance_priority_floor)
+    return [*base_subtasks(config, controller), avoidance, touch]
 
 
 def _frame_the_scene(viewer: object) -> None:

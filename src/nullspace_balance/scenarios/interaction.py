@@ -24,6 +24,7 @@ from nullspace_balance.ik.subtasks import (
     CommandedFrameMotion,
     Subtask,
     TouchYield,
+    YieldToAvoidance,
 )
 from nullspace_balance.model.build import build_nominal_model
 from nullspace_balance.plots.balancing import tilt_figure
@@ -153,15 +154,34 @@ def run_plan(request: RunRequest, plan: InteractionPlan) -> ClosedLoopResult:
         subtasks = base_subtasks(config, controller)
         for est in estimators.values():
             est.reset(frame)
+        avoidance: CollisionAvoidance | None = None
+        if plan.avoid_subtask:  # first in the stack: the user subtasks below may yield to it
+            avoidance = CollisionAvoidance(
+                tracker,
+                influence_m=c.avoidance_influence_m,
+                weight=c.avoidance_weight,
+                rate=c.avoidance_rate,
+                timeout_s=c.device_timeout_s,
+                robot_geoms=robot.index.arm_geoms[1:],
+            )
+            subtasks.append(avoidance)
+
+        def user(subtask: Subtask) -> Subtask:
+            if avoidance is None or not c.avoidance_has_priority:
+                return subtask
+            return YieldToAvoidance(subtask, avoidance, floor=c.avoidance_priority_floor)
+
         if plan.command:
             mask = (0, 1, 2) if c.command_position_only else (0, 1, 2, 3, 4, 5)
             subtasks.append(
-                CommandedFrameMotion(
-                    teach,
-                    body_id=robot.model.body(f"link{c.command_joint}").id,
-                    weight=c.command_weight,
-                    timeout_s=c.device_timeout_s,
-                    mask=mask,
+                user(
+                    CommandedFrameMotion(
+                        teach,
+                        body_id=robot.model.body(f"link{c.command_joint}").id,
+                        weight=c.command_weight,
+                        timeout_s=c.device_timeout_s,
+                        mask=mask,
+                    )
                 )
             )
         if plan.touch:
@@ -171,18 +191,7 @@ def run_plan(request: RunRequest, plan: InteractionPlan) -> ClosedLoopResult:
                 c.touch_deadband_nm,
                 c.touch_weight,
             )
-            subtasks.append(touch)
-        if plan.avoid_subtask:
-            subtasks.append(
-                CollisionAvoidance(
-                    tracker,
-                    influence_m=c.avoidance_influence_m,
-                    weight=c.avoidance_weight,
-                    rate=c.avoidance_rate,
-                    timeout_s=c.device_timeout_s,
-                    robot_geoms=robot.index.arm_geoms[1:],
-                )
-            )
+            subtasks.append(user(touch))
         return subtasks
 
     def events(t_s: float, robot: SimulatedRobot, controller: NullspaceBalanceController) -> None:
