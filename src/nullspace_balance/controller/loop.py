@@ -118,6 +118,7 @@ class NullspaceBalanceController:
         comp = compensator_settings_from_config(config)
         self._compensator = None if comp is None else CartesianCompensator(comp)
         self._x_d_now = np.zeros(2)  # the trajectory's position due at the current instant t_k
+        self._last_tilt: np.ndarray | None = None
         self.supervisor = Supervisor(
             description,
             SupervisorSettings(fall_threshold_rad=math.radians(config.control.fall_threshold_deg)),
@@ -155,6 +156,7 @@ class NullspaceBalanceController:
         if self._compensator is not None:
             self._compensator.reset(ee_xy)
         self._x_d_now = ee_xy.copy()
+        self._last_tilt = None
         self.supervisor.reset(self.ik.q_cmd_rad)
 
     def follow(self, frame: SensorFrame, x_next_xy_m: np.ndarray) -> tuple[IkStep, np.ndarray]:
@@ -172,11 +174,22 @@ class NullspaceBalanceController:
         self._x_d_now = np.array(x_next, dtype=float)
         return self.ik.step(frame, x_d, xd_dot), self._x_d_now.copy()
 
+    def _usable_tilt(self, frame: SensorFrame) -> np.ndarray:
+        """The inclination sample, or NaN (the observer then predicts) when it is not new: flagged
+        stale, or bit-identical to the previous one (a hung sensor repeating its last value; a
+        live, noisy sensor never does)."""
+        tilt = frame.tilt_rad
+        repeated = self._last_tilt is not None and bool(np.array_equal(tilt, self._last_tilt))
+        self._last_tilt = np.array(tilt, dtype=float)
+        if frame.tilt_fresh and not repeated:
+            return tilt
+        return np.full(2, np.nan)
+
     def step(self, frame: SensorFrame) -> ControlStep:
         """One control period Ta."""
         t0 = time.perf_counter()
         ee_xy = self.ik.flange_position(frame.q_rad)[:2]
-        bal = self.balance.step(frame.tilt_rad, ee_xy)  # its x_d is due at t_{k+1}
+        bal = self.balance.step(self._usable_tilt(frame), ee_xy)  # its x_d is due at t_{k+1}
         ik, x_target = self.follow(frame, bal.x_d_xy_m)
         tilt_est = np.array([bal.state_alpha[0], bal.state_beta[0]])
         verdict = self.supervisor.check(

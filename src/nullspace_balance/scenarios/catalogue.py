@@ -7,6 +7,7 @@ from collections.abc import Mapping
 from nullspace_balance.errors import ConfigError
 from nullspace_balance.scenarios.base import Scenario
 from nullspace_balance.scenarios.compensation import COMPENSATION
+from nullspace_balance.scenarios.faults import FAULTS
 from nullspace_balance.scenarios.hold import HOLD
 from nullspace_balance.scenarios.interaction import AVOID, COMMAND, INTERACT, TOUCH
 from nullspace_balance.scenarios.stabilize import EQUILIBRIUM, STABILIZE
@@ -16,7 +17,17 @@ def scenarios() -> Mapping[str, Scenario]:
     """All built-in scenarios by name, in presentation order."""
     return {
         s.name: s
-        for s in (STABILIZE, EQUILIBRIUM, COMMAND, TOUCH, AVOID, INTERACT, HOLD, COMPENSATION)
+        for s in (
+            STABILIZE,
+            EQUILIBRIUM,
+            COMMAND,
+            TOUCH,
+            AVOID,
+            INTERACT,
+            HOLD,
+            COMPENSATION,
+            FAULTS,
+        )
     }
 
 

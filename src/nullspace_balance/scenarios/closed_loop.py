@@ -19,7 +19,7 @@ from nullspace_balance.controller.loop import ControlStep, NullspaceBalanceContr
 from nullspace_balance.ik.subtasks import HeightHold, JointLimitAvoidance, MinimumNorm, Subtask
 from nullspace_balance.log import TimeSeries, TimeSeriesLog
 from nullspace_balance.scenarios.base import RunRequest
-from nullspace_balance.sim.interface import SensorFrame
+from nullspace_balance.sim.interface import RobotInterface, SensorFrame
 from nullspace_balance.sim.plant import SimulatedRobot
 
 SETTLE_THRESHOLD_DEG = 0.5
@@ -74,12 +74,17 @@ def run_closed_loop(
     subtasks: SubtaskFactory = default_subtasks,
     events: EventHook | None = None,
     extra_log: ExtraLog | None = None,
+    robot_wrapper: Callable[[SimulatedRobot], RobotInterface] | None = None,
 ) -> ClosedLoopResult:
-    """Run the balancing loop for `request.duration_s` and log truth and controller signals."""
+    """Run the balancing loop for `request.duration_s` and log truth and controller signals.
+
+    `robot_wrapper` puts something between the plant and the controller (e.g. fault injection):
+    the controller talks to what it returns, the log reads the plant's truth."""
     config = request.config
     robot = SimulatedRobot(config, seed=request.seed)
+    io: RobotInterface = robot if robot_wrapper is None else robot_wrapper(robot)
     controller = NullspaceBalanceController(config, robot.description)
-    frame = robot.read()
+    frame = io.read()
     controller.reset(frame)
     controller.subtasks = list(subtasks(robot, frame, controller))
     p0 = robot.truth().p_world_flange_m
@@ -93,10 +98,10 @@ def run_closed_loop(
     for k in range(n_cycles):
         if events is not None:
             events(k * config.control.sample_time_s, robot, controller)
-        frame = robot.read()
+        frame = io.read()
         step = controller.step(frame)
-        robot.write(step.command)
-        robot.wait_for_next_cycle()
+        io.write(step.command)
+        io.wait_for_next_cycle()
         truth = robot.truth()
         rot_err = R0 @ truth.R_world_flange.T
         angle = math.acos(max(-1.0, min(1.0, (np.trace(rot_err) - 1.0) / 2.0)))
