@@ -78,6 +78,7 @@ class ControlConfig(BaseModel):
     observer_angle_acceleration_noise_rad_s2: PositiveFloat
     max_acceleration_m_s2: Annotated[float, Field(gt=0.0, le=100.0)]
     fall_threshold_deg: Annotated[float, Field(gt=0.0, le=90.0)]
+    reflex_torque_nm: Annotated[float, Field(ge=0.0, le=1000.0)]
 
 
 class IkConfig(BaseModel):

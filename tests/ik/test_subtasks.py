@@ -40,22 +40,11 @@ def _frame(q: np.ndarray, t_s: float = 1.0) -> SensorFrame:
     return SensorFrame(t_s, q, np.zeros(7), np.zeros(7), np.zeros(2), True)
 
 
-def _ctx(kin: ArmKinematics, q: np.ndarray, t_s: float = 1.0) -> SubtaskContext:
+def _ctx(
+    kin: ArmKinematics, q: np.ndarray, t_s: float = 1.0, tau_ext_nm: np.ndarray | None = None
+) -> SubtaskContext:
     kin.update(q)
-    return SubtaskContext(t_s, q, kin, _frame(q, t_s), T_S)
-
-
-class _FixedTorque:
-    """An estimator stand-in returning a given external torque (paper sign)."""
-
-    def __init__(self, tau_nm: np.ndarray) -> None:
-        self.tau = tau_nm
-
-    def reset(self, frame: SensorFrame) -> None:
-        pass
-
-    def update(self, frame: SensorFrame) -> np.ndarray:
-        return self.tau
+    return SubtaskContext(t_s, q, kin, _frame(q, t_s), T_S, tau_ext_nm)
 
 
 def test_body_jacobian_matches_finite_differences(kin: ArmKinematics) -> None:
@@ -78,9 +67,13 @@ def test_body_jacobian_matches_finite_differences(kin: ArmKinematics) -> None:
 
 
 def _solve(
-    kin: ArmKinematics, q: np.ndarray, subtasks: list[object], ee_moving: bool = True
+    kin: ArmKinematics,
+    q: np.ndarray,
+    subtasks: list[object],
+    ee_moving: bool = True,
+    tau_ext_nm: np.ndarray | None = None,
 ) -> tuple[np.ndarray, object]:
-    ctx = _ctx(kin, q)
+    ctx = _ctx(kin, q, tau_ext_nm=tau_ext_nm)
     main = MainTask(kin.flange.R_world, 0.5, T_S)
     offset = np.array([0.001, -0.0005]) if ee_moving else np.zeros(2)
     velocity = np.array([0.05, 0.02]) if ee_moving else np.zeros(2)
@@ -102,11 +95,12 @@ def test_no_subtask_changes_the_main_task_rows(kin: ArmKinematics) -> None:
     stacks = [
         [MinimumNorm()],
         [MinimumNorm(0.1), CommandedFrameMotion(teach, kin.model.body("link4").id, 3.0, 0.1)],
-        [MinimumNorm(0.1), TouchYield(_FixedTorque(-J4.T @ f_n), np.full(7, 3e-3), 1.0, 3.0)],
+        [MinimumNorm(0.1), TouchYield(np.full(7, 3e-3), 1.0, 3.0)],
         [MinimumNorm(0.1), HeightHold(z0_m=0.9, weight=5.0)],
         [MinimumNorm(0.1), JointLimitAvoidance(idx.q_min_rad, idx.q_max_rad, weight=2.0)],
     ]
-    results = [_solve(kin, q, s) for s in stacks]
+    tau_push = -J4.T @ f_n  # what the estimator reports for a 20 N push (paper sign)
+    results = [_solve(kin, q, s, tau_ext_nm=tau_push) for s in stacks]
     for main_rows, step in results:
         assert step.mode is IkMode.HARD  # type: ignore[attr-defined]
         np.testing.assert_allclose(main_rows, results[0][0], atol=1e-9)
@@ -124,14 +118,18 @@ def test_touch_sign_makes_the_elbow_yield_along_the_push(kin: ArmKinematics) -> 
     for direction in ([0.0, 1.0, 0.0], [0.0, -1.0, 0.0]):
         f_n = 20.0 * np.array(direction)
         tau_ext = -J4.T @ f_n  # paper sign: tau_sens - tau_nom = -J^T F
-        touch = TouchYield(_FixedTorque(tau_ext), np.full(7, 3e-3), 0.5, 3.0)
-        cond = touch.rows(_ctx(kin, q))
+        touch = TouchYield(np.full(7, 3e-3), 0.5, 3.0)
+        assert touch.rows(_ctx(kin, q)) is None  # no estimate: inactive
+        cond = touch.rows(_ctx(kin, q, tau_ext_nm=tau_ext))
+        assert cond is not None
         assert np.allclose(cond.a, -3e-3 * deadband(tau_ext, 0.5))
         # with only the touch row (no main task) the elbow moves along F
         elbow_step = J4 @ cond.a
         assert elbow_step @ f_n > 0.0
         # and through the constrained IK (main task kept) it still yields along F
-        main_rows, step = _solve(kin, q, [MinimumNorm(0.1), touch], ee_moving=False)
+        main_rows, step = _solve(
+            kin, q, [MinimumNorm(0.1), touch], ee_moving=False, tau_ext_nm=tau_ext
+        )
         np.testing.assert_allclose(main_rows, 0.0, atol=1e-9)  # the TCP holds
         elbow_move = J4 @ step.dq_rad  # type: ignore[attr-defined]
         assert elbow_move @ f_n / (np.linalg.norm(elbow_move) * 20.0) > 0.7

@@ -19,7 +19,7 @@ def metrics() -> dict[str, Any]:
 def test_every_case_passes(metrics: dict[str, Any]) -> None:
     failed = [k for k, v in metrics.items() if k.startswith("case_") and not v["passed"]]
     assert not failed, failed
-    assert metrics["cases_passed"] == metrics["cases"] == 7
+    assert metrics["cases_passed"] == metrics["cases"] == 8
 
 
 def test_short_faults_are_ridden_through(metrics: dict[str, Any]) -> None:
@@ -47,3 +47,10 @@ def test_a_knocked_rod_is_not_chased(metrics: dict[str, Any]) -> None:
     assert case["fell"] and case["stop_reason"] == "pendulum_fallen"
     assert case["arm_held_after_stop"]
     assert case["max_joint_step_fraction_of_velocity_limit"] <= 1.0
+
+
+def test_a_hard_push_is_a_reflex_stop_a_light_one_a_touch(metrics: dict[str, Any]) -> None:
+    case = metrics["case_excessive_push_150N"]
+    assert case["stop_reason"] == "excessive_force"
+    assert 0.0 <= case["stop_delay_s"] <= 0.1
+    # the 20 N push of `touch` (about 5 Nm on the joints) stays a touch: see the interaction tests

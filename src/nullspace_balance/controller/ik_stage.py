@@ -78,14 +78,20 @@ class RedundantIk:
         kin.update(q_rad)
         return kin.data.site_xpos[kin.index.flange_site].copy()  # = kin.flange.p_world_m
 
-    def step(self, frame: SensorFrame, x_d_xy_m: np.ndarray, xd_dot_xy_m_s: np.ndarray) -> IkStep:
+    def step(
+        self,
+        frame: SensorFrame,
+        x_d_xy_m: np.ndarray,
+        xd_dot_xy_m_s: np.ndarray,
+        tau_ext_nm: np.ndarray | None = None,
+    ) -> IkStep:
         """Solve one step toward (x_d, x_d_dot) from q_cmd; the caller decides whether to apply it."""
         assert self._main_task is not None, "reset() first"
         kin = self.kinematics
         kin.update(self.q_cmd_rad)
         rows = self._main_task.rows(kin, x_d_xy_m, xd_dot_xy_m_s)
         self.last_rows = rows
-        ctx = SubtaskContext(frame.t_s, self.q_cmd_rad, kin, frame, self._T)
+        ctx = SubtaskContext(frame.t_s, self.q_cmd_rad, kin, frame, self._T, tau_ext_nm)
         conditions = [c for c in (s.rows(ctx) for s in self.subtasks) if c is not None]
         if self._bounds is not None:
             lo, hi = self._bounds(self.q_cmd_rad)

@@ -24,11 +24,13 @@ from nullspace_balance.ik.kinematics import ArmKinematics
 from nullspace_balance.ik.linear import IkStep
 from nullspace_balance.ik.solve import IkSolver
 from nullspace_balance.ik.subtasks import Subtask
+from nullspace_balance.model.build import build_nominal_model
 from nullspace_balance.pendulum.balance import BalanceCommand, BalanceController, BalanceSettings
 from nullspace_balance.pendulum.compensation import CartesianCompensator, CompensatorSettings
 from nullspace_balance.pendulum.model import RodParameters
 from nullspace_balance.pendulum.observer import NoiseParameters
 from nullspace_balance.safety.supervisor import StopReason, Supervisor, SupervisorSettings
+from nullspace_balance.sensing.external_torque import make_external_torque_estimator
 from nullspace_balance.sim.interface import JointCommand, RobotDescription, SensorFrame
 
 
@@ -101,6 +103,7 @@ class ControlStep:
     stopped: bool
     stop_reason: StopReason
     step_time_us: float
+    tau_ext_nm: np.ndarray  # external joint torque estimate (paper sign, -J^T F)
 
 
 class NullspaceBalanceController:
@@ -121,7 +124,19 @@ class NullspaceBalanceController:
         self._last_tilt: np.ndarray | None = None
         self.supervisor = Supervisor(
             description,
-            SupervisorSettings(fall_threshold_rad=math.radians(config.control.fall_threshold_deg)),
+            SupervisorSettings(
+                fall_threshold_rad=math.radians(config.control.fall_threshold_deg),
+                reflex_torque_nm=config.control.reflex_torque_nm,
+            ),
+        )
+        c = config.interaction
+        # sensing (sec. 3.3): the touch subtask and the supervisor's reflex read the same estimate
+        self.external_torque = make_external_torque_estimator(
+            c.touch_estimator,
+            build_nominal_model(config),
+            config.control.sample_time_s,
+            momentum_gain_1_s=c.momentum_observer_gain_1_s,
+            acceleration_filter_hz=c.acceleration_filter_hz,
         )
 
     @property
@@ -157,9 +172,15 @@ class NullspaceBalanceController:
             self._compensator.reset(ee_xy)
         self._x_d_now = ee_xy.copy()
         self._last_tilt = None
+        self.external_torque.reset(frame)
         self.supervisor.reset(self.ik.q_cmd_rad)
 
-    def follow(self, frame: SensorFrame, x_next_xy_m: np.ndarray) -> tuple[IkStep, np.ndarray]:
+    def follow(
+        self,
+        frame: SensorFrame,
+        x_next_xy_m: np.ndarray,
+        tau_ext_nm: np.ndarray | None = None,
+    ) -> tuple[IkStep, np.ndarray]:
         """Drive the flange toward the horizontal position due at the end of this period (eq. 17,
         22), through the compensator (eq. 7) if configured. Returns the IK step and the target sent.
 
@@ -172,7 +193,7 @@ class NullspaceBalanceController:
         x_d = self._x_d_now
         xd_dot = (x_next - x_d) / self._T
         self._x_d_now = np.array(x_next, dtype=float)
-        return self.ik.step(frame, x_d, xd_dot), self._x_d_now.copy()
+        return self.ik.step(frame, x_d, xd_dot, tau_ext_nm), self._x_d_now.copy()
 
     def _usable_tilt(self, frame: SensorFrame) -> np.ndarray:
         """The inclination sample, or NaN (the observer then predicts) when it is not new: flagged
@@ -190,10 +211,14 @@ class NullspaceBalanceController:
         t0 = time.perf_counter()
         ee_xy = self.ik.flange_position(frame.q_rad)[:2]
         bal = self.balance.step(self._usable_tilt(frame), ee_xy)  # its x_d is due at t_{k+1}
-        ik, x_target = self.follow(frame, bal.x_d_xy_m)
+        tau_ext = self.external_torque.update(frame)  # eq. 25's tau_sens - tau_nom
+        ik, x_target = self.follow(frame, bal.x_d_xy_m, tau_ext)
         tilt_est = np.array([bal.state_alpha[0], bal.state_beta[0]])
         verdict = self.supervisor.check(
-            self.ik.q_cmd_rad + ik.dq_rad, tilt_est, self.balance.consecutive_predict_only
+            self.ik.q_cmd_rad + ik.dq_rad,
+            tilt_est,
+            self.balance.consecutive_predict_only,
+            tau_ext,
         )
         self.ik.q_cmd_rad = np.array(verdict.command.q_target_rad)
         return ControlStep(
@@ -204,4 +229,5 @@ class NullspaceBalanceController:
             stopped=verdict.stopped,
             stop_reason=verdict.reason,
             step_time_us=1e6 * (time.perf_counter() - t0),
+            tau_ext_nm=tau_ext,
         )

@@ -8,7 +8,7 @@ a plain list, so new interaction types are new classes, nothing else changes.
 from __future__ import annotations
 
 from dataclasses import dataclass, field
-from typing import TYPE_CHECKING, Protocol
+from typing import Protocol
 
 import numpy as np
 
@@ -16,9 +16,6 @@ from nullspace_balance.devices.base import Device, fresh_value
 from nullspace_balance.ik.kinematics import ArmKinematics
 from nullspace_balance.ik.linear import LinearCondition
 from nullspace_balance.sim.interface import SensorFrame
-
-if TYPE_CHECKING:
-    from nullspace_balance.sensing.external_torque import ExternalTorqueEstimator
 
 
 @dataclass(frozen=True, eq=False)
@@ -30,6 +27,7 @@ class SubtaskContext:
     kin: ArmKinematics  # kinematics updated at q_rad
     frame: SensorFrame
     sample_time_s: float
+    tau_ext_nm: np.ndarray | None = None  # external joint torque estimate of this step (sensing/)
 
 
 class Subtask(Protocol):
@@ -169,28 +167,24 @@ class TouchYield:
     """Self motion by touch (eq. 25): A_2 = w_2 I, a_2 = -w_2 c_i tau_ext,i.
 
     tau_ext = tau_sens - tau_nom = -J^T F (paper sign), so a_2 = c J^T F: the arm yields along the
-    push. The estimate comes from a `sensing` estimator updated once per step from the frame; a
-    dead-band keeps sensor noise and the balanced rod's load from reading as a touch.
+    push. The estimate is the controller's (`SubtaskContext.tau_ext_nm`, from a `sensing`
+    estimator updated once per step); a dead-band keeps sensor noise and the balanced rod's load
+    from reading as a touch. Without an estimate the subtask is inactive.
     """
 
     name = "touch"
 
-    def __init__(
-        self,
-        estimator: ExternalTorqueEstimator,
-        gains_rad_per_nm: np.ndarray,
-        deadband_nm: float,
-        weight: float,
-    ) -> None:
-        self.estimator = estimator
+    def __init__(self, gains_rad_per_nm: np.ndarray, deadband_nm: float, weight: float) -> None:
         self.gains_rad_per_nm = np.asarray(gains_rad_per_nm, dtype=float)
         self.deadband_nm = deadband_nm
         self.weight = weight
         self.last_tau_ext_nm = np.zeros_like(self.gains_rad_per_nm)
         self._identities: dict[int, np.ndarray] = {}
 
-    def rows(self, ctx: SubtaskContext) -> LinearCondition:
-        tau_ext = self.estimator.update(ctx.frame)
+    def rows(self, ctx: SubtaskContext) -> LinearCondition | None:
+        if ctx.tau_ext_nm is None:
+            return None
+        tau_ext = ctx.tau_ext_nm
         self.last_tau_ext_nm = tau_ext
         n = ctx.q_rad.shape[0]
         a = -self.gains_rad_per_nm * deadband(tau_ext, self.deadband_nm)  # a new array

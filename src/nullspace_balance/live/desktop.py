@@ -27,10 +27,8 @@ from nullspace_balance.ik.subtasks import (
     TouchYield,
     YieldToAvoidance,
 )
-from nullspace_balance.model.build import build_nominal_model
 from nullspace_balance.scenarios.closed_loop import base_subtasks
 from nullspace_balance.scenarios.interaction import true_obstacle_distance_m
-from nullspace_balance.sensing.external_torque import make_external_torque_estimator
 from nullspace_balance.sim.devices import SimulatedTracker
 from nullspace_balance.sim.plant import SimulatedRobot
 
@@ -70,15 +68,6 @@ def live_subtasks(
 ) -> list[Subtask]:
     """The default stack plus touch (eq. 25) and avoidance of the tracked sphere (eq. 26-28)."""
     c = config.interaction
-    frame = robot.read()
-    estimator = make_external_torque_estimator(
-        c.touch_estimator,
-        build_nominal_model(config),
-        config.control.sample_time_s,
-        momentum_gain_1_s=c.momentum_observer_gain_1_s,
-        acceleration_filter_hz=c.acceleration_filter_hz,
-    )
-    estimator.reset(frame)
     avoidance = CollisionAvoidance(
         SimulatedTracker(robot),
         influence_m=c.avoidance_influence_m,
@@ -88,7 +77,7 @@ def live_subtasks(
         robot_geoms=robot.index.arm_geoms[1:],
     )
     touch: Subtask = TouchYield(
-        estimator, np.full(7, c.touch_gain_rad_per_nm), c.touch_deadband_nm, c.touch_weight
+        np.full(7, c.touch_gain_rad_per_nm), c.touch_deadband_nm, c.touch_weight
     )
     if c.avoidance_has_priority:  # a push cannot drive the arm into the tracked object
         touch = YieldToAvoidance(touch, avoidance, floor=c.avoidance_priority_floor)

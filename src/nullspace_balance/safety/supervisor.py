@@ -22,6 +22,7 @@ class StopReason(Enum):
     PENDULUM_FALLEN = "pendulum_fallen"
     TILT_SENSOR_STALE = "tilt_sensor_stale"
     NON_FINITE_COMMAND = "non_finite_command"
+    EXCESSIVE_FORCE = "excessive_force"  # a reflex: more than a touch, e.g. a collision
 
 
 @dataclass(frozen=True, eq=False)
@@ -31,6 +32,7 @@ class SupervisorSettings:
     fall_threshold_rad: float
     max_predict_only_cycles: int = 5
     max_non_finite_cycles: int = 3
+    reflex_torque_nm: float = 0.0  # |tau_ext| above this on any joint stops (0: no reflex)
 
 
 @dataclass(frozen=True, eq=False)
@@ -70,7 +72,11 @@ class Supervisor:
         self.reason = StopReason.NONE
 
     def check(
-        self, q_proposed_rad: np.ndarray, tilt_estimate_rad: np.ndarray, predict_only_cycles: int
+        self,
+        q_proposed_rad: np.ndarray,
+        tilt_estimate_rad: np.ndarray,
+        predict_only_cycles: int,
+        tau_ext_nm: np.ndarray | None = None,
     ) -> SupervisedCommand:
         """Pass, clip or replace the proposed joint target; latch a stop when a condition fires."""
         assert self._last_good is not None, "Supervisor.reset() first"
@@ -81,6 +87,12 @@ class Supervisor:
                 self.reason = StopReason.PENDULUM_FALLEN
             elif predict_only_cycles > self._settings.max_predict_only_cycles:
                 self.reason = StopReason.TILT_SENSOR_STALE
+            elif (
+                tau_ext_nm is not None
+                and self._settings.reflex_torque_nm > 0.0
+                and float(np.abs(tau_ext_nm).max()) > self._settings.reflex_torque_nm
+            ):
+                self.reason = StopReason.EXCESSIVE_FORCE
         if self.reason is not StopReason.NONE:
             return SupervisedCommand(JointCommand(self._last_good.copy()), True, self.reason, False)
         q = np.asarray(q_proposed_rad, dtype=float)

@@ -16,12 +16,10 @@ from matplotlib.figure import Figure
 from nullspace_balance.controller.loop import NullspaceBalanceController
 from nullspace_balance.ik.subtasks import Subtask, TouchYield
 from nullspace_balance.log import TimeSeries
-from nullspace_balance.model.build import build_nominal_model
 from nullspace_balance.safety.faults import Fault, FaultKind, FaultyRobot
 from nullspace_balance.safety.supervisor import StopReason
 from nullspace_balance.scenarios.base import RunRequest, Scenario, ScenarioResult
 from nullspace_balance.scenarios.closed_loop import base_subtasks, run_closed_loop
-from nullspace_balance.sensing.external_torque import make_external_torque_estimator
 from nullspace_balance.sim.interface import SensorFrame
 from nullspace_balance.sim.plant import SimulatedRobot
 
@@ -40,6 +38,7 @@ class FaultCase:
     expected_stop: StopReason  # NONE: ride through
     max_stop_delay_s: float = math.inf  # a stop must come within this after the fault
     knock_rod: bool = False
+    push_n: float = 0.0  # a physical push along +y on link 4 from the fault time on [N]
     with_touch: bool = False  # the touch subtask reads the torque sensors (eq. 25)
 
 
@@ -79,6 +78,14 @@ CASES: tuple[FaultCase, ...] = (
         StopReason.NONE,
     ),
     FaultCase(
+        "excessive_push_150N",
+        (),
+        StopReason.EXCESSIVE_FORCE,
+        max_stop_delay_s=0.1,
+        push_n=150.0,
+        with_touch=True,
+    ),
+    FaultCase(
         "rod_knocked_over", (), StopReason.PENDULUM_FALLEN, max_stop_delay_s=1.5, knock_rod=True
     ),
 )
@@ -93,6 +100,9 @@ def run_case(request: RunRequest, case: FaultCase) -> tuple[dict[str, Any], Time
         return wrappers[-1]
 
     def events(t_s: float, robot: SimulatedRobot, controller: NullspaceBalanceController) -> None:
+        if case.push_n > 0.0:
+            force = np.array([0.0, case.push_n, 0.0]) if t_s >= FAULT_AT_S else np.zeros(3)
+            robot.apply_force("push", "link4", force, np.array([0.0, 0.09, 0.0]))
         if case.knock_rod:
             on = FAULT_AT_S <= t_s < FAULT_AT_S + KNOCK_DURATION_S
             tip = np.array([0.0, 0.0, robot.config.pendulum.length_m])
@@ -104,21 +114,8 @@ def run_case(request: RunRequest, case: FaultCase) -> tuple[dict[str, Any], Time
         subtasks = base_subtasks(request.config, controller)
         if case.with_touch:
             c = request.config.interaction
-            estimator = make_external_torque_estimator(
-                c.touch_estimator,
-                build_nominal_model(request.config),
-                request.config.control.sample_time_s,
-                momentum_gain_1_s=c.momentum_observer_gain_1_s,
-                acceleration_filter_hz=c.acceleration_filter_hz,
-            )
-            estimator.reset(frame)
             subtasks.append(
-                TouchYield(
-                    estimator,
-                    np.full(7, c.touch_gain_rad_per_nm),
-                    c.touch_deadband_nm,
-                    c.touch_weight,
-                )
+                TouchYield(np.full(7, c.touch_gain_rad_per_nm), c.touch_deadband_nm, c.touch_weight)
             )
         return subtasks
 

@@ -135,25 +135,22 @@ def run_plan(request: RunRequest, plan: InteractionPlan) -> ClosedLoopResult:
     tracker = ScriptedDevice(
         "tracker", lambda t: obstacle_position(t, elbow_home), period_s=0.01, start_s=0.0
     )
-    estimators = {
-        kind: make_external_torque_estimator(
-            kind,
-            build_nominal_model(config),
-            config.control.sample_time_s,
-            momentum_gain_1_s=c.momentum_observer_gain_1_s,
-            acceleration_filter_hz=c.acceleration_filter_hz,
-        )
-        for kind in ("momentum", "inverse_dynamics")
-    }
-    touch: TouchYield | None = None
+    # the controller estimates with `interaction.touch_estimator`; the other kind runs beside it on
+    # the same frames, for the comparison of both with the truth
+    other_kind = "inverse_dynamics" if c.touch_estimator == "momentum" else "momentum"
+    shadow = make_external_torque_estimator(
+        other_kind,
+        build_nominal_model(config),
+        config.control.sample_time_s,
+        momentum_gain_1_s=c.momentum_observer_gain_1_s,
+        acceleration_filter_hz=c.acceleration_filter_hz,
+    )
 
     def stack(
         robot: SimulatedRobot, frame: SensorFrame, controller: NullspaceBalanceController
     ) -> list[Subtask]:
-        nonlocal touch
         subtasks = base_subtasks(config, controller)
-        for est in estimators.values():
-            est.reset(frame)
+        shadow.reset(frame)
         avoidance: CollisionAvoidance | None = None
         if plan.avoid_subtask:  # first in the stack: the user subtasks below may yield to it
             avoidance = CollisionAvoidance(
@@ -186,10 +183,7 @@ def run_plan(request: RunRequest, plan: InteractionPlan) -> ClosedLoopResult:
             )
         if plan.touch:
             touch = TouchYield(
-                estimators[c.touch_estimator],
-                np.full(7, c.touch_gain_rad_per_nm),
-                c.touch_deadband_nm,
-                c.touch_weight,
+                np.full(7, c.touch_gain_rad_per_nm), c.touch_deadband_nm, c.touch_weight
             )
             subtasks.append(user(touch))
         return subtasks
@@ -209,14 +203,11 @@ def run_plan(request: RunRequest, plan: InteractionPlan) -> ClosedLoopResult:
         frame: SensorFrame,
         step: ControlStep,
     ) -> dict[str, Any]:
-        signals: dict[str, Any] = {"obstacle_distance_m": true_obstacle_distance_m(robot)}
-        active = touch.last_tau_ext_nm if touch is not None else None
-        for kind, est in estimators.items():
-            if touch is not None and kind == c.touch_estimator and active is not None:
-                signals[f"tau_ext_{kind}_nm"] = active
-            else:
-                signals[f"tau_ext_{kind}_nm"] = est.update(frame)
-        return signals
+        return {
+            "obstacle_distance_m": true_obstacle_distance_m(robot),
+            f"tau_ext_{c.touch_estimator}_nm": step.tau_ext_nm,
+            f"tau_ext_{other_kind}_nm": shadow.update(frame),
+        }
 
     return run_closed_loop(request, subtasks=stack, events=events, extra_log=extra)
 
