@@ -67,6 +67,7 @@ def main(n_steps: int) -> None:
         for k in (
             "flange FK (measured q)",
             "balance (Kalman + LQR)",
+            "external torque (sensing)",
             "main task rows",
             "subtask rows",
             "joint-step bounds + solve",
@@ -79,6 +80,9 @@ def main(n_steps: int) -> None:
         t0 = time.perf_counter_ns()
         bal = c.balance.step(f.tilt_rad, ee)
         stages["balance (Kalman + LQR)"].append((time.perf_counter_ns() - t0) / 1e3)
+        t0 = time.perf_counter_ns()
+        c.external_torque.update(f)
+        stages["external torque (sensing)"].append((time.perf_counter_ns() - t0) / 1e3)
         kin = c.ik.kinematics
         kin.update(c.ik.q_cmd_rad)
         task = c.ik._main_task
