@@ -1,4 +1,4 @@
-"""Our IK step and whole control step next to mink's `solve_ik` on the same arm, in one run.
+"""Our IK step and whole control step next to mink's and pink's `solve_ik` on the same arm, in one run.
 
     pip install -e ".[bench]" && python benchmarks/bench_peers.py [n_steps]
 
@@ -9,7 +9,9 @@ Every path follows the same horizontal circle of the flange (radius 2 cm, 1 Hz) 
 - ours, whole control step: Kalman + LQR + IK + supervisor (`NullspaceBalanceController.step`) on a
   frame whose tilt is zero, so the balance controller is exercised but the circle is commanded;
 - mink 1.3 `solve_ik`: the flange FrameTask as a hard constraint (6 rows: mink cannot free world z),
-  a posture task in the cost, configuration and velocity limits, daqp; plus `integrate_inplace`.
+  a posture task in the cost, configuration and velocity limits, daqp; plus `integrate_inplace`;
+- pink 4.4 `solve_ik`: the same on Pinocchio (which reads our MJCF), configuration and velocity
+  limits, daqp; plus `integrate_inplace`.
 Medians and p90 in microseconds, and ratios to mink. The machine is noisy: run it more than once.
 """
 
@@ -111,6 +113,49 @@ def mink_ik(n: int) -> tuple[list[float], float] | None:
     return times, float(np.linalg.norm(reached[:2] - _circle(p0, n)))
 
 
+def pink_ik(n: int) -> tuple[list[float], float] | None:
+    try:
+        import pink
+        import pinocchio as pin
+        from pink.tasks import FrameTask, PostureTask
+    except ImportError:
+        return None
+    import tempfile
+    from pathlib import Path
+
+    from nullspace_balance.model.build import scene_xml
+
+    config = load_config()
+    with tempfile.TemporaryDirectory() as tmp:
+        path = Path(tmp) / "scene.xml"
+        path.write_text(scene_xml(config))
+        model = pin.buildModelFromMJCF(str(path))  # Pinocchio reads our MJCF (arm + rod hinges)
+    data = model.createData()
+    q0 = np.zeros(model.nq)
+    q0[:7] = build_model(config).key("home").qpos[:7]
+    configuration = pink.Configuration(model, data, q0)
+    frame_task = FrameTask(FLANGE_SITE, position_cost=1.0, orientation_cost=1.0)
+    frame_task.set_target_from_configuration(configuration)
+    posture = PostureTask(cost=1e-2)
+    posture.set_target(q0)
+    start = configuration.get_transform_frame_to_world(FLANGE_SITE).copy()
+    p0 = start.translation.copy()
+    limits = [configuration.model.configuration_limit, configuration.model.velocity_limit]
+    times = []
+    for k in range(1, n + 1):
+        target = start.copy()
+        target.translation[:2] = _circle(p0, k)
+        frame_task.set_target(target)
+        t0 = time.perf_counter_ns()
+        v = pink.solve_ik(
+            configuration, [posture], T_S, solver="daqp", constraints=[frame_task], limits=limits
+        )
+        configuration.integrate_inplace(v, T_S)
+        times.append((time.perf_counter_ns() - t0) / 1e3)
+    reached = configuration.get_transform_frame_to_world(FLANGE_SITE).translation
+    return times, float(np.linalg.norm(reached[:2] - _circle(p0, n)))
+
+
 def main(n: int) -> None:
     ik_times, ik_error = ours_ik(n)
     rows = [
@@ -125,6 +170,11 @@ def main(n: int) -> None:
         rows.append(("mink 1.3 solve_ik + integrate", peer[0], peer[1]))
     else:
         print("(mink not installed: pip install -e '.[bench]')")
+    pink_result = pink_ik(n)
+    if pink_result is not None:
+        rows.append(("pink 4.4 solve_ik + integrate", pink_result[0], pink_result[1]))
+    else:
+        print("(pink not installed: pip install -e '.[bench]')")
     for name, samples, error in rows:
         med, p90 = _stats(samples)
         print(f"{name:34s} {med:10.1f} {p90:10.1f} {med / base:8.2f} {1e3 * error:13.3f}")
