@@ -1,6 +1,6 @@
 """Run a scenario over many seeds and print the spread of its metrics (median, worst).
 
-    python examples/seed_sweep.py stabilize 20 [--set section.key=value ...]
+python examples/seed_sweep.py stabilize 20 [--set section.key=value ...]
 """
 
 from __future__ import annotations
