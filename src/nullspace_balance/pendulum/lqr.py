@@ -17,6 +17,7 @@ from nullspace_balance.pendulum.validation import (
     check_finite_matrix,
     check_state_space,
     positive_finite,
+    unreachable_unstable_mode,
 )
 
 __all__ = [
@@ -67,18 +68,14 @@ class LqrDesign:
 
 
 def _check_stabilisable(A_d: np.ndarray, B_d: np.ndarray) -> None:
-    """PBH test: ``rank [A - lambda I, B] = n`` for every eigenvalue with ``|lambda| >= 1``."""
-    n = A_d.shape[0]
-    for lam in np.linalg.eigvals(A_d):
-        if abs(lam) >= 1.0 - 1e-9:
-            pbh = np.hstack([A_d - lam * np.eye(n), B_d])
-            s = np.linalg.svd(pbh, compute_uv=False)
-            if s[-1] <= 1e-9 * max(1.0, s[0]):
-                raise DesignError(
-                    f"(A_d, B_d) is not stabilisable: the mode with eigenvalue {lam:.6g} cannot be "
-                    "influenced by the input; check the model's input matrix B (the coupling gain "
-                    "l m / J must be nonzero)"
-                )
+    """Refuse a pair whose unstable modes the input cannot influence (PBH test)."""
+    lam = unreachable_unstable_mode(A_d, B_d)
+    if lam is not None:
+        raise DesignError(
+            f"(A_d, B_d) is not stabilisable: the mode with eigenvalue {lam:.6g} cannot be "
+            "influenced by the input; check the model's input matrix B (the coupling gain "
+            "l m / J must be nonzero)"
+        )
 
 
 def design_lqr(A_d: np.ndarray, B_d: np.ndarray, Q_x: np.ndarray, q_u: float) -> LqrDesign:

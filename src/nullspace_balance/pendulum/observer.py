@@ -34,6 +34,7 @@ from nullspace_balance.pendulum.validation import (
     check_finite_matrix,
     check_state_space,
     positive_finite,
+    unreachable_unstable_mode,
 )
 
 __all__ = [
@@ -160,15 +161,12 @@ def design_kalman(
     q = G.shape[1]
     Qn = _check_symmetric("Qn", check_finite_matrix("Qn", Qn, (q, q)), definite=False)
     Rn = _check_symmetric("Rn", check_finite_matrix("Rn", Rn, (p, p)), definite=True)
-    for lam in np.linalg.eigvals(A_d):
-        if abs(lam) >= 1.0 - 1e-9:
-            pbh = np.vstack([A_d - lam * np.eye(n), C])
-            s = np.linalg.svd(pbh, compute_uv=False)
-            if s[-1] <= 1e-9 * max(1.0, s[0]):
-                raise DesignError(
-                    f"(A_d, C) is not detectable: the mode with eigenvalue {lam:.6g} is not seen "
-                    "by the measurements; C must measure the angle and the position"
-                )
+    lam = unreachable_unstable_mode(A_d.T, C.T)  # detectability by duality
+    if lam is not None:
+        raise DesignError(
+            f"(A_d, C) is not detectable: the mode with eigenvalue {lam:.6g} is not seen "
+            "by the measurements; C must measure the angle and the position"
+        )
     try:
         P = scipy.linalg.solve_discrete_are(A_d.T, C.T, G @ Qn @ G.T, Rn)
     except (np.linalg.LinAlgError, ValueError) as exc:

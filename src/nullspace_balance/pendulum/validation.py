@@ -52,3 +52,17 @@ def check_state_space(
     if B_arr.ndim != 2 or B_arr.shape[0] != n:
         raise DesignError(f"{b_name} must have {n} rows, got shape {B_arr.shape}")
     return A_arr, B_arr
+
+
+def unreachable_unstable_mode(A: np.ndarray, B: np.ndarray) -> complex | None:
+    """PBH test: an eigenvalue with |lambda| >= 1 for which rank [A - lambda I, B] < n, or None.
+
+    (A, B) is stabilisable iff None; (A, C) is detectable iff `unreachable_unstable_mode(A.T, C.T)`
+    is None (duality)."""
+    n = A.shape[0]
+    for lam in np.linalg.eigvals(A):
+        if abs(lam) >= 1.0 - 1e-9:
+            s = np.linalg.svd(np.hstack([A - lam * np.eye(n), B]), compute_uv=False)
+            if s[-1] <= 1e-9 * max(1.0, s[0]):
+                return complex(lam)
+    return None
