@@ -198,3 +198,33 @@ def test_user_subtasks_yield_to_a_near_obstacle(kin: ArmKinematics) -> None:
         assert cond is not None and cond.weight == pytest.approx(3.0 * factor)
         factors.append(factor)
     assert factors[0] == 1.0 and factors[-1] == 0.0 and 0.0 < min(factors[1:3]) < 1.0
+
+
+def test_avoidance_gives_one_row_per_near_obstacle(kin: ArmKinematics) -> None:
+    from nullspace_balance.ik.subtasks import CollisionAvoidance
+    from nullspace_balance.sensing.distance import nearest_obstacle_distance
+
+    q = _home(kin)
+    kin.update(q)
+    elbow = kin.data.xpos[kin.model.body("link4").id].copy()
+    near_a = elbow + np.array([0.0, 0.20, 0.0])
+    near_b = elbow + np.array([0.0, -0.20, 0.05])
+    far = elbow + np.array([0.0, 2.0, 0.0])
+    geoms = kin.index.arm_geoms[1:]
+    for positions, rows in (([near_a, near_b], 2), ([near_a, far], 1), ([far], 0)):
+        tracker = ScriptedDevice("tracker", lambda t, p=positions: np.array(p))
+        avoid = CollisionAvoidance(tracker, 0.15, 100.0, 0.3, 0.1, kin.index.arm_geoms[1:])
+        cond = avoid.rows(_ctx(kin, q))
+        if rows == 0:
+            assert cond is None
+            continue
+        assert cond is not None and cond.A.shape == (rows, 7)
+        # the step that satisfies these rows (eq. 27-28) moves every near obstacle's distance up
+        before = [r.distance_m for r in nearest_obstacle_distance(kin, positions, geoms, 0.15)]
+        dq = np.linalg.lstsq(cond.A, cond.a, rcond=None)[0]
+        kin.update(q + dq)
+        after = [r.distance_m for r in nearest_obstacle_distance(kin, positions, geoms, 0.15)]
+        kin.update(q)
+        for b, a in zip(before, after, strict=True):
+            if b < 0.15:
+                assert a > b
