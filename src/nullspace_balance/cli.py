@@ -89,6 +89,9 @@ def run(
         raise typer.Exit(code=1) from None
     _write_outputs(out, cfg, result)
     _summary(chosen.name, result.metrics, out)
+    if result.metrics.get("simulation_error"):
+        _err.print(f"run ended early: {result.metrics['simulation_error']}", markup=False)
+        raise typer.Exit(code=1)
 
 
 @app.command()

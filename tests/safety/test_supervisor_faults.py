@@ -113,3 +113,21 @@ def test_diverging_simulation_raises_a_clear_error() -> None:
             robot.write(JointCommand(robot.truth().q_rad))
             robot.wait_for_next_cycle()
     assert mujoco.mjtWarning.mjWARN_BADQVEL is not None
+
+
+def test_a_diverging_run_keeps_its_log_and_exits_1(tmp_path) -> None:  # type: ignore[no-untyped-def]
+    import json
+
+    from typer.testing import CliRunner
+
+    from nullspace_balance.cli import app
+
+    out = tmp_path / "div"
+    sets = ["sim.timestep_s=0.003", "joint_control.bandwidth_hz=100"]
+    args = ["run", "stabilize", "--out", str(out), "--duration", "2"]
+    result = CliRunner().invoke(app, args + [a for s in sets for a in ("--set", s)])
+    assert result.exit_code == 1
+    metrics = json.loads((out / "metrics.json").read_text())
+    assert "diverged" in metrics["simulation_error"]
+    assert 0.0 < metrics["simulated_time_s"] < 2.0
+    assert len((out / "timeseries.csv").read_text().splitlines()) > 10  # the log up to then

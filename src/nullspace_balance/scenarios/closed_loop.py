@@ -16,6 +16,7 @@ import numpy as np
 
 from nullspace_balance.config import Config
 from nullspace_balance.controller.loop import ControlStep, NullspaceBalanceController
+from nullspace_balance.errors import SimulationError
 from nullspace_balance.ik.subtasks import HeightHold, JointLimitAvoidance, MinimumNorm, Subtask
 from nullspace_balance.log import TimeSeries, TimeSeriesLog
 from nullspace_balance.scenarios.base import RunRequest
@@ -66,6 +67,7 @@ class ClosedLoopResult:
     stop_reason: str
     wall_time_s: float
     simulated_time_s: float
+    simulation_error: str | None = None  # the run ended early: the physics diverged
 
 
 def run_closed_loop(
@@ -95,13 +97,18 @@ def run_closed_loop(
     stop_after_fall = round(1.0 / config.control.sample_time_s)
     fallen_at: int | None = None
     wall0 = time.perf_counter()
+    simulation_error: str | None = None
     for k in range(n_cycles):
         if events is not None:
             events(k * config.control.sample_time_s, robot, controller)
         frame = io.read()
         step = controller.step(frame)
         io.write(step.command)
-        io.wait_for_next_cycle()
+        try:
+            io.wait_for_next_cycle()
+        except SimulationError as exc:  # keep what was logged, say why it ended
+            simulation_error = str(exc)
+            break
         truth = robot.truth()
         rot_err = R0 @ truth.R_world_flange.T
         angle = math.acos(max(-1.0, min(1.0, (np.trace(rot_err) - 1.0) / 2.0)))
@@ -135,12 +142,15 @@ def run_closed_loop(
         if fallen_at is not None and k - fallen_at > stop_after_fall:
             break
     wall = time.perf_counter() - wall0
+    if simulation_error is not None and len(log) == 0:
+        raise SimulationError(simulation_error)  # nothing was logged that could be kept
     return ClosedLoopResult(
         log=TimeSeries(log.arrays()),
         mode_counts=dict(controller.mode_counts),
         stop_reason=controller.supervisor.reason.value,
         wall_time_s=wall,
-        simulated_time_s=float(robot.data.time),
+        simulated_time_s=float(log.arrays()["t_s"][-1]) if len(log) else 0.0,
+        simulation_error=simulation_error,
     )
 
 
@@ -188,4 +198,5 @@ def balancing_metrics(result: ClosedLoopResult, fall_threshold_deg: float) -> di
         "control_step_us_median": float(np.median(log["step_time_us"])),
         "real_time_factor": result.simulated_time_s / result.wall_time_s,
         "simulated_time_s": result.simulated_time_s,
+        **({"simulation_error": result.simulation_error} if result.simulation_error else {}),
     }

@@ -82,6 +82,7 @@ class SimulatedRobot:
         )
         self._forces: dict[str, _ExternalForce] = {}
         self._outside_xfrc = np.zeros((self.model.nbody, 6))
+        self._cycle_start_s = 0.0
         self._target_start = np.zeros(7)
         self._target_end = np.zeros(7)
         self._cycle_step = 0
@@ -127,6 +128,7 @@ class SimulatedRobot:
         self._tau_sum_nm[:] = 0.0
         self._tau_steps = 0
         self._outside_xfrc[:] = self.data.xfrc_applied  # e.g. a viewer's mouse push, kept as is
+        self._cycle_start_s = float(self.data.time)
         for _ in range(self._steps_per_cycle):
             self._physics_step()
         self.data.xfrc_applied[:] = self._outside_xfrc  # scripted forces are re-added each step
@@ -280,7 +282,9 @@ class SimulatedRobot:
         if bad or warnings:
             names_ = [mujoco.mjtWarning(i).name for i in warnings]
             raise SimulationError(
-                f"simulation diverged at t = {d.time:.3f} s (non-finite: {bad}, warnings: {names_})"
+                f"simulation diverged in the control period from t = {self._cycle_start_s:.3f} s "
+                f"(non-finite: {bad}, MuJoCo warnings: {names_}); the physics step or the joint "
+                "gains are likely too large (sim.timestep_s, joint_control.bandwidth_hz)"
             )
 
 
