@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import contextlib
 import math
 import os
 import sys
@@ -153,10 +154,17 @@ def live(
     duration: Annotated[
         float | None, typer.Option("--duration", help="simulated time [s]; default: until closed")
     ] = None,
+    panel: Annotated[
+        bool, typer.Option("--panel", help="also serve the browser control panel")
+    ] = False,
+    port: Annotated[int, typer.Option("--port", help="panel port on 127.0.0.1")] = 8765,
+    viewer: Annotated[
+        bool, typer.Option("--viewer/--no-viewer", help="open the MuJoCo desktop viewer")
+    ] = True,
 ) -> None:
-    """Balance in real time in the MuJoCo viewer. Ctrl + right-drag on a link pushes the arm (it
-    yields through its nullspace); Ctrl + right-drag on the green sphere moves the tracked obstacle
-    (the arm avoids it). Needs a display."""
+    """Balance in real time. In the MuJoCo viewer, Ctrl + right-drag on a link pushes the arm (it
+    yields through its nullspace) and on the green sphere moves the tracked obstacle (the arm
+    avoids it). With --panel a browser page jogs the elbow, pushes the arm and moves the sphere."""
     from nullspace_balance.config import load_config
     from nullspace_balance.controller.loop import check_design
 
@@ -168,20 +176,49 @@ def live(
         return
     if duration is not None and not (math.isfinite(duration) and duration > 0.0):
         _refuse(f"--duration {duration}: must be a positive finite number of seconds")
-    if sys.platform.startswith("linux") and not (
-        os.environ.get("DISPLAY") or os.environ.get("WAYLAND_DISPLAY")
+    if not viewer and not panel:
+        _refuse("--no-viewer needs --panel (otherwise nothing could interact with the arm)")
+    if not 0 <= port <= 65535:
+        _refuse(f"--port {port}: must be in [0, 65535] (0 picks a free port)")
+    if (
+        viewer
+        and sys.platform.startswith("linux")
+        and not (os.environ.get("DISPLAY") or os.environ.get("WAYLAND_DISPLAY"))
     ):
-        _refuse("live needs a display (DISPLAY is not set): run it on a desktop or under xvfb-run")
-    from nullspace_balance.live.desktop import run_live
+        _refuse(
+            "live needs a display (DISPLAY is not set): run it on a desktop, under xvfb-run, "
+            "or with --no-viewer --panel"
+        )
+    from nullspace_balance.live.desktop import NullViewer, run_live
+    from nullspace_balance.live.panel import ControlPanel
 
     def stopped(reason: str) -> None:
         _console.print(f"[bold red]supervisor stop:[/] {reason} (the arm is held)")
 
     try:
-        summary = run_live(cfg, seed=seed, duration_s=duration, on_stop=stopped)
+        with contextlib.ExitStack() as stack:
+            server = None
+            if panel:
+                try:
+                    server = stack.enter_context(ControlPanel(port=port))
+                except OSError as exc:
+                    _refuse(f"--port {port}: cannot serve the panel there ({exc})")
+                assert server is not None
+                _console.print(f"control panel: {server.url}")
+            summary = run_live(
+                cfg,
+                seed=seed,
+                duration_s=duration,
+                viewer_factory=None if viewer else (lambda m, d: NullViewer()),
+                on_stop=stopped,
+                panel=server,
+            )
     except NullspaceBalanceError as exc:
         _err.print(f"live failed: {exc}", markup=False)
         raise typer.Exit(code=1) from None
+    except KeyboardInterrupt:
+        _console.print("interrupted")
+        raise typer.Exit(code=130) from None
     table = Table("live session", "value")
     for key, value in vars(summary).items():
         table.add_row(key, _format_value(value))

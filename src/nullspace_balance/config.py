@@ -130,6 +130,7 @@ class InteractionConfig(BaseModel):
     touch_weight: NonNegativeFloat
     touch_gain_rad_per_nm: Annotated[float, Field(ge=0.0, le=0.1)]
     touch_deadband_nm: NonNegativeFloat
+    touch_smoothing_s: Annotated[float, Field(ge=0.0, le=2.0)]
     touch_estimator: Literal["momentum", "inverse_dynamics"]
     momentum_observer_gain_1_s: Annotated[float, Field(gt=0.0, le=1000.0)]
     acceleration_filter_hz: Annotated[float, Field(gt=0.0, le=500.0)]

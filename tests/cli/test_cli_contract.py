@@ -113,3 +113,9 @@ def test_live_without_a_display_is_refused(monkeypatch: pytest.MonkeyPatch) -> N
     result = runner.invoke(app, ["live", "--duration", "1"])
     assert result.exit_code == 2
     assert "display" in result.output + (result.stderr or "")
+
+
+def test_live_without_viewer_needs_the_panel() -> None:
+    result = runner.invoke(app, ["live", "--no-viewer", "--duration", "1"])
+    assert result.exit_code == 2
+    assert "--panel" in result.output + (result.stderr or "")

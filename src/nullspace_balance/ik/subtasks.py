@@ -169,16 +169,27 @@ class TouchYield:
     tau_ext = tau_sens - tau_nom = -J^T F (paper sign), so a_2 = c J^T F: the arm yields along the
     push. The estimate is the controller's (`SubtaskContext.tau_ext_nm`, from a `sensing`
     estimator updated once per step); a dead-band keeps sensor noise and the balanced rod's load
-    from reading as a touch. Without an estimate the subtask is inactive.
+    from reading as a touch. The requested step passes a first-order low-pass (time constant
+    `smoothing_s`): the yield closes a loop through the estimator, whose model errors grow with
+    the arm's acceleration, and without it that loop can ring at the control rate in some poses.
+    Without an estimate the subtask is inactive.
     """
 
     name = "touch"
 
-    def __init__(self, gains_rad_per_nm: np.ndarray, deadband_nm: float, weight: float) -> None:
+    def __init__(
+        self,
+        gains_rad_per_nm: np.ndarray,
+        deadband_nm: float,
+        weight: float,
+        smoothing_s: float = 0.0,
+    ) -> None:
         self.gains_rad_per_nm = np.asarray(gains_rad_per_nm, dtype=float)
         self.deadband_nm = deadband_nm
         self.weight = weight
+        self.smoothing_s = smoothing_s
         self.last_tau_ext_nm = np.zeros_like(self.gains_rad_per_nm)
+        self._a = np.zeros_like(self.gains_rad_per_nm)
         self._identities: dict[int, np.ndarray] = {}
 
     def rows(self, ctx: SubtaskContext) -> LinearCondition | None:
@@ -187,9 +198,11 @@ class TouchYield:
         tau_ext = ctx.tau_ext_nm
         self.last_tau_ext_nm = tau_ext
         n = ctx.q_rad.shape[0]
-        a = -self.gains_rad_per_nm * deadband(tau_ext, self.deadband_nm)  # a new array
+        target = -self.gains_rad_per_nm * deadband(tau_ext, self.deadband_nm)
+        alpha = ctx.sample_time_s / (self.smoothing_s + ctx.sample_time_s)
+        self._a = self._a + alpha * (target - self._a)
         return LinearCondition.from_owned_arrays(
-            _identity(self._identities, n), a, self.weight, self.name
+            _identity(self._identities, n), self._a.copy(), self.weight, self.name
         )
 
 
@@ -279,3 +292,26 @@ class YieldToAvoidance:
             condition.weight * self.last_factor,
             self.name,
         )
+
+
+class PausedWhileDeviceActive:
+    """Pauses a subtask while a device is in use: e.g. touch while the teach device jogs the elbow.
+
+    Touch's A = I rows (eq. 25) hold the arm still with weight w_2 whenever nobody pushes, which
+    would smother a commanded self motion (eq. 23-24); while the device's samples are fresh, the
+    wrapped subtask is left out of the stack.
+    """
+
+    def __init__(self, inner: Subtask, device: Device, timeout_s: float) -> None:
+        self.inner = inner
+        self.device = device
+        self.timeout_s = timeout_s
+        self.name = f"{inner.name}_paused_by_{device.name}"
+
+    def __getattr__(self, attribute: str) -> object:
+        return getattr(self.inner, attribute)
+
+    def rows(self, ctx: SubtaskContext) -> LinearCondition | None:
+        if fresh_value(self.device, ctx.t_s, self.timeout_s) is not None:
+            return None
+        return self.inner.rows(ctx)

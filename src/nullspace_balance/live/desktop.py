@@ -9,6 +9,7 @@ it with a stand-in.
 
 from __future__ import annotations
 
+import contextlib
 import math
 import time
 from collections.abc import Callable
@@ -21,12 +22,16 @@ import numpy as np
 
 from nullspace_balance.config import Config
 from nullspace_balance.controller.loop import NullspaceBalanceController
+from nullspace_balance.devices.base import Device
 from nullspace_balance.ik.subtasks import (
     CollisionAvoidance,
+    CommandedFrameMotion,
+    PausedWhileDeviceActive,
     Subtask,
     TouchYield,
     YieldToAvoidance,
 )
+from nullspace_balance.live.panel import ControlPanel
 from nullspace_balance.scenarios.closed_loop import base_subtasks
 from nullspace_balance.scenarios.interaction import true_obstacle_distance_m
 from nullspace_balance.sim.devices import SimulatedTracker
@@ -64,9 +69,13 @@ class LiveSummary:
 
 
 def live_subtasks(
-    config: Config, robot: SimulatedRobot, controller: NullspaceBalanceController
+    config: Config,
+    robot: SimulatedRobot,
+    controller: NullspaceBalanceController,
+    teach_device: Device | None = None,
 ) -> list[Subtask]:
-    """The default stack plus touch (eq. 25) and avoidance of the tracked sphere (eq. 26-28)."""
+    """The default stack plus touch (eq. 25), avoidance of the tracked sphere (eq. 26-28) and, with
+    a teach device, the elbow command (eq. 23-24)."""
     c = config.interaction
     avoidance = CollisionAvoidance(
         SimulatedTracker(robot),
@@ -77,11 +86,58 @@ def live_subtasks(
         robot_geoms=robot.index.arm_geoms[1:],
     )
     touch: Subtask = TouchYield(
-        np.full(7, c.touch_gain_rad_per_nm), c.touch_deadband_nm, c.touch_weight
+        np.full(7, c.touch_gain_rad_per_nm),
+        c.touch_deadband_nm,
+        c.touch_weight,
+        smoothing_s=c.touch_smoothing_s,
     )
-    if c.avoidance_has_priority:  # a push cannot drive the arm into the tracked object
-        touch = YieldToAvoidance(touch, avoidance, floor=c.avoidance_priority_floor)
-    return [*base_subtasks(config, controller), avoidance, touch]
+    user: list[Subtask] = [touch]
+    if teach_device is not None:
+        # while the elbow is jogged, touch pauses (its hold-still rows would smother the jog)
+        user = [PausedWhileDeviceActive(touch, teach_device, c.device_timeout_s)]
+        mask = (0, 1, 2) if c.command_position_only else (0, 1, 2, 3, 4, 5)
+        user.append(
+            CommandedFrameMotion(
+                teach_device,
+                body_id=robot.model.body(f"link{c.command_joint}").id,
+                weight=c.command_weight,
+                timeout_s=c.device_timeout_s,
+                mask=mask,
+            )
+        )
+    if c.avoidance_has_priority:  # neither a push nor the teach device drives the arm into it
+        user = [YieldToAvoidance(u, avoidance, floor=c.avoidance_priority_floor) for u in user]
+    return [*base_subtasks(config, controller), avoidance, *user]
+
+
+PANEL_PUSH_POINT_LINK4_M = np.array([0.0, 0.09, 0.0])
+
+
+def _apply_panel(panel: ControlPanel, robot: SimulatedRobot, obstacle0_m: np.ndarray) -> None:
+    """The panel's push (a physical force, sensed only by the torque sensors) and sphere offset."""
+    robot.apply_force("panel_push", "link4", panel.held("force_n"), PANEL_PUSH_POINT_LINK4_M)
+    offset, age_s = panel.inputs.get("offset_m")
+    if np.isfinite(age_s):
+        robot.set_obstacle_position(obstacle0_m + offset)
+
+
+class NullViewer:
+    """No window: the loop runs until `duration_s` (or Ctrl+C), e.g. with only the browser panel."""
+
+    def __enter__(self) -> NullViewer:
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        return None
+
+    def is_running(self) -> bool:
+        return True
+
+    def sync(self) -> None:
+        return None
+
+    def lock(self) -> AbstractContextManager[Any]:
+        return contextlib.nullcontext()
 
 
 def _frame_the_scene(viewer: object) -> None:
@@ -103,8 +159,10 @@ def run_live(
     viewer_factory: ViewerFactory | None = None,
     real_time: bool = True,
     on_stop: Callable[[str], None] | None = None,
+    panel: ControlPanel | None = None,
 ) -> LiveSummary:
-    """Run until the viewer closes (or `duration_s` of simulated time passes)."""
+    """Run until the viewer closes (or `duration_s` of simulated time passes). With a `panel`, the
+    browser's elbow jog is a teach device, its push a force on link 4, its slider the sphere."""
     if viewer_factory is None:
         import functools
 
@@ -118,8 +176,10 @@ def run_live(
     controller = NullspaceBalanceController(config, robot.description)
     controller.reset(robot.read())
     elbow0 = robot.truth().p_world_elbow_m
-    robot.set_obstacle_position(elbow0 + OBSTACLE_START_OFFSET_M)
-    controller.subtasks = live_subtasks(config, robot, controller)
+    obstacle0 = elbow0 + OBSTACLE_START_OFFSET_M
+    robot.set_obstacle_position(obstacle0)
+    teach = panel.teach_device if panel is not None else None
+    controller.subtasks = live_subtasks(config, robot, controller, teach)
     T = config.control.sample_time_s
     steps = overruns = 0
     tilt_max = elbow_max = 0.0
@@ -131,6 +191,8 @@ def run_live(
         while viewer.is_running() and (duration_s is None or robot.data.time < duration_s):
             t0 = time.perf_counter()
             with viewer.lock():
+                if panel is not None:
+                    _apply_panel(panel, robot, obstacle0)
                 frame = robot.read()
                 step = controller.step(frame)
                 robot.write(step.command)
@@ -141,6 +203,17 @@ def run_live(
             tilt_max = max(tilt_max, float(np.max(np.abs(np.degrees(truth.tilt_rad)))))
             elbow_max = max(elbow_max, float(np.linalg.norm(truth.p_world_elbow_m - elbow0)))
             min_distance = min(min_distance, true_obstacle_distance_m(robot))
+            if panel is not None and steps % 10 == 0:
+                panel.inputs.publish(
+                    {
+                        "t_s": round(truth.t_s, 3),
+                        "tilt_deg": np.round(np.degrees(truth.tilt_rad), 3).tolist(),
+                        "stop_reason": step.stop_reason.value,
+                        "elbow_displacement_m": round(elbow_max, 4),
+                        "obstacle_distance_m": round(true_obstacle_distance_m(robot), 4),
+                        "ik_mode": step.ik.mode.name,
+                    }
+                )
             if step.stopped and not reported:
                 reported = True
                 if on_stop is not None:

@@ -115,7 +115,12 @@ def run_case(request: RunRequest, case: FaultCase) -> tuple[dict[str, Any], Time
         if case.with_touch:
             c = request.config.interaction
             subtasks.append(
-                TouchYield(np.full(7, c.touch_gain_rad_per_nm), c.touch_deadband_nm, c.touch_weight)
+                TouchYield(
+                    np.full(7, c.touch_gain_rad_per_nm),
+                    c.touch_deadband_nm,
+                    c.touch_weight,
+                    smoothing_s=c.touch_smoothing_s,
+                )
             )
         return subtasks
 

@@ -183,7 +183,10 @@ def run_plan(request: RunRequest, plan: InteractionPlan) -> ClosedLoopResult:
             )
         if plan.touch:
             touch = TouchYield(
-                np.full(7, c.touch_gain_rad_per_nm), c.touch_deadband_nm, c.touch_weight
+                np.full(7, c.touch_gain_rad_per_nm),
+                c.touch_deadband_nm,
+                c.touch_weight,
+                smoothing_s=c.touch_smoothing_s,
             )
             subtasks.append(user(touch))
         return subtasks
