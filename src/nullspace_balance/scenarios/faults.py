@@ -202,7 +202,7 @@ def run_faults(request: RunRequest) -> ScenarioResult:
 
 FAULTS = Scenario(
     name="faults",
-    description="Fault campaign: sensor NaN/loss/freeze, encoder NaN, torque spike, dropped commands, knocked rod.",
+    description="Fault campaign: tilt NaN/loss/freeze, encoder NaN, torque spike, dropped commands, hard push, knocked rod.",
     default_duration_s=CASE_DURATION_S,
     run=run_faults,
     min_duration_s=FAULT_AT_S + 1.5,
