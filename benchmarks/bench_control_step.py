@@ -18,8 +18,8 @@ import numpy as np
 from nullspace_balance.config import load_config
 from nullspace_balance.controller.loop import NullspaceBalanceController
 from nullspace_balance.ik.subtasks import SubtaskContext
+from nullspace_balance.robot import SensorFrame
 from nullspace_balance.scenarios.closed_loop import base_subtasks
-from nullspace_balance.sim.interface import SensorFrame
 from nullspace_balance.sim.plant import SimulatedRobot
 
 

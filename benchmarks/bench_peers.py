@@ -26,11 +26,15 @@ import numpy as np
 from nullspace_balance.config import load_config
 from nullspace_balance.controller.ik_stage import RedundantIk
 from nullspace_balance.controller.loop import NullspaceBalanceController
-from nullspace_balance.model.build import JOINT_VELOCITY_LIMITS_RAD_S, build_model
-from nullspace_balance.model.names import ARM_JOINTS, FLANGE_SITE
+from nullspace_balance.model.build import build_model
+from nullspace_balance.model.spec import load_robot_spec
+from nullspace_balance.robot import SensorFrame
 from nullspace_balance.scenarios.closed_loop import base_subtasks
-from nullspace_balance.sim.interface import SensorFrame
 from nullspace_balance.sim.plant import SimulatedRobot
+
+_IIWA = load_robot_spec("iiwa14")
+ARM_JOINTS, FLANGE_SITE = _IIWA.joints, _IIWA.flange_site
+JOINT_VELOCITY_LIMITS_RAD_S = _IIWA.qd_max_rad_s
 
 T_S = 0.006
 RADIUS_M = 0.02

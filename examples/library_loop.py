@@ -3,7 +3,7 @@
     python examples/library_loop.py [seconds]
 
 Replace `SimulatedRobot` by your own class with the same four members (`description`, `read`,
-`write`, `wait_for_next_cycle`: see `nullspace_balance.sim.interface.RobotInterface`) to drive a real
+`write`, `wait_for_next_cycle`: see `nullspace_balance.robot.RobotInterface`) to drive a real
 arm; nothing else changes.
 """
 

@@ -16,6 +16,7 @@ from typing import Annotated, Any, Literal
 from pydantic import BaseModel, ConfigDict, Field, ValidationError, model_validator
 
 from nullspace_balance.errors import ConfigError
+from nullspace_balance.model.spec import available_robots, load_robot_spec
 
 _FROZEN = ConfigDict(extra="forbid", frozen=True, allow_inf_nan=False, strict=False)
 
@@ -125,7 +126,7 @@ class InteractionConfig(BaseModel):
     minimum_norm_weight: Annotated[float, Field(gt=0.0, le=1e3)]
     joint_limit_weight: NonNegativeFloat
     command_weight: NonNegativeFloat
-    command_joint: Annotated[int, Field(ge=1, le=7)]
+    command_joint: Annotated[int, Field(ge=1, le=32)]
     command_position_only: bool
     touch_weight: NonNegativeFloat
     touch_gain_rad_per_nm: Annotated[float, Field(ge=0.0, le=0.1)]
@@ -142,10 +143,64 @@ class InteractionConfig(BaseModel):
     device_timeout_s: Annotated[float, Field(gt=0.0, le=10.0)]
 
 
+class RobotConfig(BaseModel):
+    """Which arm (a spec under model/robots/) and where it starts."""
+
+    model_config = _FROZEN
+    name: str
+    initial_q_rad: Annotated[list[float], Field(max_length=32)]
+
+    @model_validator(mode="after")
+    def _known_robot(self) -> RobotConfig:
+        if self.name not in available_robots():
+            raise ValueError(
+                f"robot.name: unknown robot '{self.name}'; accepted: {', '.join(available_robots())}"
+            )
+        return self
+
+
+class PlantConfig(BaseModel):
+    """How the simulated robot differs from the controller's model (the simulator only; DESIGN.md
+    sec. 13). `profile = "ideal"` ignores every imperfection below: the plant equals its model."""
+
+    model_config = _FROZEN
+    profile: Literal["realistic", "ideal"]
+    model_error_seed: Annotated[int, Field(ge=0)]
+    link_mass_error_percent: Annotated[float, Field(ge=0.0, le=50.0)]
+    joint_friction_viscous_nm_s_rad: Annotated[float, Field(ge=0.0, le=50.0)]
+    joint_friction_coulomb_nm: Annotated[float, Field(ge=0.0, le=50.0)]
+    torque_sensor_offset_nm: Annotated[float, Field(ge=0.0, le=20.0)]
+
+    @property
+    def realistic(self) -> bool:
+        """True when the imperfections apply."""
+        return self.profile == "realistic"
+
+
+Vector3 = Annotated[list[float], Field(min_length=3, max_length=3)]
+Inertia6 = Annotated[list[float], Field(min_length=6, max_length=6)]
+
+
+class NominalModelConfig(BaseModel):
+    """The controller's dynamic model of the arm where it differs from the published one (written by
+    `nullspace-balance identify`). An empty list keeps the spec's values (zero for friction/offset)."""
+
+    model_config = _FROZEN
+    link_mass_kg: list[PositiveFloat]
+    link_com_m: list[Vector3]
+    link_inertia_kg_m2: list[Inertia6]
+    joint_friction_viscous_nm_s_rad: list[NonNegativeFloat]
+    joint_friction_coulomb_nm: list[NonNegativeFloat]
+    torque_offset_nm: list[float]
+
+
 class Config(BaseModel):
     """Every parameter of a run."""
 
     model_config = _FROZEN
+    robot: RobotConfig
+    plant: PlantConfig
+    nominal_model: NominalModelConfig
     pendulum: PendulumConfig
     sim: SimConfig
     sensors: SensorsConfig
@@ -164,6 +219,24 @@ class Config(BaseModel):
                 f"control.sample_time_s ({self.control.sample_time_s}) must be a whole multiple of "
                 f"sim.timestep_s ({self.sim.timestep_s})"
             )
+        return self
+
+    @model_validator(mode="after")
+    def _per_joint_lists_match_the_robot(self) -> Config:
+        n = load_robot_spec(self.robot.name).n_joints
+        nominal = self.nominal_model
+        per_joint = {
+            "robot.initial_q_rad": self.robot.initial_q_rad,
+            **{f"nominal_model.{k}": v for k, v in nominal.model_dump().items()},
+        }
+        for key, values in per_joint.items():
+            if values and len(values) != n:
+                raise ValueError(
+                    f"{key}: {n} entries required for {self.robot.name} (one per joint), "
+                    f"got {len(values)}; or [] for the default"
+                )
+        if not 1 <= self.interaction.command_joint <= n:
+            raise ValueError(f"interaction.command_joint: accepted 1..{n}")
         return self
 
     @property

@@ -21,8 +21,11 @@ from nullspace_balance.ik.subtasks import (
     TouchYield,
     deadband,
 )
-from nullspace_balance.model.build import JOINT_VELOCITY_LIMITS_RAD_S, ModelIndex, build_model
-from nullspace_balance.sim.interface import SensorFrame
+from nullspace_balance.model.build import ModelIndex, build_model
+from nullspace_balance.model.spec import load_robot_spec
+from nullspace_balance.robot import SensorFrame
+
+JOINT_VELOCITY_LIMITS_RAD_S = load_robot_spec("iiwa14").qd_max_rad_s
 
 T_S = 0.006
 

@@ -8,7 +8,7 @@ import numpy as np
 from nullspace_balance.config import load_config
 from nullspace_balance.ik.kinematics import ArmKinematics
 from nullspace_balance.model.build import ModelIndex, build_model
-from nullspace_balance.sim.interface import JointCommand
+from nullspace_balance.robot import JointCommand
 from nullspace_balance.sim.plant import SimulatedRobot
 
 DH_D_M = (0.36, 0.0, 0.42, 0.0, 0.40, 0.0, 0.126)

@@ -12,9 +12,9 @@ import pytest
 from nullspace_balance.config import load_config
 from nullspace_balance.controller.loop import NullspaceBalanceController
 from nullspace_balance.errors import SimulationError
+from nullspace_balance.robot import JointCommand, SensorFrame
 from nullspace_balance.safety.supervisor import StopReason, Supervisor, SupervisorSettings
 from nullspace_balance.scenarios.closed_loop import base_subtasks
-from nullspace_balance.sim.interface import JointCommand, SensorFrame
 from nullspace_balance.sim.plant import SimulatedRobot
 
 

@@ -16,13 +16,13 @@ from nullspace_balance.config import Config, load_config
 from nullspace_balance.errors import NullspaceBalanceError
 from nullspace_balance.ik.kinematics import ArmKinematics
 from nullspace_balance.model.build import build_model
+from nullspace_balance.robot import JointCommand, SensorFrame
 from nullspace_balance.sensing.external_torque import (
     ExternalTorqueEstimator,
     InverseDynamicsEstimator,
     MomentumObserver,
     make_external_torque_estimator,
 )
-from nullspace_balance.sim.interface import JointCommand, SensorFrame
 from nullspace_balance.sim.plant import SimulatedRobot
 
 K_O_1_S = 50.0

@@ -6,9 +6,9 @@ import numpy as np
 
 from nullspace_balance.config import load_config
 from nullspace_balance.model.build import build_model
+from nullspace_balance.robot import JointCommand
 from nullspace_balance.scenarios.base import RunRequest
 from nullspace_balance.scenarios.hold import HOLD, fit_step_bandwidth, second_order_step
-from nullspace_balance.sim.interface import JointCommand
 from nullspace_balance.sim.joint_controller import ComputedTorqueController, JointGains
 from nullspace_balance.sim.plant import SimulatedRobot, tilt_growth_rate_1_s
 

@@ -19,7 +19,7 @@ from nullspace_balance.ik.main_task import MainTask, MainTaskRows
 from nullspace_balance.ik.solve import IkSolver, IkSolverSettings
 from nullspace_balance.ik.subtasks import Subtask, SubtaskContext
 from nullspace_balance.model.build import build_model
-from nullspace_balance.sim.interface import RobotDescription, SensorFrame
+from nullspace_balance.robot import RobotDescription, SensorFrame
 
 
 def ik_solver_settings_from_config(config: Config) -> IkSolverSettings:

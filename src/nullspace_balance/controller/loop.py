@@ -24,14 +24,18 @@ from nullspace_balance.ik.kinematics import ArmKinematics
 from nullspace_balance.ik.linear import IkStep
 from nullspace_balance.ik.solve import IkSolver
 from nullspace_balance.ik.subtasks import Subtask
-from nullspace_balance.model.build import build_nominal_model
+from nullspace_balance.model.build import (
+    build_nominal_model,
+    check_start_configuration,
+    robot_spec,
+)
 from nullspace_balance.pendulum.balance import BalanceCommand, BalanceController, BalanceSettings
 from nullspace_balance.pendulum.compensation import CartesianCompensator, CompensatorSettings
 from nullspace_balance.pendulum.model import RodParameters
 from nullspace_balance.pendulum.observer import NoiseParameters
+from nullspace_balance.robot import JointCommand, RobotDescription, SensorFrame
 from nullspace_balance.safety.supervisor import StopReason, Supervisor, SupervisorSettings
 from nullspace_balance.sensing.external_torque import make_external_torque_estimator
-from nullspace_balance.sim.interface import JointCommand, RobotDescription, SensorFrame
 
 
 def balance_settings_from_config(config: Config) -> BalanceSettings:
@@ -78,7 +82,13 @@ def check_design(config: Config) -> None:
             lambda: BalanceController(balance_settings_from_config(config)),
         ),
         ("compensation", lambda: _compensator_or_none(config)),
-        ("ik.solver", lambda: IkSolver(7, 5, ik_solver_settings_from_config(config))),
+        (
+            "ik.solver",
+            lambda: IkSolver(
+                robot_spec(config).n_joints, 5, ik_solver_settings_from_config(config)
+            ),
+        ),
+        ("robot.initial_q_rad", lambda: check_start_configuration(config)),
     )
     for fields, design in stages:
         try:

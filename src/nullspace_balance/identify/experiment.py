@@ -27,8 +27,8 @@ from nullspace_balance.controller.loop import NullspaceBalanceController
 from nullspace_balance.errors import DesignError
 from nullspace_balance.identify.fit import IdentifiedDynamics, fit_second_order_squared
 from nullspace_balance.pendulum.compensation import CompensatorSettings
+from nullspace_balance.robot import JointCommand
 from nullspace_balance.scenarios.closed_loop import base_subtasks
-from nullspace_balance.sim.interface import JointCommand
 from nullspace_balance.sim.plant import SimulatedRobot
 
 __all__ = [

@@ -23,7 +23,7 @@ class FramePose:
 
 
 class ArmKinematics:
-    """FK and world-frame Jacobians [linear; angular] (6 x 7) of the arm's sites and points.
+    """FK and world-frame Jacobians [linear; angular] (6 x n) of the arm's sites and points.
 
     The flange pose and Jacobian are computed at most once per `update` and shared by every caller
     of that configuration (the main task and the height-hold subtask, eq. 21-22): `flange` and
@@ -36,7 +36,7 @@ class ArmKinematics:
         self.index = ModelIndex.of(model)
         self._jp = np.zeros((3, model.nv))
         self._jr = np.zeros((3, model.nv))
-        self.q_rad = np.full(7, np.nan)
+        self.q_rad = np.full(self.index.n_joints, np.nan)
         # contiguous addresses (the usual case) index as slices: a view instead of a gather
         self._qpos_index = _as_slice(self.index.arm_qpos)
         self._dof_index = _as_slice(self.index.arm_dof)
@@ -58,25 +58,25 @@ class ArmKinematics:
         return FramePose(d.site_xpos[site_id].copy(), d.site_xmat[site_id].reshape(3, 3).copy())
 
     def site_jacobian(self, site_id: int) -> np.ndarray:
-        """(6, 7) world-frame Jacobian [J_p; J_r] of a site (eq. 10, geometric)."""
+        """(6, n) world-frame Jacobian [J_p; J_r] of a site (eq. 10, geometric)."""
         mujoco.mj_jacSite(self.model, self.data, self._jp, self._jr, site_id)
         return self._stack_arm_columns()
 
     def body_jacobian(self, body_id: int) -> np.ndarray:
-        """(6, 7) world-frame Jacobian [J_p; J_r] of a body frame's origin (eq. 23's J_m)."""
+        """(6, n) world-frame Jacobian [J_p; J_r] of a body frame's origin (eq. 23's J_m)."""
         mujoco.mj_jacBody(self.model, self.data, self._jp, self._jr, body_id)
         return self._stack_arm_columns()
 
     def _stack_arm_columns(self) -> np.ndarray:
-        """[J_p; J_r] restricted to the arm's dofs, as a new (6, 7) array."""
+        """[J_p; J_r] restricted to the arm's dofs, as a new (6, n) array."""
         dof = self._dof_index
-        J = np.empty((6, 7))
+        J = np.empty((6, self.index.n_joints))
         J[:3] = self._jp[:, dof]
         J[3:] = self._jr[:, dof]
         return J
 
     def point_jacobian(self, p_world_m: np.ndarray, body_id: int) -> np.ndarray:
-        """(3, 7) translational Jacobian of a world point rigidly attached to `body_id`."""
+        """(3, n) translational Jacobian of a world point rigidly attached to `body_id`."""
         mujoco.mj_jac(self.model, self.data, self._jp, None, p_world_m, body_id)
         return self._jp[:, self._dof_index].copy()
 
@@ -93,7 +93,7 @@ class ArmKinematics:
         return pose
 
     def flange_jacobian(self) -> np.ndarray:
-        """(6, 7) Jacobian of the flange site; read-only, computed once per `update`."""
+        """(6, n) Jacobian of the flange site; read-only, computed once per `update`."""
         J = self._flange_jacobian
         if J is None:
             J = self.site_jacobian(self.index.flange_site)

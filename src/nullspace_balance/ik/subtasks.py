@@ -15,7 +15,7 @@ import numpy as np
 from nullspace_balance.devices.base import Device, fresh_value
 from nullspace_balance.ik.kinematics import ArmKinematics
 from nullspace_balance.ik.linear import LinearCondition
-from nullspace_balance.sim.interface import SensorFrame
+from nullspace_balance.robot import SensorFrame
 
 
 @dataclass(frozen=True, eq=False)

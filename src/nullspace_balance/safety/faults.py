@@ -13,7 +13,7 @@ from enum import Enum
 
 import numpy as np
 
-from nullspace_balance.sim.interface import (
+from nullspace_balance.robot import (
     JointCommand,
     RobotDescription,
     RobotInterface,

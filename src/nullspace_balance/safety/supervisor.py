@@ -12,7 +12,7 @@ from enum import Enum
 
 import numpy as np
 
-from nullspace_balance.sim.interface import JointCommand, RobotDescription
+from nullspace_balance.robot import JointCommand, RobotDescription
 
 
 class StopReason(Enum):

@@ -19,8 +19,8 @@ from nullspace_balance.controller.loop import ControlStep, NullspaceBalanceContr
 from nullspace_balance.errors import SimulationError
 from nullspace_balance.ik.subtasks import HeightHold, JointLimitAvoidance, MinimumNorm, Subtask
 from nullspace_balance.log import TimeSeries, TimeSeriesLog
+from nullspace_balance.robot import RobotInterface, SensorFrame
 from nullspace_balance.scenarios.base import RunRequest
-from nullspace_balance.sim.interface import RobotInterface, SensorFrame
 from nullspace_balance.sim.plant import SimulatedRobot
 
 SETTLE_THRESHOLD_DEG = 0.5

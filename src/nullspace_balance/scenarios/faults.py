@@ -16,11 +16,11 @@ from matplotlib.figure import Figure
 from nullspace_balance.controller.loop import NullspaceBalanceController
 from nullspace_balance.ik.subtasks import Subtask, TouchYield
 from nullspace_balance.log import TimeSeries
+from nullspace_balance.robot import SensorFrame
 from nullspace_balance.safety.faults import Fault, FaultKind, FaultyRobot
 from nullspace_balance.safety.supervisor import StopReason
 from nullspace_balance.scenarios.base import RunRequest, Scenario, ScenarioResult
 from nullspace_balance.scenarios.closed_loop import base_subtasks, run_closed_loop
-from nullspace_balance.sim.interface import SensorFrame
 from nullspace_balance.sim.plant import SimulatedRobot
 
 FAULT_AT_S = 2.0

@@ -10,8 +10,8 @@ from scipy.optimize import least_squares
 
 from nullspace_balance.log import TimeSeries, TimeSeriesLog
 from nullspace_balance.plots.hold import hold_figure
+from nullspace_balance.robot import JointCommand
 from nullspace_balance.scenarios.base import RunRequest, Scenario, ScenarioResult
-from nullspace_balance.sim.interface import JointCommand
 from nullspace_balance.sim.plant import SimulatedRobot
 
 STEP_SIZE_RAD = 0.005
@@ -70,13 +70,13 @@ def run_hold(request: RunRequest) -> ScenarioResult:
     robot.set_joint_setpoint(q_step)
     n_steps = round(STEP_RESPONSE_WINDOW_S / config.sim.timestep_s)
     t = np.arange(1, n_steps + 1) * config.sim.timestep_s
-    response = np.empty((n_steps, 7))
+    response = np.empty((n_steps, q_home.size))
     for k in range(n_steps):
         robot.advance_physics(1)
         response[k] = (robot.truth().q_rad - q_home) / STEP_SIZE_RAD
     # the -3 dB bandwidth of a fitted 2nd-order model is robust; its omega_n and zeta are not (the
     # 1 kHz semi-implicit Euler step leads a continuous model by about one step), so only it is reported
-    fits = [fit_step_bandwidth(t, response[:, j]) for j in range(7)]
+    fits = [fit_step_bandwidth(t, response[:, j]) for j in range(q_home.size)]
     bandwidth = min(f[0] for f in fits)  # the slowest joint
     series = log.arrays()
     metrics = {

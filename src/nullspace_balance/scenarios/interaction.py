@@ -33,6 +33,7 @@ from nullspace_balance.plots.interaction import (
     command_figure,
     touch_figure,
 )
+from nullspace_balance.robot import SensorFrame
 from nullspace_balance.scenarios.base import RunRequest, Scenario, ScenarioResult
 from nullspace_balance.scenarios.closed_loop import (
     ClosedLoopResult,
@@ -41,7 +42,6 @@ from nullspace_balance.scenarios.closed_loop import (
     run_closed_loop,
 )
 from nullspace_balance.sensing.external_torque import make_external_torque_estimator
-from nullspace_balance.sim.interface import SensorFrame
 from nullspace_balance.sim.plant import SimulatedRobot
 
 

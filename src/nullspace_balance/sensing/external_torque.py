@@ -26,7 +26,7 @@ import numpy as np
 
 from nullspace_balance.errors import ConfigError, DesignError
 from nullspace_balance.model.build import ModelIndex
-from nullspace_balance.sim.interface import SensorFrame
+from nullspace_balance.robot import SensorFrame
 
 ESTIMATOR_KINDS: tuple[str, ...] = ("momentum", "inverse_dynamics")
 

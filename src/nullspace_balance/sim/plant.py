@@ -15,16 +15,14 @@ import numpy as np
 
 from nullspace_balance.config import Config
 from nullspace_balance.errors import SimulationError
-from nullspace_balance.model import names
 from nullspace_balance.model.build import (
-    JOINT_TORQUE_LIMITS_NM,
-    JOINT_VELOCITY_LIMITS_RAD_S,
     ModelIndex,
     build_model,
     build_nominal_model,
-    home_qpos,
+    robot_spec,
+    start_qpos,
 )
-from nullspace_balance.sim.interface import JointCommand, RobotDescription, SensorFrame
+from nullspace_balance.robot import JointCommand, RobotDescription, SensorFrame
 from nullspace_balance.sim.joint_controller import ComputedTorqueController, JointGains
 from nullspace_balance.sim.sensors import SensorNoise, TiltSensor, noisy
 
@@ -40,8 +38,8 @@ class PlantTruth:
     p_world_flange_m: np.ndarray
     R_world_flange: np.ndarray
     p_world_elbow_m: np.ndarray
-    tau_ext_true_nm: np.ndarray  # (7,) J^T F of the applied external forces
-    tau_applied_nm: np.ndarray  # (7,) motor torques
+    tau_ext_true_nm: np.ndarray  # (n,) J^T F of the applied external forces
+    tau_applied_nm: np.ndarray  # (n,) motor torques
 
 
 @dataclass
@@ -52,10 +50,11 @@ class _ExternalForce:
 
 
 class SimulatedRobot:
-    """A torque-sensing 7-DOF arm with a pendulum on its flange, simulated in MuJoCo."""
+    """A torque-sensing redundant arm (`robot.name`) with a pendulum on its flange, in MuJoCo."""
 
     def __init__(self, config: Config, seed: int = 0) -> None:
         self._config = config
+        self.spec = robot_spec(config)
         self.model = build_model(config)
         self.data = mujoco.MjData(self.model)
         # views of the warning counters (indexing d.warning each cycle costs ~70 us)
@@ -68,27 +67,30 @@ class SimulatedRobot:
             config, mass_scale=1.0 + config.joint_control.mass_error_fraction
         )
         self._joint_controller = ComputedTorqueController(
-            nominal, JointGains.from_config(config.joint_control), JOINT_TORQUE_LIMITS_NM
+            nominal, JointGains.from_config(config.joint_control), self.spec.tau_max_nm
         )
         self._steps_per_cycle = config.physics_steps_per_control_step
         self._dt = config.sim.timestep_s
         self._description = RobotDescription(
-            joint_names=names.ARM_JOINTS,
+            name=self.spec.name,
+            joint_names=self.spec.joints,
             q_min_rad=self._ix.q_min_rad.copy(),
             q_max_rad=self._ix.q_max_rad.copy(),
-            qd_max_rad_s=JOINT_VELOCITY_LIMITS_RAD_S.copy(),
-            tau_max_nm=JOINT_TORQUE_LIMITS_NM.copy(),
+            qd_max_rad_s=self.spec.qd_max_rad_s.copy(),
+            tau_max_nm=self.spec.tau_max_nm.copy(),
             sample_time_s=config.control.sample_time_s,
         )
         self._forces: dict[str, _ExternalForce] = {}
         self._outside_xfrc = np.zeros((self.model.nbody, 6))
         self._cycle_start_s = 0.0
-        self._target_start = np.zeros(7)
-        self._target_end = np.zeros(7)
+        n = self.spec.n_joints
+        self._n = n
+        self._target_start = np.zeros(n)
+        self._target_end = np.zeros(n)
         self._cycle_step = 0
         self._stage1_current = False
-        self._last_tau_nm = np.zeros(7)
-        self._tau_sum_nm = np.zeros(7)
+        self._last_tau_nm = np.zeros(n)
+        self._tau_sum_nm = np.zeros(n)
         self._tau_steps = 0
         self.reset()
 
@@ -117,8 +119,8 @@ class SimulatedRobot:
     def write(self, command: JointCommand) -> None:
         """Interpolate linearly from the current target to `command` over the next period."""
         q = np.asarray(command.q_target_rad, dtype=float)
-        if q.shape != (7,) or not np.all(np.isfinite(q)):
-            raise SimulationError(f"joint command must be 7 finite values, got {q!r}")
+        if q.shape != (self._n,) or not np.all(np.isfinite(q)):
+            raise SimulationError(f"joint command must be {self._n} finite values, got {q!r}")
         self._target_start = self._target_end
         self._target_end = q.copy()
         self._cycle_step = 0
@@ -138,11 +140,12 @@ class SimulatedRobot:
 
     # --- simulator-only API (scenarios, tests, viewer) ------------------------------------
     def reset(self, qpos: np.ndarray | None = None) -> None:
-        """Home keyframe (or `qpos`), zero velocity, targets at the current joint positions."""
+        """The start configuration (`robot.initial_q_rad`, else home; or `qpos`), zero velocity,
+        targets at the current joint positions."""
         m, d = self.model, self.data
         mujoco.mj_resetData(m, d)
         self._outside_xfrc[:] = 0.0
-        d.qpos[:] = home_qpos(m) if qpos is None else qpos
+        d.qpos[:] = start_qpos(self._config, m) if qpos is None else qpos
         mujoco.mj_forward(m, d)
         self._target_start = d.qpos[self._ix.arm_qpos].copy()
         self._target_end = self._target_start.copy()
@@ -221,7 +224,7 @@ class SimulatedRobot:
 
     def _hold_torque(self) -> np.ndarray:
         q = self.data.qpos[self._ix.arm_qpos]
-        zero = np.zeros(7)
+        zero = np.zeros(self._n)
         return self._joint_controller.torque(q, zero, q, zero)
 
     def _setpoint(self) -> tuple[np.ndarray, np.ndarray]:
@@ -229,7 +232,7 @@ class SimulatedRobot:
         q_d = self._target_start + s * (self._target_end - self._target_start)
         qd_d = (self._target_end - self._target_start) / (self._steps_per_cycle * self._dt)
         if self._cycle_step > self._steps_per_cycle:  # past the period: hold the target
-            qd_d = np.zeros(7)
+            qd_d = np.zeros(self._n)
         return q_d, qd_d
 
     def _physics_step(self) -> None:

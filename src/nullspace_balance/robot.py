@@ -1,7 +1,8 @@
-"""The robot as the controller sees it: sensors in, joint setpoints out. No simulator state crosses it.
+"""The contract between the controller and any robot: sensors in, joint setpoints out.
 
-`SimulatedRobot` implements `RobotInterface`; a driver for a real arm would implement the same three
-methods, so the control loop in `scenarios/` runs unchanged on hardware.
+No simulator state crosses it. `sim.plant.SimulatedRobot` is one implementation; a driver for a real
+arm (or another simulator) implements the same four members, and every loop of the package (scenarios,
+live mode, identification) runs on it unchanged.
 """
 
 from __future__ import annotations
@@ -14,8 +15,9 @@ import numpy as np
 
 @dataclass(frozen=True, eq=False)
 class RobotDescription:
-    """Static facts a controller may rely on: limits and rates."""
+    """Static facts a controller may rely on: the arm's name, joints, limits and the control rate."""
 
+    name: str
     joint_names: tuple[str, ...]
     q_min_rad: np.ndarray
     q_max_rad: np.ndarray
@@ -31,14 +33,21 @@ class RobotDescription:
 
 @dataclass(frozen=True, eq=False)
 class SensorFrame:
-    """What a torque-sensing arm with an inclination sensor reports at one control instant."""
+    """What a torque-sensing arm with a flange-mounted inclination sensor reports at one instant.
+
+    `tilt_rad` is the rod's inclination in the *flange* frame (alpha about the flange x axis, beta
+    about its y axis), as a sensor fixed to the flange measures it. `tau_commanded_nm` is the drive's
+    motor-side torque command (period mean), where the robot reports one (iiwa: commanded torque,
+    Panda: tau_J_d): motor torque minus gearbox friction is what the link-side sensor reads.
+    """
 
     t_s: float
     q_rad: np.ndarray  # (n,) joint encoders
     qd_rad_s: np.ndarray  # (n,) joint velocities
     tau_sensed_nm: np.ndarray  # (n,) link-side joint torque sensors
-    tilt_rad: np.ndarray  # (2,) pendulum inclination (alpha about x, beta about y); NaN if missing
+    tilt_rad: np.ndarray  # (2,) rod inclination in the flange frame; NaN if missing
     tilt_fresh: bool  # a new inclination sample arrived for this frame
+    tau_commanded_nm: np.ndarray | None = None  # (n,) motor-side torque command, if reported
 
 
 @dataclass(frozen=True, eq=False)
@@ -53,7 +62,7 @@ class RobotInterface(Protocol):
 
     @property
     def description(self) -> RobotDescription:
-        """Limits and sample time."""
+        """Name, limits and sample time."""
         ...
 
     def read(self) -> SensorFrame:
