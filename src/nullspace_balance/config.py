@@ -63,6 +63,8 @@ class JointControlConfig(BaseModel):
     bandwidth_hz: Annotated[float, Field(gt=0.0, le=100.0)]
     damping_ratio: Annotated[float, Field(gt=0.0, le=5.0)]
     velocity_feedforward: bool
+    integral_time_s: Annotated[float, Field(ge=0.0, le=10.0)]
+    integral_limit_rad: Annotated[float, Field(ge=0.0, le=1.0)]
     mass_error_fraction: Annotated[float, Field(ge=-0.5, le=0.5)]
 
 
@@ -247,6 +249,16 @@ class Config(BaseModel):
     def to_dict(self) -> dict[str, Any]:
         """Plain dictionary (TOML-serialisable)."""
         return self.model_dump()
+
+
+# The exact plant of equation-level tests: the simulated robot equals the controller's model, its
+# joint loop feeds the setpoint velocity forward (no lag), so nothing is compensated.
+EXACT_PLANT_OVERRIDES: tuple[str, ...] = (
+    "plant.profile=ideal",
+    "joint_control.velocity_feedforward=true",
+    "joint_control.damping_ratio=1.0",
+    "compensation.enabled=false",
+)
 
 
 def default_config_dict() -> dict[str, Any]:

@@ -10,7 +10,7 @@ import pytest
 from typer.testing import CliRunner
 
 from nullspace_balance.cli import app
-from nullspace_balance.config import Config, load_config
+from nullspace_balance.config import EXACT_PLANT_OVERRIDES, Config, load_config
 from nullspace_balance.controller.loop import compensator_settings_from_config
 from nullspace_balance.identify.experiment import (
     IdentificationResult,
@@ -30,7 +30,7 @@ FREQS_HZ = (0.5, 1.0, 2.0, 3.0)
 
 @pytest.fixture(scope="module")
 def config() -> Config:
-    return load_config(overrides=["pendulum.locked=true", *JOINT])
+    return load_config(overrides=[*EXACT_PLANT_OVERRIDES, "pendulum.locked=true", *JOINT])
 
 
 @pytest.fixture(scope="module")
@@ -116,7 +116,7 @@ def test_written_toml_loads_and_enables_the_compensator(
 
 def test_feedforward_robot_has_no_lag_and_gets_no_compensator() -> None:
     """With velocity feed-forward the interface leads slightly: eq. 5 has nothing to compensate."""
-    cfg = load_config(overrides=["pendulum.locked=true"])
+    cfg = load_config(overrides=[*EXACT_PLANT_OVERRIDES, "pendulum.locked=true"])
     assert cfg.joint_control.velocity_feedforward
     res = identify_robot(cfg, frequencies_hz=(0.5, 1.0, 2.0), amplitudes_m=(0.01,), cycles=1)
     assert res.phase_lag_deg(1.0, compensated=False) < 1.0
@@ -140,6 +140,7 @@ def test_cli_identify_writes_a_config_that_run_accepts(tmp_path: Path) -> None:
         "--set",
         "identify.amplitudes_m=[0.01]",
         *[x for s in JOINT for x in ("--set", s)],
+        *("--set", "plant.profile=ideal"),
     ]
     res = CliRunner().invoke(app, args)
     assert res.exit_code == 0, res.output

@@ -9,7 +9,7 @@ import mujoco
 import numpy as np
 import pytest
 
-from nullspace_balance.config import load_config
+from nullspace_balance.config import EXACT_PLANT_OVERRIDES, load_config
 from nullspace_balance.controller.loop import NullspaceBalanceController
 from nullspace_balance.errors import SimulationError
 from nullspace_balance.robot import JointCommand, SensorFrame
@@ -38,7 +38,7 @@ def _loop(
 
 
 def _setup(overrides: list[str] | None = None) -> tuple[SimulatedRobot, NullspaceBalanceController]:
-    config = load_config(overrides=overrides or [])
+    config = load_config(overrides=[*EXACT_PLANT_OVERRIDES, *(overrides or [])])
     robot = SimulatedRobot(config, seed=0)
     controller = NullspaceBalanceController(config, robot.description)
     frame = robot.read()
@@ -88,7 +88,7 @@ def test_fallen_rod_stops_balancing() -> None:
 
 
 def test_supervisor_never_passes_nan_or_limits() -> None:
-    config = load_config()
+    config = load_config(overrides=EXACT_PLANT_OVERRIDES)
     robot = SimulatedRobot(config, seed=0)
     d = robot.description
     sup = Supervisor(d, SupervisorSettings(fall_threshold_rad=0.26, max_non_finite_cycles=2))
@@ -106,7 +106,9 @@ def test_supervisor_never_passes_nan_or_limits() -> None:
 
 
 def test_diverging_simulation_raises_a_clear_error() -> None:
-    robot = SimulatedRobot(load_config(overrides=["pendulum.locked=true"]), seed=0)
+    robot = SimulatedRobot(
+        load_config(overrides=[*EXACT_PLANT_OVERRIDES, "pendulum.locked=true"]), seed=0
+    )
     robot.data.qvel[0] = 1e12  # an absurd state, as after a numerical blow-up
     with pytest.raises(SimulationError, match="diverged"):
         for _ in range(5):
@@ -123,7 +125,7 @@ def test_a_diverging_run_keeps_its_log_and_exits_1(tmp_path) -> None:  # type: i
     from nullspace_balance.cli import app
 
     out = tmp_path / "div"
-    sets = ["sim.timestep_s=0.003", "joint_control.bandwidth_hz=100"]
+    sets = [*EXACT_PLANT_OVERRIDES, "sim.timestep_s=0.003", "joint_control.bandwidth_hz=100"]
     args = ["run", "stabilize", "--out", str(out), "--duration", "2"]
     result = CliRunner().invoke(app, args + [a for s in sets for a in ("--set", s)])
     assert result.exit_code == 1

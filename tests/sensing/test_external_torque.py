@@ -12,7 +12,7 @@ import mujoco
 import numpy as np
 import pytest
 
-from nullspace_balance.config import Config, load_config
+from nullspace_balance.config import EXACT_PLANT_OVERRIDES, Config, load_config
 from nullspace_balance.errors import NullspaceBalanceError
 from nullspace_balance.ik.kinematics import ArmKinematics
 from nullspace_balance.model.build import build_model
@@ -105,7 +105,7 @@ def _rms_error(run: Run, kind: str, t_from_s: float) -> np.ndarray:
 
 @pytest.fixture(scope="module")
 def locked() -> Config:
-    return load_config(overrides=["pendulum.locked=true"])
+    return load_config(overrides=[*EXACT_PLANT_OVERRIDES, "pendulum.locked=true"])
 
 
 @pytest.fixture(scope="module")
@@ -123,17 +123,20 @@ def test_at_rest_no_touch_is_read(locked: Config, kind: str) -> None:
     assert np.all(_rms_error(run, kind, 0.0) < 0.15)  # measured <= 0.09 Nm
 
 
-def test_unlocked_rod_load_is_not_a_touch(default_config: Config) -> None:
+def test_unlocked_rod_load_is_not_a_touch(exact_config: Config) -> None:
     """Rod free at 5 deg, arm held: over the first 0.3 s (rod still near upright, < ~15 deg) its load
     is in the nominal model; a nominal model without the rod reads its weight on joint 2."""
-    run = _run(default_config, 0.3)
+    run = _run(exact_config, 0.3)
     for kind in KINDS:
         assert np.max(np.abs(run.estimates_nm[kind])) < 1.0  # measured max ~0.2 Nm
         assert np.all(_rms_error(run, kind, 0.0) < 0.15)  # measured <= 0.08 Nm
     # the same frames against a rod-less nominal model: the rod's load is what the bound excludes
-    rodless = build_model(load_config(overrides=["pendulum.mass_kg=1e-6"]), rod_as_pivot_load=True)
-    observer = MomentumObserver(rodless, default_config.control.sample_time_s, K_O_1_S)
-    robot = SimulatedRobot(default_config, seed=3)
+    rodless = build_model(
+        load_config(overrides=[*EXACT_PLANT_OVERRIDES, "pendulum.mass_kg=1e-6"]),
+        rod_as_pivot_load=True,
+    )
+    observer = MomentumObserver(rodless, exact_config.control.sample_time_s, K_O_1_S)
+    robot = SimulatedRobot(exact_config, seed=3)
     q_home = robot.truth().q_rad
     observer.reset(robot.read())
     for _ in range(30):

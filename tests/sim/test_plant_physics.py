@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from nullspace_balance.config import load_config
+from nullspace_balance.config import EXACT_PLANT_OVERRIDES, load_config
 from nullspace_balance.model.build import build_model
 from nullspace_balance.robot import JointCommand
 from nullspace_balance.scenarios.base import RunRequest
@@ -20,7 +20,7 @@ def _hold(robot: SimulatedRobot, q: np.ndarray, seconds: float) -> None:
 
 
 def test_torque_sensor_reads_link_side_torque_minus_jt_f() -> None:
-    config = load_config(overrides=["pendulum.locked=true"])
+    config = load_config(overrides=[*EXACT_PLANT_OVERRIDES, "pendulum.locked=true"])
     robot = SimulatedRobot(config, seed=5)
     q_home = robot.truth().q_rad
     force_n = np.array([3.0, 20.0, -5.0])
@@ -43,7 +43,7 @@ def test_torque_sensor_reads_link_side_torque_minus_jt_f() -> None:
 
 
 def test_hold_scenario_drift_and_bandwidth() -> None:
-    config = load_config(extra=HOLD.config_defaults)
+    config = load_config(overrides=EXACT_PLANT_OVERRIDES, extra=HOLD.config_defaults)
     result = HOLD.run(RunRequest(config=config, seed=0, duration_s=5.0))
     assert result.metrics["flange_drift_max_mm"] < 1.0
     # computed torque + PD with omega_n = 2 pi 10 Hz, zeta = 1: -3 dB bandwidth 0.6436 omega_n
@@ -62,7 +62,11 @@ def test_step_fit_recovers_known_second_order() -> None:
 
 def test_released_rod_falls_at_the_unstable_pole() -> None:
     config = load_config(
-        overrides=["pendulum.initial_alpha_deg=5.0", "pendulum.initial_beta_deg=0.0"]
+        overrides=[
+            *EXACT_PLANT_OVERRIDES,
+            "pendulum.initial_alpha_deg=5.0",
+            "pendulum.initial_beta_deg=0.0",
+        ]
     )
     robot = SimulatedRobot(config, seed=0)
     q_home = robot.truth().q_rad
@@ -85,7 +89,7 @@ def test_released_rod_falls_at_the_unstable_pole() -> None:
 
 
 def test_same_seed_same_numbers() -> None:
-    config = load_config()
+    config = load_config(overrides=EXACT_PLANT_OVERRIDES)
     frames = []
     for _ in range(2):
         robot = SimulatedRobot(config, seed=42)
@@ -105,6 +109,7 @@ def test_same_seed_same_numbers() -> None:
 def test_tilt_sensor_offset_and_delay() -> None:
     config = load_config(
         overrides=[
+            *EXACT_PLANT_OVERRIDES,
             "sensors.tilt_noise_deg=0.0",
             "sensors.tilt_offset_deg=0.5",
             "sensors.tilt_delay_s=0.012",
@@ -114,7 +119,7 @@ def test_tilt_sensor_offset_and_delay() -> None:
     q_home = robot.truth().q_rad
     history = []
     for _ in range(40):
-        history.append(robot.truth().tilt_rad.copy())
+        history.append(robot.truth().tilt_flange_rad.copy())
         frame = robot.read()
         robot.write(JointCommand(q_home))
         robot.wait_for_next_cycle()

@@ -33,6 +33,7 @@ from nullspace_balance.pendulum.balance import BalanceCommand, BalanceController
 from nullspace_balance.pendulum.compensation import CartesianCompensator, CompensatorSettings
 from nullspace_balance.pendulum.model import RodParameters
 from nullspace_balance.pendulum.observer import NoiseParameters
+from nullspace_balance.pendulum.tilt import tilt_in_world
 from nullspace_balance.robot import JointCommand, RobotDescription, SensorFrame
 from nullspace_balance.safety.supervisor import StopReason, Supervisor, SupervisorSettings
 from nullspace_balance.sensing.external_torque import make_external_torque_estimator
@@ -177,7 +178,7 @@ class NullspaceBalanceController:
         """Start from the measured configuration; its horizontal flange position is r0."""
         ee_xy = self.ik.reset(frame.q_rad)[:2]
         self.balance.set_equilibrium(ee_xy)
-        self.balance.reset(ee_xy, frame.tilt_rad)
+        self.balance.reset(ee_xy, tilt_in_world(frame.tilt_rad, self.kinematics.flange.R_world))
         if self._compensator is not None:
             self._compensator.reset(ee_xy)
         self._x_d_now = ee_xy.copy()
@@ -219,8 +220,9 @@ class NullspaceBalanceController:
     def step(self, frame: SensorFrame) -> ControlStep:
         """One control period Ta."""
         t0 = time.perf_counter()
-        ee_xy = self.ik.flange_position(frame.q_rad)[:2]
-        bal = self.balance.step(self._usable_tilt(frame), ee_xy)  # its x_d is due at t_{k+1}
+        ee_xy = self.ik.flange_position(frame.q_rad)[:2]  # kinematics at the measured q
+        tilt_world = tilt_in_world(self._usable_tilt(frame), self.kinematics.flange.R_world)
+        bal = self.balance.step(tilt_world, ee_xy)  # its x_d is due at t_{k+1}
         tau_ext = self.external_torque.update(frame)  # eq. 25's tau_sens - tau_nom
         ik, x_target = self.follow(frame, bal.x_d_xy_m, tau_ext)
         tilt_est = np.array([bal.state_alpha[0], bal.state_beta[0]])

@@ -124,12 +124,16 @@ def build_model(
     return model
 
 
-def build_nominal_model(config: Config, *, mass_scale: float = 1.0) -> mujoco.MjModel:
+def build_nominal_model(
+    config: Config, *, mass_scale: float = 1.0, identified: bool = True
+) -> mujoco.MjModel:
     """The controller's dynamic model of the robot: the published link parameters, replaced by the
-    identified ones of `[nominal_model]` where given, with the rod as what it passes to the flange
+    identified ones of `[nominal_model]` where given (unless `identified` is False: the robot's own
+    joint controller knows only the published ones), with the rod as what it passes to the flange
     (a pure force at the pivot while its hinges are free, a rigid payload while it is locked)."""
     model = build_model(config, mass_scale=mass_scale, rod_as_pivot_load=not config.pendulum.locked)
-    apply_link_parameters(model, robot_spec(config), config.nominal_model)
+    if identified:
+        apply_link_parameters(model, robot_spec(config), config.nominal_model)
     return model
 
 

@@ -36,6 +36,7 @@ class RobotSpec:
     elbow_joint: int  # 1-based: the joint the eq. 23 frame is fixed to
     qd_max_rad_s: np.ndarray
     tau_max_nm: np.ndarray
+    armature_kg_m2: np.ndarray  # reflected motor inertia, motor side of the torque sensor
     home_q_rad: np.ndarray
     push_body: str
     push_point_m: np.ndarray  # in the push body's frame
@@ -73,6 +74,7 @@ def load_robot_spec(name: str) -> RobotSpec:
         elbow_joint=int(data["elbow_joint"]),
         qd_max_rad_s=_frozen(data["velocity_limits_rad_s"]),
         tau_max_nm=_frozen(data["torque_limits_nm"]),
+        armature_kg_m2=_frozen(data["armature_kg_m2"]),
         home_q_rad=_frozen(data["home_q_rad"]),
         push_body=str(data["push_body"]),
         push_point_m=_frozen(data["push_point_m"]),
@@ -83,6 +85,7 @@ def load_robot_spec(name: str) -> RobotSpec:
         ("collision_geoms", spec.collision_geoms),
         ("velocity_limits_rad_s", spec.qd_max_rad_s),
         ("torque_limits_nm", spec.tau_max_nm),
+        ("armature_kg_m2", spec.armature_kg_m2),
         ("home_q_rad", spec.home_q_rad),
     ):
         if len(values) != n:

@@ -1,8 +1,11 @@
 """Joint-level controller of the simulated robot: computed torque + PD (the paper's sec. 2.3
 "simplified implementation of the feedback linearization controller").
 
-tau = M(q) (qdd_d + Kp (q_d - q) + Kd (qd_d - qd)) + c(q, qd) + g(q), evaluated on the robot's own
-nominal model (which may carry a configured mass error) from measured q, qd only.
+tau = M(q) (qdd_d + Kp (q_d - q) + Kd (qd_d - qd) + Ki int(q_d - q) dt) + c(q, qd) + g(q), evaluated
+on the robot's own nominal model (which may carry a configured mass error) from measured q, qd only.
+The integral term (`joint_control.integral_time_s`, Ki = Kp / T_i) removes the steady error that
+friction and model error leave: per joint the PD stiffness is M_jj Kp, only ~20 Nm/rad on a wrist
+joint, so 1 Nm of Coulomb friction alone would leave 3 deg there.
 """
 
 from __future__ import annotations
@@ -24,22 +27,34 @@ class JointGains:
     kp_1_s2: float
     kd_1_s: float
     velocity_feedforward: bool
+    ki_1_s3: float = 0.0  # integral gain (0: PD only)
+    integral_limit_rad_s: float = 0.0  # anti-windup: |int e dt| <= this
 
     @staticmethod
     def from_config(config: JointControlConfig) -> JointGains:
         """omega_n = 2 pi bandwidth_hz, kp = omega_n^2, kd = 2 zeta omega_n."""
         omega = 2.0 * math.pi * config.bandwidth_hz
+        kp = omega**2
+        ti = config.integral_time_s
         return JointGains(
-            kp_1_s2=omega**2,
+            kp_1_s2=kp,
             kd_1_s=2.0 * config.damping_ratio * omega,
             velocity_feedforward=config.velocity_feedforward,
+            ki_1_s3=kp / ti if ti > 0.0 else 0.0,
+            integral_limit_rad_s=config.integral_limit_rad * ti,
         )
 
 
 class ComputedTorqueController:
     """Inverse dynamics of the nominal model (arm + rod held upright as a known payload)."""
 
-    def __init__(self, nominal_model: mujoco.MjModel, gains: JointGains, tau_max_nm: np.ndarray):
+    def __init__(
+        self,
+        nominal_model: mujoco.MjModel,
+        gains: JointGains,
+        tau_max_nm: np.ndarray,
+        timestep_s: float = 0.001,
+    ):
         self._model = nominal_model
         self._data = mujoco.MjData(nominal_model)
         self._data.eq_active[:] = 0  # the rod is a payload held upright, never a constraint here
@@ -47,6 +62,12 @@ class ComputedTorqueController:
         self._gains = gains
         self._tau_max = np.asarray(tau_max_nm, dtype=float)
         self._qacc = np.zeros(nominal_model.nv)
+        self._dt = timestep_s
+        self._integral = np.zeros(self._index.n_joints)
+
+    def reset(self) -> None:
+        """Clear the integral of the position error."""
+        self._integral[:] = 0.0
 
     @property
     def gains(self) -> JointGains:
@@ -64,7 +85,12 @@ class ComputedTorqueController:
         """Joint torques [Nm] for the setpoint (q_d, qd_d, qdd_d), clipped to the torque limits."""
         g = self._gains
         qd_ref = qd_d_rad_s if g.velocity_feedforward else np.zeros_like(qd_d_rad_s)
-        acc = g.kp_1_s2 * (q_d_rad - q_rad) + g.kd_1_s * (qd_ref - qd_rad_s)
+        error = q_d_rad - q_rad
+        acc = g.kp_1_s2 * error + g.kd_1_s * (qd_ref - qd_rad_s)
+        if g.ki_1_s3 > 0.0:
+            limit = g.integral_limit_rad_s
+            self._integral = np.clip(self._integral + error * self._dt, -limit, limit)
+            acc = acc + g.ki_1_s3 * self._integral
         if qdd_d_rad_s2 is not None and g.velocity_feedforward:
             acc = acc + qdd_d_rad_s2
         d = self._data

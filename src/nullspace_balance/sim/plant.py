@@ -22,8 +22,10 @@ from nullspace_balance.model.build import (
     robot_spec,
     start_qpos,
 )
+from nullspace_balance.pendulum.tilt import rod_axis, tilt_from_axis
 from nullspace_balance.robot import JointCommand, RobotDescription, SensorFrame
 from nullspace_balance.sim.joint_controller import ComputedTorqueController, JointGains
+from nullspace_balance.sim.model_error import apply_imperfections, motor_side_torque_nm
 from nullspace_balance.sim.sensors import SensorNoise, TiltSensor, noisy
 
 
@@ -34,7 +36,8 @@ class PlantTruth:
     t_s: float
     q_rad: np.ndarray
     qd_rad_s: np.ndarray
-    tilt_rad: np.ndarray  # (2,) true hinge angles alpha, beta
+    tilt_rad: np.ndarray  # (2,) the rod's true tilt from vertical about world x, y (alpha, beta)
+    tilt_flange_rad: np.ndarray  # (2,) the true hinge angles: what the flange's sensor measures
     p_world_flange_m: np.ndarray
     R_world_flange: np.ndarray
     p_world_elbow_m: np.ndarray
@@ -56,18 +59,27 @@ class SimulatedRobot:
         self._config = config
         self.spec = robot_spec(config)
         self.model = build_model(config)
+        self._ix = ModelIndex.of(self.model)
+        self.imperfections = apply_imperfections(
+            self.model, self._ix, config.plant, self.spec.armature_kg_m2
+        )
+        self._realistic = config.plant.realistic
         self.data = mujoco.MjData(self.model)
         # views of the warning counters (indexing d.warning each cycle costs ~70 us)
         self._warnings = [self.data.warning[i] for i in range(len(self.data.warning))]
-        self._ix = ModelIndex.of(self.model)
         self._rng = np.random.default_rng(seed)
         self._noise = SensorNoise.from_config(config.sensors, config.sim.timestep_s)
         self._tilt_sensor = TiltSensor(self._noise, self._rng)
-        nominal = build_nominal_model(
-            config, mass_scale=1.0 + config.joint_control.mass_error_fraction
+        nominal = build_nominal_model(  # the robot's own model: the published parameters
+            config, mass_scale=1.0 + config.joint_control.mass_error_fraction, identified=False
         )
+        if self._realistic:  # the drives know their motors' reflected inertia
+            nominal.dof_armature[ModelIndex.of(nominal).arm_dof] = self.spec.armature_kg_m2
         self._joint_controller = ComputedTorqueController(
-            nominal, JointGains.from_config(config.joint_control), self.spec.tau_max_nm
+            nominal,
+            JointGains.from_config(config.joint_control),
+            self.spec.tau_max_nm,
+            config.sim.timestep_s,
         )
         self._steps_per_cycle = config.physics_steps_per_control_step
         self._dt = config.sim.timestep_s
@@ -90,7 +102,8 @@ class SimulatedRobot:
         self._cycle_step = 0
         self._stage1_current = False
         self._last_tau_nm = np.zeros(n)
-        self._tau_sum_nm = np.zeros(n)
+        self._tau_sum_nm = np.zeros(n)  # link-side torque, summed over the period
+        self._tau_cmd_sum_nm = np.zeros(n)  # motor torque command, summed over the period
         self._tau_steps = 0
         self.reset()
 
@@ -105,15 +118,20 @@ class SimulatedRobot:
         d = self.data
         ix = self._ix
         tilt = self._tilt_sensor.sample()
+        tau_sensed = self._period_mean_tau_nm()
+        tau_commanded = self._period_mean_command_nm()
+        if self._realistic:
+            tau_sensed = tau_sensed + self.imperfections.torque_offset_nm
         return SensorFrame(
             t_s=float(d.time),
             q_rad=noisy(d.sensordata[ix.encoder_adr], self._noise.encoder_std_rad, self._rng),
             qd_rad_s=noisy(
                 d.sensordata[ix.velocity_adr], self._noise.velocity_std_rad_s, self._rng
             ),
-            tau_sensed_nm=noisy(self._period_mean_tau_nm(), self._noise.torque_std_nm, self._rng),
+            tau_sensed_nm=noisy(tau_sensed, self._noise.torque_std_nm, self._rng),
             tilt_rad=tilt,
             tilt_fresh=True,
+            tau_commanded_nm=tau_commanded,
         )
 
     def write(self, command: JointCommand) -> None:
@@ -128,6 +146,7 @@ class SimulatedRobot:
     def wait_for_next_cycle(self) -> None:
         """Advance the physics by one control period."""
         self._tau_sum_nm[:] = 0.0
+        self._tau_cmd_sum_nm[:] = 0.0
         self._tau_steps = 0
         self._outside_xfrc[:] = self.data.xfrc_applied  # e.g. a viewer's mouse push, kept as is
         self._cycle_start_s = float(self.data.time)
@@ -145,19 +164,34 @@ class SimulatedRobot:
         m, d = self.model, self.data
         mujoco.mj_resetData(m, d)
         self._outside_xfrc[:] = 0.0
-        d.qpos[:] = start_qpos(self._config, m) if qpos is None else qpos
+        if qpos is None:
+            d.qpos[:] = start_qpos(self._config, m)
+            self._start_rod_from_vertical()
+        else:
+            d.qpos[:] = qpos
         mujoco.mj_forward(m, d)
         self._target_start = d.qpos[self._ix.arm_qpos].copy()
         self._target_end = self._target_start.copy()
         self._cycle_step = 0
+        self._joint_controller.reset()
         self._last_tau_nm = self._hold_torque()
         self._tau_sum_nm[:] = 0.0
+        self._tau_cmd_sum_nm[:] = 0.0
         self._tau_steps = 0
         d.ctrl[:] = self._last_tau_nm
         self._tilt_sensor = TiltSensor(self._noise, self._rng)
         self._tilt_sensor.record(d.qpos[self._ix.pendulum_qpos])
         mujoco.mj_step1(m, d)
         self._stage1_current = True
+
+    def _start_rod_from_vertical(self) -> None:
+        """Set the hinge angles so that the rod starts at the configured tilt from *vertical*
+        (`pendulum.initial_*_deg`, world axes), whatever the flange's orientation."""
+        m, d, ix = self.model, self.data, self._ix
+        tilt_world = d.qpos[ix.pendulum_qpos].copy()  # the keyframe holds the configured angles
+        mujoco.mj_kinematics(m, d)
+        R_world_mount = d.xmat[m.body_parentid[ix.pendulum_body]].reshape(3, 3)
+        d.qpos[ix.pendulum_qpos] = tilt_from_axis(R_world_mount.T @ rod_axis(tilt_world))
 
     def advance_physics(self, steps: int) -> None:
         """Advance `steps` physics steps holding the current interpolation (test instrumentation)."""
@@ -195,7 +229,8 @@ class SimulatedRobot:
             t_s=float(d.time),
             q_rad=d.qpos[ix.arm_qpos].copy(),
             qd_rad_s=d.qvel[ix.arm_dof].copy(),
-            tilt_rad=d.qpos[ix.pendulum_qpos].copy(),
+            tilt_rad=tilt_from_axis(d.xmat[ix.pendulum_body].reshape(3, 3)[:, 2]),
+            tilt_flange_rad=d.qpos[ix.pendulum_qpos].copy(),
             p_world_flange_m=d.site_xpos[ix.flange_site].copy(),
             R_world_flange=d.site_xmat[ix.flange_site].reshape(3, 3).copy(),
             p_world_elbow_m=d.site_xpos[ix.elbow_site].copy(),
@@ -222,6 +257,12 @@ class SimulatedRobot:
             return self._last_tau_nm.copy()
         return self._tau_sum_nm / self._tau_steps
 
+    def _period_mean_command_nm(self) -> np.ndarray:
+        """The drive's motor torque command averaged over the last control period."""
+        if self._tau_steps == 0:
+            return self._last_tau_nm.copy()
+        return self._tau_cmd_sum_nm / self._tau_steps
+
     def _hold_torque(self) -> np.ndarray:
         q = self.data.qpos[self._ix.arm_qpos]
         zero = np.zeros(self._n)
@@ -247,10 +288,14 @@ class SimulatedRobot:
         tau = self._joint_controller.torque(q_meas, qd_meas, q_d, qd_d)
         d.ctrl[:] = tau
         self._last_tau_nm = tau
-        self._tau_sum_nm += tau
+        self._tau_cmd_sum_nm += tau
         self._tau_steps += 1
         self._apply_external_forces()
         mujoco.mj_step2(m, d)
+        if self._realistic:  # the link-side sensor sits after the gearbox and the motor
+            self._tau_sum_nm += tau + motor_side_torque_nm(m, d, ix.arm_dof)
+        else:
+            self._tau_sum_nm += tau
         self._tilt_sensor.record(d.qpos[ix.pendulum_qpos])
 
     def _total_wrenches(self) -> np.ndarray:
