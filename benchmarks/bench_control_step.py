@@ -17,9 +17,9 @@ import numpy as np
 
 from nullspace_balance.config import load_config
 from nullspace_balance.controller.loop import NullspaceBalanceController
+from nullspace_balance.controller.stack import StackRequest
 from nullspace_balance.ik.subtasks import SubtaskContext
 from nullspace_balance.robot import SensorFrame
-from nullspace_balance.scenarios.closed_loop import base_subtasks
 from nullspace_balance.sim.plant import SimulatedRobot
 
 
@@ -29,7 +29,7 @@ def record(n_steps: int) -> tuple[list[SensorFrame], SimulatedRobot]:
     controller = NullspaceBalanceController(config, robot.description)
     frame = robot.read()
     controller.reset(frame)
-    controller.subtasks = base_subtasks(config, controller)
+    controller.install(StackRequest())
     frames = [frame]
     for _ in range(n_steps):
         frame = robot.read()
@@ -43,7 +43,7 @@ def fresh_controller(robot: SimulatedRobot, first: SensorFrame) -> NullspaceBala
     config = load_config()
     controller = NullspaceBalanceController(config, robot.description)
     controller.reset(first)
-    controller.subtasks = base_subtasks(config, controller)
+    controller.install(StackRequest())
     return controller
 
 

@@ -26,10 +26,10 @@ import numpy as np
 from nullspace_balance.config import load_config
 from nullspace_balance.controller.ik_stage import RedundantIk
 from nullspace_balance.controller.loop import NullspaceBalanceController
+from nullspace_balance.controller.stack import StackRequest
 from nullspace_balance.model.build import build_model
 from nullspace_balance.model.spec import load_robot_spec
 from nullspace_balance.robot import SensorFrame
-from nullspace_balance.scenarios.closed_loop import base_subtasks
 from nullspace_balance.sim.plant import SimulatedRobot
 
 _IIWA = load_robot_spec("iiwa14")
@@ -57,7 +57,7 @@ def ours_ik(n: int) -> tuple[list[float], float]:
     controller = NullspaceBalanceController(config, robot.description)
     frame = robot.read()
     controller.reset(frame)
-    controller.subtasks = base_subtasks(config, controller)
+    controller.install(StackRequest())
     ik: RedundantIk = controller.ik
     p0 = ik.flange_position(ik.q_cmd_rad)
     times = []
@@ -76,7 +76,7 @@ def ours_whole_step(n: int) -> list[float]:
     controller = NullspaceBalanceController(config, robot.description)
     frame = robot.read()
     controller.reset(frame)
-    controller.subtasks = base_subtasks(config, controller)
+    controller.install(StackRequest())
     times = []
     q = frame.q_rad
     for k in range(n):

@@ -15,7 +15,7 @@ import numpy as np
 
 from nullspace_balance.config import load_config
 from nullspace_balance.controller.loop import NullspaceBalanceController
-from nullspace_balance.scenarios.closed_loop import base_subtasks
+from nullspace_balance.controller.stack import StackRequest
 from nullspace_balance.sim.plant import SimulatedRobot
 
 
@@ -25,7 +25,7 @@ def main(seconds: float) -> float:
     robot = SimulatedRobot(config, seed=1)  # any RobotInterface
     controller = NullspaceBalanceController(config, robot.description)
     controller.reset(robot.read())
-    controller.subtasks = base_subtasks(config, controller)  # eq. 20 stack: add your own subtasks
+    controller.install(StackRequest())  # eq. 20 stack: add your own subtasks
     tilt_deg: list[float] = []
     for _ in range(round(seconds / config.control.sample_time_s)):
         frame = robot.read()  # encoders, torques, inclination, timestamp

@@ -44,10 +44,22 @@ def _frame(q: np.ndarray, t_s: float = 1.0) -> SensorFrame:
 
 
 def _ctx(
-    kin: ArmKinematics, q: np.ndarray, t_s: float = 1.0, tau_ext_nm: np.ndarray | None = None
+    kin: ArmKinematics,
+    q: np.ndarray,
+    t_s: float = 1.0,
+    tau_ext_nm: np.ndarray | None = None,
+    obstacles_m: list[np.ndarray] | None = None,
 ) -> SubtaskContext:
+    """A step's context at q; with `obstacles_m`, their distances as the controller measures them."""
+    from nullspace_balance.ik.distance import nearest_obstacle_distance
+
     kin.update(q)
-    return SubtaskContext(t_s, q, kin, _frame(q, t_s), T_S, tau_ext_nm)
+    obstacles = None
+    if obstacles_m is not None:
+        obstacles = tuple(
+            nearest_obstacle_distance(kin, obstacles_m, kin.index.arm_geoms[1:], 0.15)
+        )
+    return SubtaskContext(t_s, q, kin, _frame(q, t_s), T_S, tau_ext_nm, obstacles)
 
 
 def test_body_jacobian_matches_finite_differences(kin: ArmKinematics) -> None:
@@ -179,22 +191,20 @@ def test_joint_limit_gradient_matches_finite_differences(kin: ArmKinematics) -> 
 
 
 def test_user_subtasks_yield_to_a_near_obstacle(kin: ArmKinematics) -> None:
-    from nullspace_balance.ik.subtasks import CollisionAvoidance, YieldToAvoidance
+    from nullspace_balance.ik.subtasks import YieldToAvoidance
 
     q = _home(kin)
     kin.update(q)
     elbow = kin.data.xpos[kin.model.body("link4").id].copy()
     factors = []
     for offset_m, expected in ((0.5, 1.0), (0.27, None), (0.255, None), (0.0, 0.0)):
-        tracker = ScriptedDevice("tracker", lambda t, o=offset_m: elbow + np.array([0.0, o, 0.0]))
-        avoid = CollisionAvoidance(tracker, 0.15, 100.0, 0.3, 0.1, kin.index.arm_geoms[1:])
+        obstacle = elbow + np.array([0.0, offset_m, 0.0])
         teach = ScriptedDevice("teach", lambda t: np.array([0.0, 0.1, 0.0, 0, 0, 0]))
         command = CommandedFrameMotion(teach, kin.model.body("link4").id, 3.0, 0.1)
-        gated = YieldToAvoidance(command, avoid, floor=0.8)
-        ctx = _ctx(kin, q)
-        avoid.rows(ctx)  # evaluated first in the stack
+        gated = YieldToAvoidance(command, 0.15, floor=0.8)
+        ctx = _ctx(kin, q, obstacles_m=[obstacle])
         cond = gated.rows(ctx)
-        d = avoid.last_distance_m
+        d = ctx.nearest_obstacle_m
         factor = float(np.clip((d - 0.12) / 0.03, 0.0, 1.0)) if d < 0.15 else 1.0
         if expected is not None:
             assert gated.last_factor == expected
@@ -204,8 +214,8 @@ def test_user_subtasks_yield_to_a_near_obstacle(kin: ArmKinematics) -> None:
 
 
 def test_avoidance_gives_one_row_per_near_obstacle(kin: ArmKinematics) -> None:
+    from nullspace_balance.ik.distance import nearest_obstacle_distance
     from nullspace_balance.ik.subtasks import CollisionAvoidance
-    from nullspace_balance.sensing.distance import nearest_obstacle_distance
 
     q = _home(kin)
     kin.update(q)
@@ -215,9 +225,8 @@ def test_avoidance_gives_one_row_per_near_obstacle(kin: ArmKinematics) -> None:
     far = elbow + np.array([0.0, 2.0, 0.0])
     geoms = kin.index.arm_geoms[1:]
     for positions, rows in (([near_a, near_b], 2), ([near_a, far], 1), ([far], 0)):
-        tracker = ScriptedDevice("tracker", lambda t, p=positions: np.array(p))
-        avoid = CollisionAvoidance(tracker, 0.15, 100.0, 0.3, 0.1, kin.index.arm_geoms[1:])
-        cond = avoid.rows(_ctx(kin, q))
+        avoid = CollisionAvoidance(0.15, 100.0, 0.3)
+        cond = avoid.rows(_ctx(kin, q, obstacles_m=positions))
         if rows == 0:
             assert cond is None
             continue

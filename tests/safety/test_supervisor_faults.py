@@ -11,10 +11,10 @@ import pytest
 
 from nullspace_balance.config import EXACT_PLANT_OVERRIDES, load_config
 from nullspace_balance.controller.loop import NullspaceBalanceController
+from nullspace_balance.controller.stack import StackRequest
 from nullspace_balance.errors import SimulationError
 from nullspace_balance.robot import JointCommand, SensorFrame
 from nullspace_balance.safety.supervisor import StopReason, Supervisor, SupervisorSettings
-from nullspace_balance.scenarios.closed_loop import base_subtasks
 from nullspace_balance.sim.plant import SimulatedRobot
 
 
@@ -43,7 +43,7 @@ def _setup(overrides: list[str] | None = None) -> tuple[SimulatedRobot, Nullspac
     controller = NullspaceBalanceController(config, robot.description)
     frame = robot.read()
     controller.reset(frame)
-    controller.subtasks = base_subtasks(config, controller)
+    controller.install(StackRequest())
     return robot, controller
 
 

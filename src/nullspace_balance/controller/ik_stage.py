@@ -12,7 +12,9 @@ from collections.abc import Sequence
 import numpy as np
 
 from nullspace_balance.config import Config
+from nullspace_balance.devices.base import Device, fresh_value
 from nullspace_balance.ik.bounds import JointStepBounds, joint_step_bounds
+from nullspace_balance.ik.distance import ObstacleDistance, nearest_obstacle_distance
 from nullspace_balance.ik.kinematics import ArmKinematics
 from nullspace_balance.ik.linear import IkInputError, IkMode, IkStep
 from nullspace_balance.ik.main_task import MainTask, MainTaskRows
@@ -42,6 +44,8 @@ class RedundantIk:
         self._T = config.control.sample_time_s
         self.kinematics = ArmKinematics(build_model(config))
         self.subtasks: list[Subtask] = list(subtasks)
+        # eq. 26-28's obstacles: measured once per step for every subtask (SubtaskContext.obstacles)
+        self.tracker: Device | None = None
         self._solver = IkSolver(description.n_joints, 5, ik_solver_settings_from_config(config))
         self._main_task: MainTask | None = None
         self.q_cmd_rad = np.zeros(description.n_joints)
@@ -78,6 +82,24 @@ class RedundantIk:
         kin.update(q_rad)
         return kin.data.site_xpos[kin.index.flange_site].copy()  # = kin.flange.p_world_m
 
+    def _obstacles(self, t_s: float) -> tuple[ObstacleDistance, ...] | None:
+        """Distances from the arm at q_cmd to the tracked obstacles (None: no tracker, or its data is
+        stale). Link 1 is left out: no self motion moves it away from anything."""
+        if self.tracker is None:
+            return None
+        c = self._config.interaction
+        positions = fresh_value(self.tracker, t_s, c.device_timeout_s)
+        if positions is None:
+            return None
+        return tuple(
+            nearest_obstacle_distance(
+                self.kinematics,
+                list(np.atleast_2d(positions)),
+                robot_geoms=self.kinematics.index.arm_geoms[1:],
+                distmax_m=c.avoidance_influence_m,
+            )
+        )
+
     def step(
         self,
         frame: SensorFrame,
@@ -91,7 +113,9 @@ class RedundantIk:
         kin.update(self.q_cmd_rad)
         rows = self._main_task.rows(kin, x_d_xy_m, xd_dot_xy_m_s)
         self.last_rows = rows
-        ctx = SubtaskContext(frame.t_s, self.q_cmd_rad, kin, frame, self._T, tau_ext_nm)
+        ctx = SubtaskContext(
+            frame.t_s, self.q_cmd_rad, kin, frame, self._T, tau_ext_nm, self._obstacles(frame.t_s)
+        )
         conditions = [c for c in (s.rows(ctx) for s in self.subtasks) if c is not None]
         if self._bounds is not None:
             lo, hi = self._bounds(self.q_cmd_rad)

@@ -19,6 +19,7 @@ import numpy as np
 
 from nullspace_balance.config import Config
 from nullspace_balance.controller.ik_stage import RedundantIk, ik_solver_settings_from_config
+from nullspace_balance.controller.stack import StackRequest, build_stack
 from nullspace_balance.errors import ConfigError, NullspaceBalanceError
 from nullspace_balance.ik.kinematics import ArmKinematics
 from nullspace_balance.ik.linear import IkStep
@@ -126,6 +127,8 @@ class NullspaceBalanceController:
         description: RobotDescription,
         subtasks: Sequence[Subtask] = (),
     ) -> None:
+        self._config = config
+        self._description = description
         self.balance = BalanceController(balance_settings_from_config(config))
         self.ik = RedundantIk(config, description, subtasks)
         self._T = config.control.sample_time_s
@@ -164,6 +167,13 @@ class NullspaceBalanceController:
     def subtasks(self, stack: Sequence[Subtask]) -> None:
         self.ik.subtasks = list(stack)
 
+    def install(self, request: StackRequest) -> None:
+        """Build the subtask stack of `request` at the current configuration (after `reset`) and
+        give the controller its tracker (eq. 26-28's distances are measured once per step)."""
+        self.ik.kinematics.update(self.ik.q_cmd_rad)
+        self.ik.subtasks = build_stack(self._config, self.kinematics, self._description, request)
+        self.ik.tracker = request.tracker
+
     @property
     def mode_counts(self) -> dict[str, int]:
         """How many steps were solved HARD, SOFT, HOLD."""
@@ -185,6 +195,8 @@ class NullspaceBalanceController:
         self._last_tilt = None
         self.external_torque.reset(frame)
         self.supervisor.reset(self.ik.q_cmd_rad)
+        for subtask in self.ik.subtasks:
+            subtask.reset()
 
     def follow(
         self,

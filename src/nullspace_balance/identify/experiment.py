@@ -24,11 +24,11 @@ import numpy as np
 
 from nullspace_balance.config import Config
 from nullspace_balance.controller.loop import NullspaceBalanceController
+from nullspace_balance.controller.stack import StackRequest
 from nullspace_balance.errors import DesignError
 from nullspace_balance.identify.fit import IdentifiedDynamics, fit_second_order_squared
 from nullspace_balance.pendulum.compensation import CompensatorSettings
 from nullspace_balance.robot import JointCommand
-from nullspace_balance.scenarios.closed_loop import base_subtasks
 from nullspace_balance.sim.plant import SimulatedRobot
 
 __all__ = [
@@ -213,7 +213,7 @@ class _CircleRig:
         frame = robot.read()
         controller.reset(frame)
         p0 = ik.flange_position(ik.q_cmd_rad)[:2]
-        controller.subtasks = base_subtasks(self.config, controller)
+        controller.install(StackRequest())
         w = 2.0 * math.pi * frequency_hz
         settle_cycles = max(1, math.ceil(MIN_SETTLE_S * frequency_hz))
         t_settle = settle_cycles / frequency_hz

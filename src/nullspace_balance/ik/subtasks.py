@@ -13,6 +13,7 @@ from typing import Protocol
 import numpy as np
 
 from nullspace_balance.devices.base import Device, fresh_value
+from nullspace_balance.ik.distance import ObstacleDistance
 from nullspace_balance.ik.kinematics import ArmKinematics
 from nullspace_balance.ik.linear import LinearCondition
 from nullspace_balance.robot import SensorFrame
@@ -20,7 +21,8 @@ from nullspace_balance.robot import SensorFrame
 
 @dataclass(frozen=True, eq=False)
 class SubtaskContext:
-    """What a subtask may look at: the IK's configuration, its kinematics, the latest sensors."""
+    """What a subtask may look at: the IK's configuration, its kinematics, the latest sensors, and
+    what the controller sensed once for the whole step (external torque, obstacle distances)."""
 
     t_s: float
     q_rad: np.ndarray  # the IK's (commanded) configuration the step starts from
@@ -28,6 +30,16 @@ class SubtaskContext:
     frame: SensorFrame
     sample_time_s: float
     tau_ext_nm: np.ndarray | None = None  # external joint torque estimate of this step (sensing/)
+    # one per tracked obstacle within the influence distance's reach, at q_rad; None: no tracker or
+    # its data is stale (an unknown obstacle cannot be avoided by guessing)
+    obstacles: tuple[ObstacleDistance, ...] | None = None
+
+    @property
+    def nearest_obstacle_m(self) -> float:
+        """The smallest obstacle distance of this step (inf without tracked obstacles)."""
+        if not self.obstacles:
+            return float("inf")
+        return min(o.distance_m for o in self.obstacles)
 
 
 class Subtask(Protocol):
@@ -36,6 +48,10 @@ class Subtask(Protocol):
     @property
     def name(self) -> str:
         """Identifier in logs and the stack."""
+        ...
+
+    def reset(self) -> None:
+        """Forget any state (filters, last values) before a new run."""
         ...
 
     def rows(self, ctx: SubtaskContext) -> LinearCondition | None:
@@ -66,6 +82,9 @@ class MinimumNorm:
         default_factory=dict, init=False, repr=False, compare=False
     )
 
+    def reset(self) -> None:
+        """Stateless."""
+
     def rows(self, ctx: SubtaskContext) -> LinearCondition:
         n = ctx.q_rad.shape[0]
         condition = self._conditions.get(n)
@@ -85,6 +104,9 @@ class HeightHold:
     weight: float = 0.3
     gain: float = 0.2
     name: str = "height_hold"
+
+    def reset(self) -> None:
+        """Stateless."""
 
     def rows(self, ctx: SubtaskContext) -> LinearCondition:
         # the flange Jacobian and pose are computed once per kinematics update (shared with the
@@ -122,6 +144,9 @@ class JointLimitAvoidance:
         mid = 0.5 * (self.q_max_rad + self.q_min_rad)
         return 2.0 * (q_rad - mid) / span**2
 
+    def reset(self) -> None:
+        """Stateless."""
+
     def rows(self, ctx: SubtaskContext) -> LinearCondition:
         n = ctx.q_rad.shape[0]
         return LinearCondition.from_owned_arrays(
@@ -147,6 +172,9 @@ class CommandedFrameMotion:
     timeout_s: float
     mask: tuple[int, ...] = (0, 1, 2)
     name: str = "command"
+
+    def reset(self) -> None:
+        """Stateless (the device keeps its own state)."""
 
     def rows(self, ctx: SubtaskContext) -> LinearCondition:
         J_m = ctx.kin.body_jacobian(self.body_id)[list(self.mask)]
@@ -192,6 +220,11 @@ class TouchYield:
         self._a = np.zeros_like(self.gains_rad_per_nm)
         self._identities: dict[int, np.ndarray] = {}
 
+    def reset(self) -> None:
+        """Clear the low-passed yield and the last estimate."""
+        self._a = np.zeros_like(self.gains_rad_per_nm)
+        self.last_tau_ext_nm = np.zeros_like(self.gains_rad_per_nm)
+
     def rows(self, ctx: SubtaskContext) -> LinearCondition | None:
         if ctx.tau_ext_nm is None:
             return None
@@ -210,45 +243,26 @@ class CollisionAvoidance:
     """Collision avoidance by self motion (eq. 26-28), one row per obstacle closer than d0.
 
     V(d) = 1/2 (d - d0)^2 for d < d0; A_3 = w_3 dV/dd dd/dq, a_3 = w_3 Delta V with the desired
-    change Delta V = -rate V per step. Obstacle positions come from a tracker; stale data switches
-    the subtask off (None), since an unknown obstacle cannot be avoided by guessing.
+    change Delta V = -rate V per step. The distances and their gradients come from the step's
+    context (the controller measures them once per step from the tracker); none: inactive.
     """
 
     name = "avoid"
 
-    def __init__(
-        self,
-        tracker: Device,
-        influence_m: float,
-        weight: float,
-        rate: float,
-        timeout_s: float,
-        robot_geoms: np.ndarray,
-    ) -> None:
-        self.tracker = tracker
+    def __init__(self, influence_m: float, weight: float, rate: float) -> None:
         self.influence_m = influence_m
         self.weight = weight
         self.rate = rate
-        self.timeout_s = timeout_s
-        self.robot_geoms = robot_geoms
-        self.last_distance_m = float("inf")
-        from nullspace_balance.sensing.distance import nearest_obstacle_distance
 
-        self._distances = nearest_obstacle_distance
+    def reset(self) -> None:
+        """Stateless."""
 
     def rows(self, ctx: SubtaskContext) -> LinearCondition | None:
-        positions = fresh_value(self.tracker, ctx.t_s, self.timeout_s)
-        if positions is None:
-            self.last_distance_m = float("inf")
+        if ctx.obstacles is None:
             return None
-        obstacles = [p for p in np.atleast_2d(positions)]
-        results = self._distances(
-            ctx.kin, obstacles, robot_geoms=self.robot_geoms, distmax_m=self.influence_m
-        )
-        self.last_distance_m = min((r.distance_m for r in results), default=float("inf"))
         A_rows, a_rows = [], []
         d0 = self.influence_m
-        for r in results:
+        for r in ctx.obstacles:
             if r.distance_m >= d0:
                 continue
             dV_dd = r.distance_m - d0
@@ -266,13 +280,12 @@ class YieldToAvoidance:
     """Safety before interaction: scales a user-driven subtask (command, touch) down while an
     obstacle is inside the influence distance, so a push or a teach device cannot drive the arm
     into it. Weight factor clip((d - f d0) / ((1 - f) d0), 0, 1): 1 beyond d0, 0 at f d0 and closer
-    (f = `floor`), from the avoidance subtask's distance of this step:
-    put the `CollisionAvoidance` before the gated subtasks in the stack (it is evaluated first).
+    (f = `floor`), from the nearest obstacle distance of this step's context.
     """
 
-    def __init__(self, inner: Subtask, avoidance: CollisionAvoidance, floor: float = 0.8) -> None:
+    def __init__(self, inner: Subtask, influence_m: float, floor: float = 0.8) -> None:
         self.inner = inner
-        self.avoidance = avoidance
+        self.influence_m = influence_m
         self.floor = floor
         self.name = f"{inner.name}_yielding"
         self.last_factor = 1.0
@@ -280,9 +293,14 @@ class YieldToAvoidance:
     def __getattr__(self, attribute: str) -> object:
         return getattr(self.inner, attribute)  # e.g. TouchYield.last_tau_ext_nm
 
+    def reset(self) -> None:
+        """Reset the wrapped subtask."""
+        self.inner.reset()
+        self.last_factor = 1.0
+
     def rows(self, ctx: SubtaskContext) -> LinearCondition | None:
         condition = self.inner.rows(ctx)
-        d, d0 = self.avoidance.last_distance_m, self.avoidance.influence_m
+        d, d0 = ctx.nearest_obstacle_m, self.influence_m
         self.last_factor = min(1.0, max(0.0, (d - self.floor * d0) / ((1.0 - self.floor) * d0)))
         if condition is None or self.last_factor == 1.0:
             return condition
@@ -310,6 +328,10 @@ class PausedWhileDeviceActive:
 
     def __getattr__(self, attribute: str) -> object:
         return getattr(self.inner, attribute)
+
+    def reset(self) -> None:
+        """Reset the wrapped subtask."""
+        self.inner.reset()
 
     def rows(self, ctx: SubtaskContext) -> LinearCondition | None:
         if fresh_value(self.device, ctx.t_s, self.timeout_s) is not None:

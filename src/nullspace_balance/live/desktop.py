@@ -22,20 +22,11 @@ import numpy as np
 
 from nullspace_balance.config import Config
 from nullspace_balance.controller.loop import NullspaceBalanceController
+from nullspace_balance.controller.stack import StackRequest
 from nullspace_balance.devices.base import Device
-from nullspace_balance.ik.subtasks import (
-    CollisionAvoidance,
-    CommandedFrameMotion,
-    PausedWhileDeviceActive,
-    Subtask,
-    TouchYield,
-    YieldToAvoidance,
-)
 from nullspace_balance.live.panel import ControlPanel
-from nullspace_balance.scenarios.closed_loop import base_subtasks
-from nullspace_balance.scenarios.interaction import true_obstacle_distance_m
 from nullspace_balance.sim.devices import SimulatedTracker
-from nullspace_balance.sim.plant import SimulatedRobot
+from nullspace_balance.sim.plant import SimulatedRobot, true_obstacle_distance_m
 
 # where the draggable obstacle waits at start: beside the elbow, outside the influence distance
 OBSTACLE_START_OFFSET_M = np.array([0.05, 0.40, 0.05])
@@ -68,54 +59,21 @@ class LiveSummary:
     min_obstacle_distance_m: float  # ground truth, arm links to the sphere
 
 
-def live_subtasks(
-    config: Config,
-    robot: SimulatedRobot,
-    controller: NullspaceBalanceController,
-    teach_device: Device | None = None,
-) -> list[Subtask]:
+def live_stack(robot: SimulatedRobot, teach_device: Device | None = None) -> StackRequest:
     """The default stack plus touch (eq. 25), avoidance of the tracked sphere (eq. 26-28) and, with
-    a teach device, the elbow command (eq. 23-24)."""
-    c = config.interaction
-    avoidance = CollisionAvoidance(
-        SimulatedTracker(robot),
-        influence_m=c.avoidance_influence_m,
-        weight=c.avoidance_weight,
-        rate=c.avoidance_rate,
-        timeout_s=c.device_timeout_s,
-        robot_geoms=robot.index.arm_geoms[1:],
+    a teach device, the elbow command (eq. 23-24); touch pauses while the elbow is jogged."""
+    return StackRequest(
+        teach_device=teach_device,
+        touch=True,
+        tracker=SimulatedTracker(robot),
+        pause_touch_while_teaching=True,
     )
-    touch: Subtask = TouchYield(
-        np.full(7, c.touch_gain_rad_per_nm),
-        c.touch_deadband_nm,
-        c.touch_weight,
-        smoothing_s=c.touch_smoothing_s,
-    )
-    user: list[Subtask] = [touch]
-    if teach_device is not None:
-        # while the elbow is jogged, touch pauses (its hold-still rows would smother the jog)
-        user = [PausedWhileDeviceActive(touch, teach_device, c.device_timeout_s)]
-        mask = (0, 1, 2) if c.command_position_only else (0, 1, 2, 3, 4, 5)
-        user.append(
-            CommandedFrameMotion(
-                teach_device,
-                body_id=robot.model.body(f"link{c.command_joint}").id,
-                weight=c.command_weight,
-                timeout_s=c.device_timeout_s,
-                mask=mask,
-            )
-        )
-    if c.avoidance_has_priority:  # neither a push nor the teach device drives the arm into it
-        user = [YieldToAvoidance(u, avoidance, floor=c.avoidance_priority_floor) for u in user]
-    return [*base_subtasks(config, controller), avoidance, *user]
-
-
-PANEL_PUSH_POINT_LINK4_M = np.array([0.0, 0.09, 0.0])
 
 
 def _apply_panel(panel: ControlPanel, robot: SimulatedRobot, obstacle0_m: np.ndarray) -> None:
     """The panel's push (a physical force, sensed only by the torque sensors) and sphere offset."""
-    robot.apply_force("panel_push", "link4", panel.held("force_n"), PANEL_PUSH_POINT_LINK4_M)
+    spec = robot.spec
+    robot.apply_force("panel_push", spec.push_body, panel.held("force_n"), spec.push_point_m)
     offset, age_s = panel.inputs.get("offset_m")
     if np.isfinite(age_s):
         robot.set_obstacle_position(obstacle0_m + offset)
@@ -179,7 +137,7 @@ def run_live(
     obstacle0 = elbow0 + OBSTACLE_START_OFFSET_M
     robot.set_obstacle_position(obstacle0)
     teach = panel.teach_device if panel is not None else None
-    controller.subtasks = live_subtasks(config, robot, controller, teach)
+    controller.install(live_stack(robot, teach))
     T = config.control.sample_time_s
     steps = overruns = 0
     tilt_max = elbow_max = 0.0

@@ -8,16 +8,15 @@ from __future__ import annotations
 
 import math
 import time
-from collections.abc import Callable, Sequence
+from collections.abc import Callable
 from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
 
-from nullspace_balance.config import Config
 from nullspace_balance.controller.loop import ControlStep, NullspaceBalanceController
+from nullspace_balance.controller.stack import StackRequest
 from nullspace_balance.errors import SimulationError
-from nullspace_balance.ik.subtasks import HeightHold, JointLimitAvoidance, MinimumNorm, Subtask
 from nullspace_balance.log import TimeSeries, TimeSeriesLog
 from nullspace_balance.robot import RobotInterface, SensorFrame
 from nullspace_balance.scenarios.base import RunRequest
@@ -32,30 +31,14 @@ EventHook = Callable[[float, SimulatedRobot, NullspaceBalanceController], None]
 ExtraLog = Callable[
     [SimulatedRobot, NullspaceBalanceController, SensorFrame, ControlStep], dict[str, Any]
 ]
-SubtaskFactory = Callable[
-    [SimulatedRobot, SensorFrame, NullspaceBalanceController], Sequence[Subtask]
-]
+# The interactions of a run, given the plant (e.g. for a tracker of its mocap obstacles) and the
+# frame the controller was reset with.
+StackFactory = Callable[[SimulatedRobot, SensorFrame], StackRequest]
 
 
-def default_subtasks(
-    robot: SimulatedRobot, frame: SensorFrame, controller: NullspaceBalanceController
-) -> list[Subtask]:
-    """A = I, a = 0 (eq. 19 remark) plus a weak hold of the free EE height (eq. 21)."""
-    return base_subtasks(robot.config, controller)
-
-
-def base_subtasks(config: Config, controller: NullspaceBalanceController) -> list[Subtask]:
+def base_stack(robot: SimulatedRobot, frame: SensorFrame) -> StackRequest:
     """The stack every scenario starts from: minimum norm, height hold, optional joint limits."""
-    c = config.interaction
-    z0 = float(controller.kinematics.flange.p_world_m[2])
-    stack: list[Subtask] = [
-        MinimumNorm(weight=c.minimum_norm_weight),
-        HeightHold(z0_m=z0, weight=c.height_hold_weight, gain=c.height_hold_gain),
-    ]
-    if c.joint_limit_weight > 0.0:
-        d = controller.supervisor.description
-        stack.append(JointLimitAvoidance(d.q_min_rad, d.q_max_rad, weight=c.joint_limit_weight))
-    return stack
+    return StackRequest()
 
 
 @dataclass(frozen=True, eq=False)
@@ -73,7 +56,7 @@ class ClosedLoopResult:
 def run_closed_loop(
     request: RunRequest,
     *,
-    subtasks: SubtaskFactory = default_subtasks,
+    stack: StackFactory = base_stack,
     events: EventHook | None = None,
     extra_log: ExtraLog | None = None,
     robot_wrapper: Callable[[SimulatedRobot], RobotInterface] | None = None,
@@ -88,7 +71,7 @@ def run_closed_loop(
     controller = NullspaceBalanceController(config, robot.description)
     frame = io.read()
     controller.reset(frame)
-    controller.subtasks = list(subtasks(robot, frame, controller))
+    controller.install(stack(robot, frame))
     p0 = robot.truth().p_world_flange_m
     R0 = robot.truth().R_world_flange
     log = TimeSeriesLog()

@@ -14,13 +14,13 @@ import numpy as np
 from matplotlib.figure import Figure
 
 from nullspace_balance.controller.loop import NullspaceBalanceController
-from nullspace_balance.ik.subtasks import Subtask, TouchYield
+from nullspace_balance.controller.stack import StackRequest
 from nullspace_balance.log import TimeSeries
 from nullspace_balance.robot import SensorFrame
 from nullspace_balance.safety.faults import Fault, FaultKind, FaultyRobot
 from nullspace_balance.safety.supervisor import StopReason
 from nullspace_balance.scenarios.base import RunRequest, Scenario, ScenarioResult
-from nullspace_balance.scenarios.closed_loop import base_subtasks, run_closed_loop
+from nullspace_balance.scenarios.closed_loop import run_closed_loop
 from nullspace_balance.sim.plant import SimulatedRobot
 
 FAULT_AT_S = 2.0
@@ -102,29 +102,16 @@ def run_case(request: RunRequest, case: FaultCase) -> tuple[dict[str, Any], Time
     def events(t_s: float, robot: SimulatedRobot, controller: NullspaceBalanceController) -> None:
         if case.push_n > 0.0:
             force = np.array([0.0, case.push_n, 0.0]) if t_s >= FAULT_AT_S else np.zeros(3)
-            robot.apply_force("push", "link4", force, np.array([0.0, 0.09, 0.0]))
+            robot.apply_force("push", robot.spec.push_body, force, robot.spec.push_point_m)
         if case.knock_rod:
             on = FAULT_AT_S <= t_s < FAULT_AT_S + KNOCK_DURATION_S
             tip = np.array([0.0, 0.0, robot.config.pendulum.length_m])
             robot.apply_force("knock", "pendulum_rod", KNOCK_FORCE_N if on else np.zeros(3), tip)
 
-    def stack(
-        robot: SimulatedRobot, frame: SensorFrame, controller: NullspaceBalanceController
-    ) -> list[Subtask]:
-        subtasks = base_subtasks(request.config, controller)
-        if case.with_touch:
-            c = request.config.interaction
-            subtasks.append(
-                TouchYield(
-                    np.full(7, c.touch_gain_rad_per_nm),
-                    c.touch_deadband_nm,
-                    c.touch_weight,
-                    smoothing_s=c.touch_smoothing_s,
-                )
-            )
-        return subtasks
+    def stack(robot: SimulatedRobot, frame: SensorFrame) -> StackRequest:
+        return StackRequest(touch=case.with_touch)
 
-    result = run_closed_loop(request, subtasks=stack, events=events, robot_wrapper=wrap)
+    result = run_closed_loop(request, stack=stack, events=events, robot_wrapper=wrap)
     log = result.log
     t, q_cmd = log["t_s"], log["q_cmd_rad"]
     d = SimulatedRobot(request.config).description

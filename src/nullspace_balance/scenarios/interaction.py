@@ -12,20 +12,13 @@ import math
 from dataclasses import dataclass
 from typing import Any
 
-import mujoco
 import numpy as np
 
 from nullspace_balance.config import Config
 from nullspace_balance.controller.loop import ControlStep, NullspaceBalanceController
+from nullspace_balance.controller.stack import StackRequest
 from nullspace_balance.devices.base import ScriptedDevice
 from nullspace_balance.errors import NullspaceBalanceError
-from nullspace_balance.ik.subtasks import (
-    CollisionAvoidance,
-    CommandedFrameMotion,
-    Subtask,
-    TouchYield,
-    YieldToAvoidance,
-)
 from nullspace_balance.model.build import build_nominal_model
 from nullspace_balance.plots.balancing import tilt_figure
 from nullspace_balance.plots.interaction import (
@@ -38,11 +31,10 @@ from nullspace_balance.scenarios.base import RunRequest, Scenario, ScenarioResul
 from nullspace_balance.scenarios.closed_loop import (
     ClosedLoopResult,
     balancing_metrics,
-    base_subtasks,
     run_closed_loop,
 )
 from nullspace_balance.sensing.external_torque import make_external_torque_estimator
-from nullspace_balance.sim.plant import SimulatedRobot
+from nullspace_balance.sim.plant import SimulatedRobot, true_obstacle_distance_m
 
 
 class ScenarioTooShortError(NullspaceBalanceError):
@@ -54,9 +46,9 @@ INTERACTION_START_S = 2.0  # the rod has settled by then (stabilize: settling < 
 # command: elbow out by 0.15 m along +y (perpendicular to the arm's plane), back, then -0.10 m and back
 COMMAND_LEGS = ((2.0, 2.0, 0.15), (4.0, 2.0, -0.15), (6.0, 2.0, -0.10), (8.0, 2.0, 0.10))
 
-# touch: 20 N along +y on link 4, perpendicular to the plane of the arm, for 2 s
+# touch: 20 N along +y at the robot spec's push point (the elbow link), perpendicular to the plane
+# of the arm, for 2 s
 PUSH_FORCE_N = np.array([0.0, 20.0, 0.0])
-PUSH_POINT_LINK4_M = np.array([0.0, 0.09, 0.0])  # middle of link 4 (its capsule axis)
 PUSH_START_S, PUSH_END_S = 2.5, 4.5
 
 # avoid: a 5 cm sphere comes from +y toward the elbow, stops where it would cut links 3-5 (and
@@ -116,16 +108,6 @@ def _elbow_home(config: Config) -> np.ndarray:
     return robot.truth().p_world_elbow_m
 
 
-def true_obstacle_distance_m(robot: SimulatedRobot) -> float:
-    """Signed distance between the arm's link geoms and obstacle 0 in the plant (truth, metrics)."""
-    ix = robot.index
-    fromto = np.zeros(6)
-    return min(
-        mujoco.mj_geomDistance(robot.model, robot.data, int(g), int(ix.obstacle_geom), 1.0, fromto)
-        for g in ix.arm_geoms[1:]
-    )
-
-
 def run_plan(request: RunRequest, plan: InteractionPlan) -> ClosedLoopResult:
     """One closed-loop run with the interactions of `plan`."""
     config = request.config
@@ -146,57 +128,20 @@ def run_plan(request: RunRequest, plan: InteractionPlan) -> ClosedLoopResult:
         acceleration_filter_hz=c.acceleration_filter_hz,
     )
 
-    def stack(
-        robot: SimulatedRobot, frame: SensorFrame, controller: NullspaceBalanceController
-    ) -> list[Subtask]:
-        subtasks = base_subtasks(config, controller)
+    def stack(robot: SimulatedRobot, frame: SensorFrame) -> StackRequest:
         shadow.reset(frame)
-        avoidance: CollisionAvoidance | None = None
-        if plan.avoid_subtask:  # first in the stack: the user subtasks below may yield to it
-            avoidance = CollisionAvoidance(
-                tracker,
-                influence_m=c.avoidance_influence_m,
-                weight=c.avoidance_weight,
-                rate=c.avoidance_rate,
-                timeout_s=c.device_timeout_s,
-                robot_geoms=robot.index.arm_geoms[1:],
-            )
-            subtasks.append(avoidance)
-
-        def user(subtask: Subtask) -> Subtask:
-            if avoidance is None or not c.avoidance_has_priority:
-                return subtask
-            return YieldToAvoidance(subtask, avoidance, floor=c.avoidance_priority_floor)
-
-        if plan.command:
-            mask = (0, 1, 2) if c.command_position_only else (0, 1, 2, 3, 4, 5)
-            subtasks.append(
-                user(
-                    CommandedFrameMotion(
-                        teach,
-                        body_id=robot.model.body(f"link{c.command_joint}").id,
-                        weight=c.command_weight,
-                        timeout_s=c.device_timeout_s,
-                        mask=mask,
-                    )
-                )
-            )
-        if plan.touch:
-            touch = TouchYield(
-                np.full(7, c.touch_gain_rad_per_nm),
-                c.touch_deadband_nm,
-                c.touch_weight,
-                smoothing_s=c.touch_smoothing_s,
-            )
-            subtasks.append(user(touch))
-        return subtasks
+        return StackRequest(
+            teach_device=teach if plan.command else None,
+            touch=plan.touch,
+            tracker=tracker if plan.avoid_subtask else None,
+        )
 
     def events(t_s: float, robot: SimulatedRobot, controller: NullspaceBalanceController) -> None:
         if plan.touch:
             on = PUSH_START_S <= t_s < PUSH_END_S
-            robot.apply_force(
-                "push", "link4", PUSH_FORCE_N if on else np.zeros(3), PUSH_POINT_LINK4_M
-            )
+            spec = robot.spec
+            force = PUSH_FORCE_N if on else np.zeros(3)
+            robot.apply_force("push", spec.push_body, force, spec.push_point_m)
         if plan.avoid_obstacle_moves:
             robot.set_obstacle_position(obstacle_position(t_s, elbow_home))
 
@@ -212,7 +157,7 @@ def run_plan(request: RunRequest, plan: InteractionPlan) -> ClosedLoopResult:
             f"tau_ext_{other_kind}_nm": shadow.update(frame),
         }
 
-    return run_closed_loop(request, subtasks=stack, events=events, extra_log=extra)
+    return run_closed_loop(request, stack=stack, events=events, extra_log=extra)
 
 
 def interaction_metrics(

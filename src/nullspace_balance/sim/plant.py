@@ -341,3 +341,14 @@ def tilt_growth_rate_1_s(length_m: float, mass_kg: float, gravity_m_s2: float) -
     half = length_m / 2.0
     inertia = mass_kg * length_m**2 / 3.0
     return math.sqrt(gravity_m_s2 * half * mass_kg / inertia)
+
+
+def true_obstacle_distance_m(robot: SimulatedRobot) -> float:
+    """Signed distance between the arm's link geoms (links 2..n) and obstacle 0 in the plant
+    (ground truth, for metrics and the live summary only)."""
+    ix = robot.index
+    fromto = np.zeros(6)
+    return min(
+        mujoco.mj_geomDistance(robot.model, robot.data, int(g), int(ix.obstacle_geom), 1.0, fromto)
+        for g in ix.arm_geoms[1:]
+    )

@@ -7,9 +7,9 @@ import numpy as np
 import pytest
 
 from nullspace_balance.config import Config
+from nullspace_balance.ik.distance import nearest_obstacle_distance
 from nullspace_balance.ik.kinematics import ArmKinematics
 from nullspace_balance.model.build import build_model, home_qpos
-from nullspace_balance.sensing.distance import nearest_obstacle_distance
 from nullspace_balance.sim.plant import SimulatedRobot
 
 OBSTACLE_RADIUS_M = 0.05  # scene_xml default

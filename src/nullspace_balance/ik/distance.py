@@ -41,7 +41,7 @@ class ObstacleDistance:
     p_world_obstacle_m: np.ndarray  # (3,) witness point on the obstacle (its center if inactive)
     robot_geom: int
     robot_body: int
-    gradient_1_per_rad: np.ndarray  # (7,) dd/dq
+    gradient_1_per_rad: np.ndarray  # (n,) dd/dq
     active: bool = True
 
 
@@ -95,7 +95,7 @@ def nearest_obstacle_distance(
                     p_world_obstacle_m=p.copy(),
                     robot_geom=-1,
                     robot_body=-1,
-                    gradient_1_per_rad=np.zeros(7),
+                    gradient_1_per_rad=np.zeros(kin.index.n_joints),
                     active=False,
                 )
             )
