@@ -19,6 +19,7 @@ from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
+from matplotlib.figure import Figure
 
 from nullspace_balance.config import Config
 from nullspace_balance.identify.experiment import (
@@ -29,7 +30,6 @@ from nullspace_balance.identify.experiment import (
     phase_lag_metrics,
 )
 from nullspace_balance.log import TimeSeries, TimeSeriesLog
-from nullspace_balance.plots.identification import compensation_study_figure
 from nullspace_balance.scenarios.base import RunRequest, Scenario, ScenarioResult
 from nullspace_balance.scenarios.closed_loop import balancing_metrics, run_closed_loop
 
@@ -225,3 +225,51 @@ COMPENSATION = Scenario(
         },
     },
 )
+
+
+def compensation_study_figure(study: CompensationStudy) -> Figure:
+    """Left: settling time vs joint bandwidth without / with eq. 7 (a cross at the limit: not
+    settled); right: measured phase lag at 1 and 2 Hz without / with eq. 7."""
+    fig = Figure(figsize=(11, 4.5), constrained_layout=True)
+    ax_s, ax_p = fig.subplots(1, 2)
+    bw = np.array([r.bandwidth_hz for r in study.rows])
+    limit = study.settling_limit_s
+    for compensated, color, label in ((False, "C0", "without"), (True, "C3", "with eq. 7")):
+        t = []
+        ok = []
+        for r in study.rows:
+            run = r.with_compensation if compensated else r.without
+            settled = run is not None and run.settled
+            ok.append(settled)
+            t.append(run.settling_time_s if settled and run is not None else math.nan)
+        t_arr = np.array(t)
+        ok_arr = np.array(ok)
+        ax_s.plot(bw, t_arr, "o-", color=color, label=f"settled, {label}")
+        ax_s.plot(
+            bw[~ok_arr],
+            np.full(int(np.sum(~ok_arr)), limit),
+            "x",
+            color=color,
+            ms=10,
+            label=f"not settled, {label}",
+        )
+        low = study.lowest_settling_bandwidth_hz(compensated)
+        if math.isfinite(low):
+            ax_s.axvline(low, color=color, ls=":", lw=1.0)
+    ax_s.axhline(limit, color="k", lw=0.5, ls="--")
+    ax_s.set_xscale("log")
+    ax_s.set_xlabel("joint controller bandwidth [Hz]")
+    ax_s.set_ylabel("stabilize settling time [s]")
+    ax_s.set_title(f"stabilize (settled: no fall, settling <= {limit:g} s)", fontsize=10)
+    for f, marker in ((1.0, "o"), (2.0, "s")):
+        for compensated, color, label in ((False, "C0", "without"), (True, "C3", "with eq. 7")):
+            lag = [r.phase_lag_deg(f, compensated) for r in study.rows]
+            ax_p.plot(bw, lag, marker + "-", color=color, mfc="none", label=f"{f:g} Hz, {label}")
+    ax_p.set_xscale("log")
+    ax_p.set_xlabel("joint controller bandwidth [Hz]")
+    ax_p.set_ylabel("measured phase lag [deg]")
+    ax_p.set_title("phase lag commanded -> measured position (circles)", fontsize=10)
+    for ax in (ax_s, ax_p):
+        ax.grid(True, which="both", alpha=0.3)
+        ax.legend(fontsize=7)
+    return fig
