@@ -20,6 +20,7 @@ def test_help_and_list() -> None:
     assert "hold" in result.output
 
 
+@pytest.mark.acceptance
 def test_run_hold_writes_outputs(tmp_path: Path) -> None:
     out = tmp_path / "hold"
     result = runner.invoke(
@@ -76,6 +77,7 @@ def test_bad_input_exits_2_and_touches_nothing(
     assert sorted(p.name for p in out.iterdir()) == ["metrics.json"]
 
 
+@pytest.mark.acceptance
 def test_identify_writes_a_config_that_run_accepts(tmp_path: Path) -> None:
     out = tmp_path / "ident"
     sets = [

@@ -5,6 +5,10 @@ from __future__ import annotations
 import runpy
 from pathlib import Path
 
+import pytest
+
+pytestmark = pytest.mark.acceptance  # closed-loop runs in the simulator
+
 EXAMPLES = Path(__file__).resolve().parents[2] / "examples"
 
 

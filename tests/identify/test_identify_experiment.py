@@ -19,6 +19,8 @@ from nullspace_balance.identify.experiment import (
     identify_robot,
 )
 
+pytestmark = pytest.mark.acceptance  # closed-loop runs in the simulator
+
 # the position-tracking joint loop of the study (no velocity feed-forward), at 6 Hz
 JOINT = [
     "joint_control.velocity_feedforward=false",

@@ -8,9 +8,12 @@ from collections.abc import Iterator
 
 import mujoco
 import numpy as np
+import pytest
 
 from nullspace_balance.config import load_config
 from nullspace_balance.live.desktop import OBSTACLE_START_OFFSET_M, run_live
+
+pytestmark = pytest.mark.acceptance  # closed-loop runs in the simulator
 
 
 class ScriptedViewer:

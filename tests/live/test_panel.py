@@ -85,6 +85,7 @@ class _PageViewer:
 
 
 @pytest.mark.parametrize("syncs", [1500])
+@pytest.mark.acceptance
 def test_live_loop_through_the_panel(syncs: int) -> None:
     with ControlPanel(port=0) as panel:
         viewer = _PageViewer(panel, syncs)

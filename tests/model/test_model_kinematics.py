@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import mujoco
 import numpy as np
+import pytest
 
 from nullspace_balance.config import load_config
 from nullspace_balance.ik.kinematics import ArmKinematics
@@ -74,6 +75,7 @@ def test_site_jacobians_match_finite_differences(model: mujoco.MjModel) -> None:
             np.testing.assert_allclose(J, J_fd, atol=1e-7)
 
 
+@pytest.mark.acceptance
 def test_steps_ten_seconds_without_warnings() -> None:
     config = load_config(overrides=["pendulum.locked=true"])
     robot = SimulatedRobot(config, seed=0)

@@ -10,6 +10,8 @@ from nullspace_balance.config import load_config
 from nullspace_balance.scenarios.base import RunRequest
 from nullspace_balance.scenarios.faults import FAULTS
 
+pytestmark = pytest.mark.acceptance  # closed-loop runs in the simulator
+
 
 @pytest.fixture(scope="module")
 def metrics() -> dict[str, Any]:

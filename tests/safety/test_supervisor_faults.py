@@ -117,6 +117,7 @@ def test_diverging_simulation_raises_a_clear_error() -> None:
     assert mujoco.mjtWarning.mjWARN_BADQVEL is not None
 
 
+@pytest.mark.acceptance
 def test_a_diverging_run_keeps_its_log_and_exits_1(tmp_path) -> None:  # type: ignore[no-untyped-def]
     import json
 

@@ -6,11 +6,14 @@ import json
 import math
 from pathlib import Path
 
+import pytest
 from typer.testing import CliRunner
 
 from nullspace_balance.cli import app
 from nullspace_balance.config import load_config
 from nullspace_balance.scenarios.compensation import COMPENSATION, run_study, study_metrics
+
+pytestmark = pytest.mark.acceptance  # closed-loop runs in the simulator
 
 REDUCED = [
     "identify.frequencies_hz=[0.5, 1.0, 2.0, 3.0]",

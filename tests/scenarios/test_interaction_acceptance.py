@@ -11,6 +11,8 @@ from nullspace_balance.scenarios.base import RunRequest, Scenario
 from nullspace_balance.scenarios.interaction import AVOID, COMMAND, INTERACT, TOUCH
 from nullspace_balance.scenarios.stabilize import STABILIZE
 
+pytestmark = pytest.mark.acceptance  # closed-loop runs in the simulator
+
 
 def _run(scenario: Scenario, seed: int = 0) -> dict[str, Any]:
     request = RunRequest(config=load_config(), seed=seed, duration_s=scenario.default_duration_s)

@@ -10,6 +10,8 @@ from nullspace_balance.scenarios.base import RunRequest
 from nullspace_balance.scenarios.closed_loop import balancing_metrics, run_closed_loop
 from nullspace_balance.scenarios.stabilize import EQUILIBRIUM, STABILIZE
 
+pytestmark = pytest.mark.acceptance  # closed-loop runs in the simulator
+
 
 @pytest.mark.parametrize("seed", range(20))
 def test_default_configuration_twenty_seeds(seed: int) -> None:

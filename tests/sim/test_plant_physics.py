@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import numpy as np
+import pytest
 
 from nullspace_balance.config import EXACT_PLANT_OVERRIDES, load_config
 from nullspace_balance.model.build import build_model
@@ -42,6 +43,7 @@ def test_torque_sensor_reads_link_side_torque_minus_jt_f() -> None:
     np.testing.assert_allclose(tau_ext, -truth.tau_ext_true_nm, atol=0.05)
 
 
+@pytest.mark.acceptance
 def test_hold_scenario_drift_and_bandwidth() -> None:
     config = load_config(overrides=EXACT_PLANT_OVERRIDES, extra=HOLD.config_defaults)
     result = HOLD.run(RunRequest(config=config, seed=0, duration_s=5.0))
