@@ -15,3 +15,11 @@ class DesignError(NullspaceBalanceError):
 
 class SimulationError(NullspaceBalanceError):
     """The physics diverged or MuJoCo raised a warning that invalidates the run."""
+
+
+class ScenarioTooShortError(ConfigError):
+    """A `--duration` too short for the scenario's scripted events (names the minimum)."""
+
+
+class NotResetError(NullspaceBalanceError):
+    """A stateful block (IK, supervisor, estimator) was stepped before its `reset()`."""

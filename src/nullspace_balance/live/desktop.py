@@ -15,7 +15,7 @@ import time
 from collections.abc import Callable
 from contextlib import AbstractContextManager
 from dataclasses import dataclass
-from typing import Any, Protocol
+from typing import Any
 
 import mujoco
 import numpy as np
@@ -30,16 +30,6 @@ from nullspace_balance.sim.plant import SimulatedRobot, true_obstacle_distance_m
 
 # where the draggable obstacle waits at start: beside the elbow, outside the influence distance
 OBSTACLE_START_OFFSET_M = np.array([0.05, 0.40, 0.05])
-
-
-class Viewer(Protocol):
-    """The part of `mujoco.viewer.Handle` the live loop uses."""
-
-    def is_running(self) -> bool: ...
-
-    def sync(self) -> None: ...
-
-    def lock(self) -> AbstractContextManager[Any]: ...
 
 
 ViewerFactory = Callable[[mujoco.MjModel, mujoco.MjData], AbstractContextManager[Any]]

@@ -140,11 +140,6 @@ class CartesianCompensator:
         """The filter parameters."""
         return self._settings
 
-    @property
-    def coefficients_z(self) -> tuple[np.ndarray, np.ndarray]:
-        """Discrete ``(num, den)`` in powers of ``z^-1``."""
-        return self._b.copy(), self._a.copy()
-
     def _vector(self, value: np.ndarray | float) -> np.ndarray:
         v = np.asarray(value, dtype=float).reshape(-1)
         if v.shape == (1,) and self._n > 1:

@@ -12,6 +12,7 @@ from enum import Enum
 
 import numpy as np
 
+from nullspace_balance.errors import NotResetError
 from nullspace_balance.robot import JointCommand, RobotDescription
 
 
@@ -79,7 +80,8 @@ class Supervisor:
         tau_ext_nm: np.ndarray | None = None,
     ) -> SupervisedCommand:
         """Pass, clip or replace the proposed joint target; latch a stop when a condition fires."""
-        assert self._last_good is not None, "Supervisor.reset() first"
+        if self._last_good is None:
+            raise NotResetError("Supervisor.check: call reset(q) first (it sets the held command)")
         d = self._description
         if self.reason is StopReason.NONE:
             # NaN propagates through max (and then compares False), as with np.max

@@ -18,7 +18,7 @@ from nullspace_balance.config import Config
 from nullspace_balance.controller.loop import ControlStep, NullspaceBalanceController
 from nullspace_balance.controller.stack import StackRequest
 from nullspace_balance.devices.base import ScriptedDevice
-from nullspace_balance.errors import NullspaceBalanceError
+from nullspace_balance.errors import ScenarioTooShortError
 from nullspace_balance.model.build import build_nominal_model
 from nullspace_balance.plots.balancing import tilt_figure
 from nullspace_balance.plots.interaction import (
@@ -35,11 +35,6 @@ from nullspace_balance.scenarios.closed_loop import (
 )
 from nullspace_balance.sensing.external_torque import make_external_torque_estimator
 from nullspace_balance.sim.plant import SimulatedRobot, true_obstacle_distance_m
-
-
-class ScenarioTooShortError(NullspaceBalanceError):
-    """A run too short for the scenario's scripted events."""
-
 
 INTERACTION_START_S = 2.0  # the rod has settled by then (stabilize: settling < 1 s)
 
