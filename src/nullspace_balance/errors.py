@@ -15,3 +15,7 @@ class DesignError(NullspaceBalanceError):
 
 class SimulationError(NullspaceBalanceError):
     """The physics diverged or MuJoCo raised a warning that invalidates the run."""
+
+
+class IkInputError(NullspaceBalanceError, ValueError):
+    """Invalid IK input at construction time: bad shape, non-finite value, unknown solver name."""

@@ -5,8 +5,9 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
+from nullspace_balance.errors import IkInputError
 from nullspace_balance.ik.bounds import joint_step_bounds
-from nullspace_balance.ik.linear import IkInputError, IkMode
+from nullspace_balance.ik.linear import IkMode
 from nullspace_balance.ik.solve import IkSolver
 
 T_S = 0.006

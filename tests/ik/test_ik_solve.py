@@ -6,8 +6,8 @@ import numpy as np
 import pytest
 from scipy.optimize import lsq_linear
 
-from nullspace_balance.errors import NullspaceBalanceError
-from nullspace_balance.ik.linear import IkInputError, IkMode, IkStep, LinearCondition
+from nullspace_balance.errors import IkInputError, NullspaceBalanceError
+from nullspace_balance.ik.linear import IkMode, IkStep, LinearCondition
 from nullspace_balance.ik.solve import (
     SOLVER_NAMES,
     IkSolver,

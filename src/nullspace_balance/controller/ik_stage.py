@@ -13,10 +13,11 @@ import numpy as np
 
 from nullspace_balance.config import Config
 from nullspace_balance.devices.base import Device, fresh_value
+from nullspace_balance.errors import IkInputError
 from nullspace_balance.ik.bounds import JointStepBounds, joint_step_bounds
 from nullspace_balance.ik.distance import ObstacleDistance, nearest_obstacle_distance
 from nullspace_balance.ik.kinematics import ArmKinematics
-from nullspace_balance.ik.linear import IkInputError, IkMode, IkStep
+from nullspace_balance.ik.linear import IkMode, IkStep
 from nullspace_balance.ik.main_task import MainTask, MainTaskRows
 from nullspace_balance.ik.solve import IkSolver, IkSolverSettings
 from nullspace_balance.ik.subtasks import Subtask, SubtaskContext

@@ -17,7 +17,7 @@ import math
 
 import numpy as np
 
-from nullspace_balance.ik.linear import IkInputError
+from nullspace_balance.errors import IkInputError
 
 __all__ = ["JointStepBounds", "joint_step_bounds"]
 

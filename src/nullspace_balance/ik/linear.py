@@ -12,13 +12,9 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from nullspace_balance.errors import NullspaceBalanceError
+from nullspace_balance.errors import IkInputError
 
-__all__ = ["IkInputError", "IkMode", "IkStep", "LinearCondition"]
-
-
-class IkInputError(NullspaceBalanceError, ValueError):
-    """Invalid IK input at construction time: bad shape, non-finite value, unknown solver name."""
+__all__ = ["IkMode", "IkStep", "LinearCondition"]
 
 
 class IkMode(enum.Enum):

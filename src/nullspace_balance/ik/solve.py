@@ -1,8 +1,9 @@
-"""Incremental constrained least-squares IK (paper eq. 14-20), HARD -> SOFT -> HOLD fallback.
+"""The IK step's policy (paper eq. 14-20, end of sec. 3): HARD -> SOFT -> HOLD.
 
-Per control step the solver finds the joint step ``dq`` [rad] minimising
+Per control step `IkSolver.solve` finds the joint step ``dq`` [rad] of the QP that
+`nullspace_balance.ik.problem.build_ik_problem` describes:
 
-    sum_i w_i^2 ||A_i dq - a_i||^2 + damping ||dq||^2                  (eq. 14, 15, 20)
+    1/2 sum_i w_i^2 ||A_i dq - a_i||^2 + 1/2 damping ||dq||^2          (eq. 14, 15, 20)
     s.t.  J_main dq = dx_main                                           (eq. 16, 21)
           dq_min <= dq <= dq_max                                        (eq. 18)
 
@@ -12,24 +13,27 @@ J_main below a threshold) or the solver fails or its result is not acceptable, t
 moved into the cost with a heavy weight (SOFT, "main task into the cost if ill-posed", end of
 sec. 3):
 
-    w_main^2 ||J_main dq - dx_main||^2 + sum_i w_i^2 ||A_i dq - a_i||^2 + soft_damping ||dq||^2
-    s.t.  dq_min <= dq <= dq_max
+    1/2 w_main^2 ||J_main dq - dx_main||^2 + 1/2 sum_i w_i^2 ||A_i dq - a_i||^2
+        + 1/2 soft_damping ||dq||^2      s.t.  dq_min <= dq <= dq_max
 
 and if that fails too, the step is dq = clip(0, dq_min, dq_max) (HOLD). `IkSolver.solve` never
-raises and never returns NaN; the returned dq always lies inside the bounds.
+raises and never returns NaN; the returned dq always lies inside the bounds. The QP matrices are
+filled in place (`ProblemWorkspace`) and handed to a preallocated backend (`ik.backends`);
+`IkSolver.problem` returns the same QP as an inspectable `IkProblem`.
 """
 
 from __future__ import annotations
 
 import math
 from collections.abc import Callable, Sequence
-from ctypes import c_int
 from dataclasses import dataclass
-from typing import Any, Protocol
 
 import numpy as np
 
-from nullspace_balance.ik.linear import IkInputError, IkMode, IkStep, LinearCondition
+from nullspace_balance.errors import IkInputError
+from nullspace_balance.ik.backends import SOLVER_NAMES, available_solvers, make_workspace
+from nullspace_balance.ik.linear import IkMode, IkStep, LinearCondition
+from nullspace_balance.ik.problem import IkProblem, ProblemWorkspace, build_ik_problem
 
 __all__ = [
     "SOLVER_NAMES",
@@ -38,32 +42,6 @@ __all__ = [
     "available_solvers",
     "solve_step",
 ]
-
-SOLVER_NAMES: tuple[str, ...] = ("daqp", "quadprog", "proxsuite", "osqp")
-"""Solver names `IkSolverSettings.solver` accepts ("proxsuite"/"osqp" go through qpsolvers)."""
-
-_DAQP_EXITFLAGS: dict[int, str] = {
-    1: "optimal",
-    2: "soft optimal",
-    -1: "infeasible",
-    -2: "cycling",
-    -3: "unbounded",
-    -4: "iteration limit",
-    -5: "nonconvex",
-    -6: "overdetermined initial active set",
-}
-
-
-def available_solvers() -> tuple[str, ...]:
-    """Names from `SOLVER_NAMES` whose backend can be imported in this environment."""
-    found: list[str] = []
-    for name in SOLVER_NAMES:
-        try:
-            _make_backend(name, 1, 1)
-        except IkInputError:
-            continue
-        found.append(name)
-    return tuple(found)
 
 
 @dataclass(frozen=True)
@@ -113,204 +91,6 @@ class IkSolverSettings:
                 raise IkInputError(
                     f"IkSolverSettings.{field}: must be finite and {relation}, got {value!r}"
                 )
-
-
-# --------------------------------------------------------------------------------------------------
-# Backends: each solves the HARD (equality + bounds) and the SOFT (bounds only) QP
-#   min 0.5 x' H x + f' x.  They return (x or None, status, iterations) and never raise.
-# --------------------------------------------------------------------------------------------------
-
-_SolveResult = tuple[np.ndarray | None, str, int | None]
-
-
-class _Backend(Protocol):
-    name: str
-
-    def solve_hard(
-        self,
-        H: np.ndarray,
-        f: np.ndarray,
-        J: np.ndarray,
-        dx: np.ndarray,
-        lo: np.ndarray,
-        hi: np.ndarray,
-    ) -> _SolveResult: ...
-
-    def solve_soft(
-        self, H: np.ndarray, f: np.ndarray, lo: np.ndarray, hi: np.ndarray
-    ) -> _SolveResult: ...
-
-
-class _DaqpBackend:
-    """daqp called directly: simple bounds first in bupper/blower, then equality rows (sense 5)."""
-
-    name = "daqp"
-
-    def __init__(self, daqp_module: Any, n: int, m: int) -> None:
-        self._solve = daqp_module.solve
-        self._n = n
-        self._bu_hard = np.empty(n + m)
-        self._bl_hard = np.empty(n + m)
-        self._sense_hard = np.zeros(n + m, dtype=c_int)
-        self._sense_hard[n:] = 5
-        self._bu_soft = np.empty(n)
-        self._bl_soft = np.empty(n)
-        self._sense_soft = np.zeros(n, dtype=c_int)
-        self._A_soft = np.zeros((0, n))
-
-    def _run(self, H: np.ndarray, f: np.ndarray, A: np.ndarray, bu: np.ndarray,
-             bl: np.ndarray, sense: np.ndarray) -> _SolveResult:  # fmt: skip
-        try:
-            x, _fval, exitflag, info = self._solve(H, f, A, bu, bl, sense)
-        except Exception as exc:  # daqp raises on malformed input only; never let it escape
-            return None, f"daqp: error ({exc})", None
-        iterations = info.get("iterations") if isinstance(info, dict) else None
-        if exitflag == 1:
-            return x, "daqp: optimal", iterations
-        text = _DAQP_EXITFLAGS.get(int(exitflag), "failed")
-        return None, f"daqp: {text} (exitflag {exitflag})", iterations
-
-    def solve_hard(
-        self,
-        H: np.ndarray,
-        f: np.ndarray,
-        J: np.ndarray,
-        dx: np.ndarray,
-        lo: np.ndarray,
-        hi: np.ndarray,
-    ) -> _SolveResult:
-        n = self._n
-        bu = self._bu_hard
-        bl = self._bl_hard
-        bu[:n] = hi  # slice copies: cheaper than np.concatenate(..., out=) on these sizes
-        bu[n:] = dx
-        bl[:n] = lo
-        bl[n:] = dx
-        return self._run(H, f, J, bu, bl, self._sense_hard)
-
-    def solve_soft(
-        self, H: np.ndarray, f: np.ndarray, lo: np.ndarray, hi: np.ndarray
-    ) -> _SolveResult:
-        self._bu_soft[:] = hi
-        self._bl_soft[:] = lo
-        return self._run(H, f, self._A_soft, self._bu_soft, self._bl_soft, self._sense_soft)
-
-
-class _QuadprogBackend:
-    """quadprog (Goldfarb-Idnani): min 0.5 x'Gx - a'x s.t. C'x >= b, first meq rows equalities."""
-
-    name = "quadprog"
-
-    def __init__(self, quadprog_module: Any, n: int, m: int) -> None:
-        self._solve_qp = quadprog_module.solve_qp
-        self._n = n
-        self._m = m
-        eye = np.eye(n)
-        self._C_hard = np.zeros((n, m + 2 * n))
-        self._C_hard[:, m : m + n] = eye
-        self._C_hard[:, m + n :] = -eye
-        self._b_hard = np.empty(m + 2 * n)
-        self._C_soft = np.ascontiguousarray(np.hstack([eye, -eye]))
-        self._b_soft = np.empty(2 * n)
-        self._a = np.empty(n)
-
-    def _run(
-        self, H: np.ndarray, f: np.ndarray, C: np.ndarray, b: np.ndarray, meq: int
-    ) -> _SolveResult:
-        np.negative(f, out=self._a)
-        try:
-            result = self._solve_qp(H, self._a, C, b, meq)
-        except Exception as exc:  # ValueError: inconsistent constraints / not positive definite
-            return None, f"quadprog: failed ({exc})", None
-        return result[0], "quadprog: optimal", int(result[3][0])
-
-    def solve_hard(
-        self,
-        H: np.ndarray,
-        f: np.ndarray,
-        J: np.ndarray,
-        dx: np.ndarray,
-        lo: np.ndarray,
-        hi: np.ndarray,
-    ) -> _SolveResult:
-        n, m = self._n, self._m
-        self._C_hard[:, :m] = J.T
-        b = self._b_hard
-        b[:m] = dx
-        b[m : m + n] = lo
-        np.negative(hi, out=b[m + n :])
-        return self._run(H, f, self._C_hard, b, m)
-
-    def solve_soft(
-        self, H: np.ndarray, f: np.ndarray, lo: np.ndarray, hi: np.ndarray
-    ) -> _SolveResult:
-        n = self._n
-        b = self._b_soft
-        b[:n] = lo
-        np.negative(hi, out=b[n:])
-        return self._run(H, f, self._C_soft, b, 0)
-
-
-class _QpsolversBackend:
-    """Any other solver through qpsolvers.solve_qp (slower: generic problem assembly)."""
-
-    def __init__(self, qpsolvers_module: Any, name: str) -> None:
-        self._solve_qp = qpsolvers_module.solve_qp
-        self.name = name
-
-    def _run(self, **kwargs: Any) -> _SolveResult:
-        try:
-            x = self._solve_qp(solver=self.name, **kwargs)
-        except Exception as exc:
-            return None, f"{self.name}: error ({exc})", None
-        if x is None:
-            return None, f"{self.name}: no solution found", None
-        return np.asarray(x, dtype=np.float64), f"{self.name}: found", None
-
-    def solve_hard(
-        self,
-        H: np.ndarray,
-        f: np.ndarray,
-        J: np.ndarray,
-        dx: np.ndarray,
-        lo: np.ndarray,
-        hi: np.ndarray,
-    ) -> _SolveResult:
-        return self._run(P=H, q=f, A=J, b=dx, lb=lo, ub=hi)
-
-    def solve_soft(
-        self, H: np.ndarray, f: np.ndarray, lo: np.ndarray, hi: np.ndarray
-    ) -> _SolveResult:
-        return self._run(P=H, q=f, lb=lo, ub=hi)
-
-
-def _make_backend(name: str, n: int, m: int) -> _Backend:
-    if name not in SOLVER_NAMES:
-        raise IkInputError(f"unknown solver {name!r}; valid names: {', '.join(SOLVER_NAMES)}")
-    if name == "daqp":
-        try:
-            import daqp
-        except ImportError as exc:
-            raise IkInputError(f"solver 'daqp' is not importable ({exc})") from exc
-        return _DaqpBackend(daqp, n, m)
-    if name == "quadprog":
-        try:
-            import quadprog
-        except ImportError as exc:
-            raise IkInputError(
-                f"solver 'quadprog' is not importable ({exc}); install the 'solvers' extra"
-            ) from exc
-        return _QuadprogBackend(quadprog, n, m)
-    try:
-        import qpsolvers
-    except ImportError as exc:
-        raise IkInputError(f"solver {name!r} needs qpsolvers, which is not importable") from exc
-    if name not in qpsolvers.available_solvers:
-        raise IkInputError(
-            f"solver {name!r} is not installed; qpsolvers has: "
-            f"{', '.join(sorted(qpsolvers.available_solvers)) or 'none'}"
-        )
-    return _QpsolversBackend(qpsolvers, name)
 
 
 def _singular_values_function() -> Callable[[np.ndarray], tuple[np.ndarray, int]]:
@@ -394,43 +174,44 @@ class IkSolver:
         m = int(n_main_rows)
         self.n_joints = n
         self.n_main_rows = m
-        self._backend: _Backend = _make_backend(self.settings.solver, n, m)
         s = self.settings
-        self._damping = float(s.damping)
+        self._backend = make_workspace(s.solver, n, m)
         self._w2_main = float(s.soft_main_task_weight) ** 2
         self._soft_extra_damping = float(s.soft_damping) - float(s.damping)
         self._sv_threshold = float(s.singular_value_threshold)
         self._eq_tol = float(s.equality_tolerance)
         self._bound_tol_sq = float(s.bound_tolerance) ** 2
-        # workspaces
-        self._diag = np.arange(n) * (n + 1)  # flat indices of the diagonal
-        self._H = np.empty((n, n))
-        self._f = np.empty(n)
-        self._H_empty = np.eye(n) * (1.0 + self._damping)  # A = I, a = 0, w = 1
-        self._f_empty = np.zeros(n)
-        self._H_soft = np.empty((n, n))
-        self._f_soft = np.empty(n)
-        self._JtJ = np.empty((n, n))
-        self._Jtdx = np.empty(n)
-        self._W = np.empty((0, n))  # [sqrt(damping) I; w_1 A_1; ...; w_l A_l] (eq. 20)
-        self._Wa = np.empty(0)  # [0; -w_1 a_1; ...; -w_l a_l]
-        self._allocate_stack(4 * n)
+        self._qp = ProblemWorkspace(n, float(s.damping))
         self._r = np.empty(m)
+        self._tmp = np.empty(n)
         self._singular_values = _singular_values_function()
         self._well_conditioned = _well_conditioned_function(m, self._sv_threshold)
-        # the condition stacked in each slot of `_W` last step: an unchanged (immutable)
-        # condition object, e.g. MinimumNorm's, need not be written again
-        self._stacked: list[tuple[LinearCondition, int]] = []
-        self._tmp = np.empty(n)
-
-    def _allocate_stack(self, rows: int) -> None:
-        n = self.n_joints
-        self._stacked = []
-        self._W = np.zeros((rows, n))
-        self._W.flat[: n * n : n + 1] = math.sqrt(self._damping)
-        self._Wa = np.zeros(rows)
 
     # ------------------------------------------------------------------------------------------
+    def problem(
+        self,
+        J_main: np.ndarray,
+        dx_main: np.ndarray,
+        conditions: Sequence[LinearCondition],
+        dq_min_rad: np.ndarray,
+        dq_max_rad: np.ndarray,
+        *,
+        main_task_in_cost: bool = False,
+    ) -> IkProblem:
+        """The QP `solve` solves in HARD (or, with `main_task_in_cost`, in SOFT) mode, as data.
+
+        Raises `IkInputError` on inputs `solve` would turn into HOLD."""
+        s = self.settings
+        main = LinearCondition(J_main, dx_main, s.soft_main_task_weight, "main_task")
+        return build_ik_problem(
+            main,
+            conditions,
+            dq_min_rad,
+            dq_max_rad,
+            damping=s.soft_damping if main_task_in_cost else s.damping,
+            main_task_in_cost=main_task_in_cost,
+        )
+
     def solve(
         self,
         J_main: np.ndarray,
@@ -493,68 +274,34 @@ class IkSolver:
                 if msg is not None:
                     return self._hold(msg, J, dx, lo, hi)
 
-        # --- cost of eq. 15/20: H = sum w_i^2 A_i'A_i + damping I, f = -sum w_i^2 A_i'a_i ---
-        if len(conditions) == 0:
-            H = self._H_empty
-            f = self._f_empty
-        else:
-            total = 0
-            for c in conditions:
-                shape = c.A.shape
-                if shape[1] != n:
-                    return self._hold(
-                        f"condition {c.name!r} has {shape[1]} columns, expected {n}", J, dx, lo, hi
-                    )
-                total += shape[0]
-            rows = n + total  # the first n rows hold sqrt(damping) I (damping term of eq. 14)
-            if rows > self._W.shape[0]:
-                self._allocate_stack(rows)
-            W = self._W[:rows]
-            Wa = self._Wa[:rows]
-            r0 = n
-            multiply = np.multiply
-            stacked = self._stacked
-            for i, c in enumerate(conditions):
-                r1 = r0 + c.A.shape[0]
-                if i < len(stacked):
-                    if stacked[i][0] is c and stacked[i][1] == r0:
-                        r0 = r1
-                        continue  # the same frozen condition with read-only arrays: rows as is
-                    stacked[i] = (c, r0)
-                else:
-                    stacked.append((c, r0))
-                w = c.weight
-                multiply(c.A, w, out=W[r0:r1])
-                multiply(c.a, -w, out=Wa[r0:r1])  # -w a: gives f = -sum w^2 A'a directly
-                r0 = r1
-            H = self._H
-            f = self._f
-            np.dot(W.T, W, out=H)
-            np.dot(Wa, W, out=f)
+        # --- cost of eq. 15/20, filled in place ---
+        filled = self._qp.fill(conditions)
+        if type(filled) is str:
+            return self._hold(filled, J, dx, lo, hi)
+        H, g = filled
 
         # --- HARD: main task as equality (eq. 16), bounds (eq. 18) ---
-        reason: str
         if self._sv_threshold > 0.0 and not self._well_conditioned(J):
             sv, info = self._singular_values(J)
             sigma_min = float(sv[-1]) if info == 0 else 0.0
             if sigma_min < self._sv_threshold:
                 reason = f"J_main ill-conditioned (sigma_min {sigma_min:.3g})"
-                return self._soft(reason, H, f, J, dx, lo, hi)
-        x, status, iterations = self._backend.solve_hard(H, f, J, dx, lo, hi)
+                return self._soft(reason, H, g, J, dx, lo, hi)
+        x, status, iterations = self._backend.solve_hard(H, g, J, dx, lo, hi)
         if x is None:
-            return self._soft(f"hard failed: {status}", H, f, J, dx, lo, hi)
+            return self._soft(f"hard failed: {status}", H, g, J, dx, lo, hi)
         if not isfinite(vdot(x, x)):
-            return self._soft(f"hard failed: {status} but non-finite dq", H, f, J, dx, lo, hi)
+            return self._soft(f"hard failed: {status} but non-finite dq", H, g, J, dx, lo, hi)
         dq = np.minimum(np.maximum(x, lo), hi)
         tmp = np.subtract(x, dq, out=self._tmp)
         if vdot(tmp, tmp) > self._bound_tol_sq:  # ||.||_2 >= ||.||_inf: conservative
             violation = float(np.abs(tmp).max())
-            return self._soft(f"hard bound violation {violation:.3g} rad", H, f, J, dx, lo, hi)
+            return self._soft(f"hard bound violation {violation:.3g} rad", H, g, J, dx, lo, hi)
         r = np.dot(J, dq, out=self._r)
         r -= dx
         residual = float(np.abs(r, out=r).max())
         if residual > self._eq_tol:
-            return self._soft(f"hard equality residual {residual:.3g}", H, f, J, dx, lo, hi)
+            return self._soft(f"hard equality residual {residual:.3g}", H, g, J, dx, lo, hi)
         return IkStep(dq, IkMode.HARD, residual, status, iterations)
 
     # ------------------------------------------------------------------------------------------
@@ -562,7 +309,7 @@ class IkSolver:
         self,
         reason: str,
         H: np.ndarray,
-        f: np.ndarray,
+        g: np.ndarray,
         J: np.ndarray,
         dx: np.ndarray,
         lo: np.ndarray,
@@ -575,16 +322,8 @@ class IkSolver:
             return self._hold(
                 f"{reason}; dq_min_rad > dq_max_rad at joints {joints}", J, dx, lo, hi
             )
-        Hs = self._H_soft
-        fs = self._f_soft
-        np.dot(J.T, J, out=self._JtJ)
-        np.multiply(self._JtJ, self._w2_main, out=Hs)
-        Hs += H
-        Hs.flat[self._diag] += self._soft_extra_damping
-        np.dot(dx, J, out=self._Jtdx)
-        np.multiply(self._Jtdx, -self._w2_main, out=fs)
-        fs += f
-        x, status, iterations = self._backend.solve_soft(Hs, fs, lo, hi)
+        Hs, gs = self._qp.soft(H, g, J, dx, self._w2_main, self._soft_extra_damping)
+        x, status, iterations = self._backend.solve_soft(Hs, gs, lo, hi)
         if x is None or not math.isfinite(np.vdot(x, x)):
             what = status if x is None else f"{status} but non-finite dq"
             return self._hold(f"{reason}; soft failed: {what}", J, dx, lo, hi)
