@@ -18,7 +18,7 @@ from nullspace_balance.ik.bounds import JointStepBounds, joint_step_bounds
 from nullspace_balance.ik.distance import ObstacleDistance, nearest_obstacle_distance
 from nullspace_balance.ik.kinematics import ArmKinematics
 from nullspace_balance.ik.linear import IkMode, IkStep
-from nullspace_balance.ik.main_task import MainTask, MainTaskRows
+from nullspace_balance.ik.main_task import MainTask
 from nullspace_balance.ik.solve import IkSolver, IkSolverSettings
 from nullspace_balance.ik.subtasks import Subtask, SubtaskContext
 from nullspace_balance.model.build import build_model
@@ -52,7 +52,6 @@ class RedundantIk:
         self.q_cmd_rad = np.zeros(description.n_joints)
         self.mode_counts = {m.name.lower(): 0 for m in IkMode}
         self._mode_key = {m: m.name.lower() for m in IkMode}
-        self.last_rows: MainTaskRows | None = None
         # eq. 18's limits and settings, validated and precomputed once. If they are refused, every
         # step calls `joint_step_bounds`, which raises the same error there (as it always did).
         self._bounds: JointStepBounds | None
@@ -113,7 +112,6 @@ class RedundantIk:
         kin = self.kinematics
         kin.update(self.q_cmd_rad)
         rows = self._main_task.rows(kin, x_d_xy_m, xd_dot_xy_m_s)
-        self.last_rows = rows
         ctx = SubtaskContext(
             frame.t_s, self.q_cmd_rad, kin, frame, self._T, tau_ext_nm, self._obstacles(frame.t_s)
         )

@@ -1,4 +1,9 @@
-"""The paper's 5-row main task (eq. 21-22): world x, y and three orientation rows; z is free."""
+"""The paper's 5-row main task (eq. 21-22): world x, y and three orientation rows; z is free.
+
+`MainTask.rows` produces the rows (J_main, dx_main); `MainTaskRows.condition(weight)` is the same as
+a `LinearCondition`, so the main task can be the equality of the QP (HARD) or a weighted term of its
+cost (SOFT, `build_ik_problem(..., main_task_in_cost=True)`).
+"""
 
 from __future__ import annotations
 
@@ -6,7 +11,9 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from nullspace_balance.errors import IkInputError
 from nullspace_balance.ik.kinematics import ArmKinematics, rotation_error_world
+from nullspace_balance.ik.linear import LinearCondition
 
 # S of eq. 21: rows x, y, (z removed), rx, ry, rz of the 6-row [linear; angular] Jacobian.
 MAIN_TASK_ROWS = np.array([0, 1, 3, 4, 5])
@@ -21,13 +28,17 @@ class MainTaskRows:
     position_error_xy_m: np.ndarray  # (2,) x_d - x
     orientation_error_rad: np.ndarray  # (3,) rotation vector of R_d R^T
 
+    def condition(self, weight: float = 1.0, name: str = "main_task") -> LinearCondition:
+        """The rows as a condition ``J_main dq = dx_main`` with cost weight `weight` (eq. 16/20)."""
+        return LinearCondition(self.J_main, self.dx_main, weight, name)
+
 
 class MainTask:
     """Keep the flange at (x_d, y_d) horizontally with a fixed orientation (the pendulum mount)."""
 
     def __init__(self, R_world_flange_desired: np.ndarray, gain: float, sample_time_s: float):
         if not 0.0 < gain <= 1.0:
-            raise ValueError(f"main task gain k must be in (0, 1], got {gain}")
+            raise IkInputError(f"MainTask.gain: the gain k must be in (0, 1], got {gain}")
         self.R_desired = np.array(R_world_flange_desired, dtype=float)
         self.gain = gain
         self.sample_time_s = sample_time_s

@@ -184,6 +184,7 @@ class IkSolver:
         self._qp = ProblemWorkspace(n, float(s.damping))
         self._r = np.empty(m)
         self._tmp = np.empty(n)
+        self._J = np.empty((m, n))
         self._singular_values = _singular_values_function()
         self._well_conditioned = _well_conditioned_function(m, self._sv_threshold)
 
@@ -287,6 +288,9 @@ class IkSolver:
             if sigma_min < self._sv_threshold:
                 reason = f"J_main ill-conditioned (sigma_min {sigma_min:.3g})"
                 return self._soft(reason, H, g, J, dx, lo, hi)
+        if not J.flags.writeable:  # the solvers take writable buffers only
+            np.copyto(self._J, J)
+            J = self._J
         x, status, iterations = self._backend.solve_hard(H, g, J, dx, lo, hi)
         if x is None:
             return self._soft(f"hard failed: {status}", H, g, J, dx, lo, hi)

@@ -43,13 +43,15 @@ class Workspace(Protocol):
 
 
 def solve_with(workspace: Workspace, problem: IkProblem) -> QpSolution | QpFailure:
-    """Solve `problem` (with or without equality rows) with `workspace`."""
+    """Solve `problem` (with or without equality rows) with `workspace`.
+
+    The solvers take writable buffers only, so the problem's read-only arrays are copied."""
+    H, g, lb, ub = (np.array(x) for x in (problem.H, problem.g, problem.lb, problem.ub))
     if problem.n_equality_rows:
-        x, status, iterations = workspace.solve_hard(
-            problem.H, problem.g, problem.C, problem.d, problem.lb, problem.ub
-        )
+        C, d = np.array(problem.C), np.array(problem.d)
+        x, status, iterations = workspace.solve_hard(H, g, C, d, lb, ub)
     else:
-        x, status, iterations = workspace.solve_soft(problem.H, problem.g, problem.lb, problem.ub)
+        x, status, iterations = workspace.solve_soft(H, g, lb, ub)
     if x is None:
         return QpFailure(status, iterations)
     return QpSolution(np.asarray(x, dtype=np.float64), status, iterations)
