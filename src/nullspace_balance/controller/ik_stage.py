@@ -20,7 +20,8 @@ from nullspace_balance.ik.kinematics import ArmKinematics
 from nullspace_balance.ik.linear import IkMode, IkStep
 from nullspace_balance.ik.main_task import MainTask
 from nullspace_balance.ik.solve import IkSolver, IkSolverSettings
-from nullspace_balance.ik.subtasks import Subtask, SubtaskContext
+from nullspace_balance.ik.stepper import IkStepper
+from nullspace_balance.ik.subtasks import Subtask
 from nullspace_balance.model.build import build_model
 from nullspace_balance.robot import RobotDescription, SensorFrame
 
@@ -66,6 +67,22 @@ class RedundantIk:
             )
         except IkInputError:
             self._bounds = None
+        self._stepper = IkStepper(
+            self.kinematics, self._solver, self._bounds or self._checked_bounds, self._T
+        )
+
+    def _checked_bounds(self, q_rad: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Eq. 18 from the description and config (raises their `IkInputError` every step)."""
+        d = self._description
+        return joint_step_bounds(
+            q_rad,
+            d.q_min_rad,
+            d.q_max_rad,
+            d.qd_max_rad_s,
+            self._T,
+            position_margin_rad=self._config.ik.position_margin_rad,
+            velocity_scale=self._config.ik.velocity_scale,
+        )
 
     def reset(self, q_rad: np.ndarray) -> np.ndarray:
         """Start at `q_rad`; its flange orientation is the one to keep (eq. 22, phi(0)).
@@ -109,26 +126,9 @@ class RedundantIk:
     ) -> IkStep:
         """Solve one step toward (x_d, x_d_dot) from q_cmd; the caller decides whether to apply it."""
         assert self._main_task is not None, "reset() first"
-        kin = self.kinematics
-        kin.update(self.q_cmd_rad)
-        rows = self._main_task.rows(kin, x_d_xy_m, xd_dot_xy_m_s)
-        ctx = SubtaskContext(
-            frame.t_s, self.q_cmd_rad, kin, frame, self._T, tau_ext_nm, self._obstacles(frame.t_s)
-        )
-        conditions = [c for c in (s.rows(ctx) for s in self.subtasks) if c is not None]
-        if self._bounds is not None:
-            lo, hi = self._bounds(self.q_cmd_rad)
-        else:
-            d = self._description
-            lo, hi = joint_step_bounds(
-                self.q_cmd_rad,
-                d.q_min_rad,
-                d.q_max_rad,
-                d.qd_max_rad_s,
-                self._T,
-                position_margin_rad=self._config.ik.position_margin_rad,
-                velocity_scale=self._config.ik.velocity_scale,
-            )
-        ik = self._solver.solve(rows.J_main, rows.dx_main, conditions, lo, hi)
+        ik = self._stepper.step(
+            self.q_cmd_rad, self._main_task, self.subtasks, frame, x_d_xy_m, xd_dot_xy_m_s,
+            tau_ext_nm, self._obstacles,
+        )  # fmt: skip
         self.mode_counts[self._mode_key[ik.mode]] += 1
         return ik

@@ -139,16 +139,26 @@ class JointStepBounds:
         return self.of_checked(q)
 
     def of_checked(self, q: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        """The bounds at a float64 (n,) array `q` (shape not checked again)."""
-        p_lo = self._soft_lo - q  # > 0: joint below its lower soft limit
-        p_hi = self._soft_hi - q  # < 0: joint above its upper soft limit
-        # inside the soft range: [max(-v, p_lo), min(v, p_hi)] contains 0
-        dq_min = np.maximum(self._minus_v, p_lo)
-        dq_max = np.minimum(self._v, p_hi)
-        # below the lower soft limit: must move up by min(d, step_back), may move up to v (that
-        # upper end is min(v, p_hi) already); NaN compares False, so a NaN joint keeps NaN bounds
-        np.minimum(p_lo, self._step_back, out=dq_min, where=p_lo > 0.0)
-        # above the upper soft limit: mirrored. No joint is both below and above (the soft range
-        # is not empty), so the two masks never overlap.
-        np.maximum(p_hi, self._minus_step_back, out=dq_max, where=p_hi < 0.0)
+        """The bounds at a float64 (n,) array `q` (shape not checked again).
+
+        Inside the soft range [max(-v, p_lo), min(v, p_hi)] contains 0. Below the lower soft limit
+        (p_lo > 0) the joint must move up by min(d, step_back) and may move up to v (that upper
+        end is min(v, p_hi) already); above the upper one, mirrored. Both cases in one min / max:
+        min(max(-v, p_lo), step_back) is max(-v, p_lo) when p_lo <= 0 (it is <= 0 <= step_back)
+        and min(p_lo, step_back) when p_lo > 0; no joint is below and above at once (the soft
+        range is not empty). NaN propagates through np.maximum / np.minimum: a NaN joint keeps
+        NaN bounds.
+        """
+        dq_min = np.empty(self.n_joints)
+        dq_max = np.empty(self.n_joints)
+        self.write(q, dq_min, dq_max)
         return dq_min, dq_max
+
+    def write(self, q: np.ndarray, dq_min_out: np.ndarray, dq_max_out: np.ndarray) -> None:
+        """`of_checked` into preallocated (n,) arrays (the hot path)."""
+        np.subtract(self._soft_lo, q, out=dq_min_out)  # p_lo > 0: below the lower soft limit
+        np.subtract(self._soft_hi, q, out=dq_max_out)  # p_hi < 0: above the upper soft limit
+        np.maximum(self._minus_v, dq_min_out, out=dq_min_out)
+        np.minimum(dq_min_out, self._step_back, out=dq_min_out)
+        np.minimum(self._v, dq_max_out, out=dq_max_out)
+        np.maximum(dq_max_out, self._minus_step_back, out=dq_max_out)

@@ -146,3 +146,24 @@ class IkStep:
     main_task_residual: float
     solver_status: str
     iterations: int | None = None
+
+    @classmethod
+    def of(
+        cls,
+        dq_rad: np.ndarray,
+        mode: IkMode,
+        main_task_residual: float,
+        solver_status: str,
+        iterations: int | None,
+    ) -> IkStep:
+        """The same as ``IkStep(...)`` (the fields are not validated there either), built
+        without the frozen dataclass's per-field ``object.__setattr__`` (the hot path)."""
+        step = object.__new__(cls)
+        step.__dict__.update(
+            dq_rad=dq_rad,
+            mode=mode,
+            main_task_residual=main_task_residual,
+            solver_status=solver_status,
+            iterations=iterations,
+        )
+        return step

@@ -9,10 +9,11 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
+import mujoco
 import numpy as np
 
 from nullspace_balance.errors import IkInputError
-from nullspace_balance.ik.kinematics import ArmKinematics, rotation_error_world
+from nullspace_balance.ik.kinematics import ArmKinematics
 from nullspace_balance.ik.linear import LinearCondition
 
 # S of eq. 21: rows x, y, (z removed), rx, ry, rz of the 6-row [linear; angular] Jacobian.
@@ -42,22 +43,56 @@ class MainTask:
         self.R_desired = np.array(R_world_flange_desired, dtype=float)
         self.gain = gain
         self.sample_time_s = sample_time_s
+        # workspaces of `rotation_error_world` (the same operations, without allocating)
+        self._R_error = np.empty((3, 3))
+        self._R_error_flat = self._R_error.reshape(-1)  # a view
+        self._quat = np.empty(4)
+        self._rotvec = np.empty(3)
 
     def rows(
         self, kin: ArmKinematics, x_d_xy_m: np.ndarray, xd_dot_xy_m_s: np.ndarray
     ) -> MainTaskRows:
         """Eq. 22: dx_mod = x_d_dot Ta + k (x_d - x) for x, y; k * orientation error for rx, ry, rz."""
+        J_main = np.empty((MAIN_TASK_ROWS.size, kin.flange_jacobian().shape[1]))
+        dx = np.empty(MAIN_TASK_ROWS.size)
+        e_x, e_y = self.write_rows(kin, x_d_xy_m, xd_dot_xy_m_s, J_main, dx)
+        return MainTaskRows(J_main, dx, np.array([e_x, e_y]), self._rotvec.copy())
+
+    def write_rows(
+        self,
+        kin: ArmKinematics,
+        x_d_xy_m: np.ndarray,
+        xd_dot_xy_m_s: np.ndarray,
+        J_out: np.ndarray,
+        dx_out: np.ndarray,
+    ) -> tuple[float, float]:
+        """`rows` into preallocated J_out (5, n) and dx_out (5,) (the hot path); returns the
+        position error (x_d - x, y_d - y) [m]."""
         pose = kin.flange
-        J = kin.flange_jacobian()
-        e_rot = rotation_error_world(self.R_desired, pose.R_world)
+        # rotation_error_world(R_desired, R) in preallocated arrays
+        np.dot(self.R_desired, pose.R_world.T, out=self._R_error)
+        mujoco.mju_mat2Quat(self._quat, self._R_error_flat)
+        mujoco.mju_quat2Vel(self._rotvec, self._quat, 1.0)
         # element by element as Python floats: the same IEEE operations as on the small arrays
-        p_x, p_y = pose.p_world_m[:2].tolist()
-        x_d_x, x_d_y = np.asarray(x_d_xy_m, dtype=float).tolist()
-        v_x, v_y = np.asarray(xd_dot_xy_m_s, dtype=float).tolist()
+        p_x, p_y, _p_z = pose.p_world_m.tolist()
+        x_d_x, x_d_y = _floats(x_d_xy_m)
+        v_x, v_y = _floats(xd_dot_xy_m_s)
         e_x = x_d_x - p_x
         e_y = x_d_y - p_y
-        r_x, r_y, r_z = e_rot.tolist()
+        r_x, r_y, r_z = self._rotvec.tolist()
         T = self.sample_time_s
         k = self.gain
-        dx = np.array([v_x * T + k * e_x, v_y * T + k * e_y, k * r_x, k * r_y, k * r_z])
-        return MainTaskRows(J[MAIN_TASK_ROWS], dx, np.array([e_x, e_y]), e_rot)
+        dx_out[0] = v_x * T + k * e_x
+        dx_out[1] = v_y * T + k * e_y
+        dx_out[2] = k * r_x
+        dx_out[3] = k * r_y
+        dx_out[4] = k * r_z
+        np.take(kin.flange_jacobian(), MAIN_TASK_ROWS, axis=0, out=J_out)  # S J of eq. 21
+        return e_x, e_y
+
+
+def _floats(x: np.ndarray) -> list[float]:
+    """`x` as a list of Python floats (an ndarray's own values, anything else via float64)."""
+    if type(x) is np.ndarray and x.dtype == np.float64:
+        return x.tolist()  # type: ignore[no-any-return]
+    return np.asarray(x, dtype=float).tolist()  # type: ignore[no-any-return]

@@ -35,6 +35,8 @@ from nullspace_balance.ik.backends import SOLVER_NAMES, available_solvers, make_
 from nullspace_balance.ik.linear import IkMode, IkStep, LinearCondition
 from nullspace_balance.ik.problem import IkProblem, ProblemWorkspace, build_ik_problem
 
+_FLOAT64 = np.dtype(np.float64)
+
 __all__ = [
     "SOLVER_NAMES",
     "IkSolver",
@@ -225,18 +227,140 @@ class IkSolver:
 
         Never raises; a bad input (NaN, wrong shape) gives HOLD with `solver_status` naming it.
         """
+        return self._policy(J_main, dx_main, conditions, None, dq_min_rad, dq_max_rad)
+
+    def solve_cost(
+        self,
+        J_main: np.ndarray,
+        dx_main: np.ndarray,
+        H: np.ndarray,
+        g: np.ndarray,
+        dq_min_rad: np.ndarray,
+        dq_max_rad: np.ndarray,
+    ) -> IkStep:
+        """`solve` with the cost of eq. 15/20 given as 1/2 dq'H dq + g'dq, H (n, n) positive
+        definite, g (n,): for a caller that fills them in place (`ik.stepper`). H, g must already
+        include the damping term (``ProblemWorkspace.fill`` does). Never raises."""
+        return self._policy(J_main, dx_main, (), (H, g), dq_min_rad, dq_max_rad)
+
+    def _policy(
+        self,
+        J_main: np.ndarray,
+        dx_main: np.ndarray,
+        conditions: Sequence[LinearCondition],
+        cost: tuple[np.ndarray, np.ndarray] | None,
+        dq_min_rad: np.ndarray,
+        dq_max_rad: np.ndarray,
+    ) -> IkStep:
         try:
-            return self._solve(J_main, dx_main, conditions, dq_min_rad, dq_max_rad)
+            step = self._solve_fast(J_main, dx_main, conditions, cost, dq_min_rad, dq_max_rad)
+            if step is None:  # anything unusual: the checked path decides, naming the reason
+                step = self._solve(J_main, dx_main, conditions, cost, dq_min_rad, dq_max_rad)
+            return step
         except Exception as exc:  # last guard: the control loop must never see an exception
             reason = f"internal error ({type(exc).__name__}: {exc})"
             lo, hi = _bounds_or_none(dq_min_rad, dq_max_rad, self.n_joints)
             return self._hold(reason, None, None, lo, hi)
+
+    def _solve_fast(
+        self,
+        J: np.ndarray,
+        dx: np.ndarray,
+        conditions: Sequence[LinearCondition],
+        cost: tuple[np.ndarray, np.ndarray] | None,
+        lo: np.ndarray,
+        hi: np.ndarray,
+    ) -> IkStep | None:
+        """The usual step with no up-front checks: HARD with float64 inputs of the right shapes, or
+        None, and then `_solve` runs every check in order. It returns a step only where `_solve`
+        returns the same one: a non-finite input or solution makes a NaN-safe test below fail
+        (NaN bounds or dq: the bound test; NaN or inf in J_main: the conditioning test or the
+        residual; in dx_main: the residual)."""
+        n = self.n_joints
+        m = self.n_main_rows
+        if (
+            type(J) is not np.ndarray
+            or type(dx) is not np.ndarray
+            or type(lo) is not np.ndarray
+            or type(hi) is not np.ndarray
+            or J.dtype != _FLOAT64
+            or dx.dtype != _FLOAT64
+            or lo.dtype != _FLOAT64
+            or hi.dtype != _FLOAT64
+            or J.shape != (m, n)
+            or dx.shape != (m,)
+            or lo.shape != (n,)
+            or hi.shape != (n,)
+            or not J.flags.c_contiguous
+        ):
+            return None
+        if cost is None:
+            filled = self._qp.fill(conditions)
+            if type(filled) is str:
+                return None
+            H, g = filled
+        else:
+            H, g = cost
+        return self._solve_prepared(J, dx, H, g, lo, hi)
+
+    def _solve_prepared(
+        self,
+        J: np.ndarray,
+        dx: np.ndarray,
+        H: np.ndarray,
+        g: np.ndarray,
+        lo: np.ndarray,
+        hi: np.ndarray,
+    ) -> IkStep | None:
+        """`_solve_fast` after its type and shape checks (float64 C-contiguous arrays)."""
+        if self._sv_threshold > 0.0 and not self._well_conditioned(J):
+            return None
+        if not J.flags.writeable:  # the solvers take writable buffers only
+            np.copyto(self._J, J)
+            J = self._J
+        x, status, iterations = self._backend.solve_hard(H, g, J, dx, lo, hi)
+        if x is None:
+            return None
+        dq = np.maximum(x, lo)
+        np.minimum(dq, hi, out=dq)
+        tmp = np.subtract(x, dq, out=self._tmp)
+        if not np.vdot(tmp, tmp) <= self._bound_tol_sq:  # False for NaN
+            return None
+        r = np.dot(J, dq, out=self._r)
+        r -= dx
+        values = r.tolist()
+        residual = max(map(abs, values))  # = max|r| (abs and max are exact)
+        total = sum(values)
+        if not residual <= self._eq_tol or total != total:  # max() skips NaN, sum() does not
+            return None
+        return IkStep.of(dq, IkMode.HARD, residual, status, iterations)
+
+    def solve_prepared(
+        self,
+        J_main: np.ndarray,
+        dx_main: np.ndarray,
+        H: np.ndarray,
+        g: np.ndarray,
+        dq_min_rad: np.ndarray,
+        dq_max_rad: np.ndarray,
+    ) -> IkStep:
+        """`solve_cost` for a caller's own preallocated float64 C-contiguous arrays of the right
+        shapes (`ik.stepper`): their types and shapes are not checked again; their values are,
+        as in `solve`. Never raises."""
+        try:
+            step = self._solve_prepared(J_main, dx_main, H, g, dq_min_rad, dq_max_rad)
+        except Exception:
+            step = None
+        if step is None:
+            return self._policy(J_main, dx_main, (), (H, g), dq_min_rad, dq_max_rad)
+        return step
 
     def _solve(
         self,
         J_main: np.ndarray,
         dx_main: np.ndarray,
         conditions: Sequence[LinearCondition],
+        cost: tuple[np.ndarray, np.ndarray] | None,
         dq_min_rad: np.ndarray,
         dq_max_rad: np.ndarray,
     ) -> IkStep:
@@ -276,10 +400,18 @@ class IkSolver:
                     return self._hold(msg, J, dx, lo, hi)
 
         # --- cost of eq. 15/20, filled in place ---
-        filled = self._qp.fill(conditions)
-        if type(filled) is str:
-            return self._hold(filled, J, dx, lo, hi)
-        H, g = filled
+        if cost is None:
+            filled = self._qp.fill(conditions)
+            if type(filled) is str:
+                return self._hold(filled, J, dx, lo, hi)
+            H, g = filled
+        else:
+            H, g = cost
+            if H.shape != (n, n) or g.shape != (n,):
+                return self._hold(
+                    f"bad cost shape: H {H.shape}, g {g.shape}; expected ({n}, {n}), ({n},)",
+                    J, dx, lo, hi,
+                )  # fmt: skip
 
         # --- HARD: main task as equality (eq. 16), bounds (eq. 18) ---
         if self._sv_threshold > 0.0 and not self._well_conditioned(J):

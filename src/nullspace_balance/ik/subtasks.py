@@ -59,6 +59,24 @@ class Subtask(Protocol):
         ...
 
 
+class RowWriter(Protocol):
+    """The optional hot-path form of a subtask that is active every step with a fixed row count.
+
+    `write_rows` writes this step's weighted rows of eq. 20, w A (k, n) and w a (k,), into
+    preallocated views: the values of `rows`' condition, without allocating (`ik.stepper`).
+    `rows_constant` True: the rows never change, they are written once per stack."""
+
+    rows_constant: bool
+
+    def row_count(self, n_joints: int) -> int:
+        """k, the rows this subtask gives for n joints."""
+        ...
+
+    def write_rows(self, ctx: SubtaskContext, wA_out: np.ndarray, wa_out: np.ndarray) -> None:
+        """Write w A and w a of this step."""
+        ...
+
+
 def _identity(cache: dict[int, np.ndarray], n: int) -> np.ndarray:
     """A read-only (n, n) identity, built once per size and shared (it is never written)."""
     eye = cache.get(n)
@@ -93,6 +111,16 @@ class MinimumNorm:
             self._conditions[n] = condition
         return condition
 
+    rows_constant = True
+
+    def row_count(self, n_joints: int) -> int:
+        return n_joints
+
+    def write_rows(self, ctx: SubtaskContext, wA_out: np.ndarray, wa_out: np.ndarray) -> None:
+        condition = self.rows(ctx)  # validated once, then shared
+        np.multiply(condition.A, condition.weight, out=wA_out)
+        np.multiply(condition.a, condition.weight, out=wa_out)
+
 
 @dataclass(frozen=True, eq=False)
 class HeightHold:
@@ -116,6 +144,16 @@ class HeightHold:
         return LinearCondition.from_owned_arrays(
             J[2:3], np.array([self.gain * (self.z0_m - z)]), self.weight, self.name
         )
+
+    rows_constant = False
+
+    def row_count(self, n_joints: int) -> int:
+        return 1
+
+    def write_rows(self, ctx: SubtaskContext, wA_out: np.ndarray, wa_out: np.ndarray) -> None:
+        w = self.weight
+        np.multiply(ctx.kin.flange_jacobian()[2], w, out=wA_out[0])
+        wa_out[0] = self.gain * (self.z0_m - ctx.kin.flange.p_world_m[2]) * w
 
 
 @dataclass(frozen=True, eq=False)
@@ -155,6 +193,16 @@ class JointLimitAvoidance:
             self.weight,
             self.name,
         )
+
+    rows_constant = False
+
+    def row_count(self, n_joints: int) -> int:
+        return n_joints
+
+    def write_rows(self, ctx: SubtaskContext, wA_out: np.ndarray, wa_out: np.ndarray) -> None:
+        w = self.weight
+        np.multiply(_identity(self._identities, ctx.q_rad.shape[0]), w, out=wA_out)
+        np.multiply(-self.step_size * self.gradient(ctx.q_rad), w, out=wa_out)
 
 
 @dataclass(frozen=True, eq=False)
