@@ -1,0 +1,279 @@
+"""The preallocated IK step equals a plain reference implementation of the paper's step.
+
+The reference below is written for reading, not speed: it builds the QP with `build_ik_problem`
+(eq. 14-20), decides HARD -> SOFT -> HOLD with numpy's SVD, and calls daqp on fresh copies. The
+fast path (`IkSolver`'s in-place workspaces, `IkStepper`'s preallocated rows) must give the same
+step to 1e-10 on random problems and on frames recorded from closed-loop runs.
+"""
+
+from __future__ import annotations
+
+from ctypes import c_int
+from dataclasses import dataclass
+
+import daqp
+import numpy as np
+import pytest
+
+from nullspace_balance.config import load_config
+from nullspace_balance.controller.ik_stage import ik_solver_settings_from_config
+from nullspace_balance.ik.bounds import JointStepBounds
+from nullspace_balance.ik.kinematics import ArmKinematics
+from nullspace_balance.ik.linear import IkMode, IkStep, LinearCondition
+from nullspace_balance.ik.main_task import MainTask
+from nullspace_balance.ik.problem import IkProblem, build_ik_problem
+from nullspace_balance.ik.solve import IkSolver, IkSolverSettings
+from nullspace_balance.ik.stepper import IkStepper
+from nullspace_balance.ik.subtasks import (
+    HeightHold,
+    JointLimitAvoidance,
+    MinimumNorm,
+    Subtask,
+    SubtaskContext,
+)
+from nullspace_balance.model.build import build_model
+from nullspace_balance.robot import SensorFrame
+
+N, M = 7, 5
+T_S = 0.006
+
+
+@dataclass(frozen=True)
+class Reference:
+    dq_rad: np.ndarray
+    mode: IkMode
+
+
+def _daqp(p: IkProblem) -> np.ndarray | None:
+    """daqp on copies of the problem: bounds first, then the equality rows (sense 5)."""
+    n, m = p.n_joints, p.n_equality_rows
+    sense = np.zeros(n + m, dtype=c_int)
+    sense[n:] = 5
+    bu = np.concatenate([p.ub, p.d])
+    bl = np.concatenate([p.lb, p.d])
+    x, _f, flag, _info = daqp.solve(np.array(p.H), np.array(p.g), np.array(p.C), bu, bl, sense)
+    return np.array(x) if flag == 1 else None
+
+
+def reference_step(
+    J: np.ndarray,
+    dx: np.ndarray,
+    conditions: list[LinearCondition],
+    lo: np.ndarray,
+    hi: np.ndarray,
+    s: IkSolverSettings,
+) -> Reference:
+    """The paper's step, plainly: equality QP; main task into the cost if the equality is
+    ill-conditioned or the QP fails; hold if that fails too (end of sec. 3)."""
+    if (
+        not (np.isfinite(J).all() and np.isfinite(dx).all())
+        or np.isnan(lo).any()
+        or np.isnan(hi).any()
+    ):
+        return Reference(np.where(lo <= hi, np.clip(0.0, lo, hi), 0.0), IkMode.HOLD)
+    main = LinearCondition(J, dx, s.soft_main_task_weight, "main_task")
+    if np.linalg.svd(J, compute_uv=False)[-1] >= s.singular_value_threshold:
+        hard = build_ik_problem(main, conditions, lo, hi, damping=s.damping)
+        x = _daqp(hard)
+        if x is not None:
+            dq = np.clip(x, lo, hi)
+            ok = np.linalg.norm(x - dq) <= s.bound_tolerance
+            if ok and np.abs(J @ dq - dx).max() <= s.equality_tolerance:
+                return Reference(dq, IkMode.HARD)
+    if (lo > hi).any():
+        return Reference(np.where(lo <= hi, np.clip(0.0, lo, hi), 0.0), IkMode.HOLD)
+    soft = build_ik_problem(
+        main, conditions, lo, hi, damping=s.soft_damping, main_task_in_cost=True
+    )
+    x = _daqp(soft)
+    if x is None:
+        return Reference(np.clip(0.0, lo, hi), IkMode.HOLD)
+    return Reference(np.clip(x, lo, hi), IkMode.SOFT)
+
+
+def _assert_same(step: IkStep, ref: Reference, atol: float = 1e-10) -> None:
+    assert step.mode is ref.mode, step.solver_status
+    np.testing.assert_allclose(step.dq_rad, ref.dq_rad, rtol=0, atol=atol)
+
+
+def _random_case(
+    rng: np.random.Generator,
+) -> tuple[np.ndarray, np.ndarray, list[LinearCondition], np.ndarray, np.ndarray]:
+    J = rng.standard_normal((M, N))
+    kind = rng.integers(4)
+    if kind == 0:  # (nearly) singular main task: SOFT by the conditioning test
+        J[4] = J[3] + 1e-6 * rng.standard_normal(N)
+    dx = (0.02 if kind == 1 else 0.002) * rng.standard_normal(M)  # kind 1: often infeasible
+    conditions = [
+        LinearCondition(
+            rng.standard_normal((k, N)), 0.01 * rng.standard_normal(k), float(w), f"c{k}"
+        )
+        for k, w in zip(
+            rng.integers(1, 8, rng.integers(0, 4)), rng.uniform(0.05, 3.0, 3), strict=False
+        )
+    ]
+    width = 0.009 * rng.uniform(0.3, 1.0, N)
+    lo, hi = -width, width.copy()
+    if kind == 2:  # a joint beyond its soft limit: the bounds exclude 0
+        lo[0], hi[0] = 0.001, 0.004
+    return J, dx, conditions, lo, hi
+
+
+def test_solver_equals_reference_on_random_problems() -> None:
+    rng = np.random.default_rng(0)
+    settings = IkSolverSettings()
+    solver = IkSolver(N, M, settings)
+    modes = {m: 0 for m in IkMode}
+    for _ in range(600):
+        J, dx, conditions, lo, hi = _random_case(rng)
+        step = solver.solve(J, dx, conditions, lo, hi)
+        _assert_same(step, reference_step(J, dx, conditions, lo, hi, settings))
+        modes[step.mode] += 1
+    assert modes[IkMode.HARD] > 100 and modes[IkMode.SOFT] > 50  # both branches exercised
+
+
+def test_non_finite_input_matches_reference_hold() -> None:
+    rng = np.random.default_rng(1)
+    settings = IkSolverSettings()
+    solver = IkSolver(N, M, settings)
+    for target in ("J", "dx", "lo"):
+        J, dx, conditions, lo, hi = _random_case(rng)
+        {"J": J, "dx": dx, "lo": lo}[target][1] = np.nan
+        step = solver.solve(J, dx, conditions, lo, hi)
+        _assert_same(step, reference_step(J, dx, conditions, lo, hi, settings))
+        assert np.isfinite(step.dq_rad).all()
+
+
+class _Opaque:
+    """A subtask seen only through `rows` (no RowWriter): forces the general path."""
+
+    def __init__(self, inner: Subtask) -> None:
+        self.inner = inner
+        self.name = inner.name
+
+    def rows(self, ctx: SubtaskContext) -> LinearCondition | None:
+        return self.inner.rows(ctx)
+
+
+@pytest.fixture(scope="module")
+def kin() -> ArmKinematics:
+    return ArmKinematics(build_model(load_config()))
+
+
+def _stepper(kin: ArmKinematics, settings: IkSolverSettings) -> tuple[IkStepper, JointStepBounds]:
+    lo, hi = kin.model.jnt_range[kin.index.arm_qpos].T
+    bounds = JointStepBounds(lo, hi, np.full(N, 1.5), T_S)
+    return IkStepper(kin, IkSolver(N, M, settings), bounds, T_S), bounds
+
+
+def test_preallocated_stack_equals_general_path_bitwise_and_reference(
+    kin: ArmKinematics,
+) -> None:
+    rng = np.random.default_rng(2)
+    settings = IkSolverSettings()
+    fast, bounds = _stepper(kin, settings)
+    general, _ = _stepper(kin, settings)
+    lo_q, hi_q = kin.model.jnt_range[kin.index.arm_qpos].T
+    stack: list[Subtask] = [
+        MinimumNorm(0.3),
+        HeightHold(z0_m=1.0, weight=0.5, gain=0.2),
+        JointLimitAvoidance(lo_q, hi_q, weight=0.2),
+    ]
+    opaque = [_Opaque(s) for s in stack]
+    for i in range(150):
+        q = lo_q + (hi_q - lo_q) * rng.uniform(0.03, 0.97, N)  # some beyond the soft limits
+        kin.update(q)
+        task = MainTask(kin.flange.R_world @ _small_rotation(rng), 0.5, T_S)
+        x_d = kin.flange.p_world_m[:2] + 0.01 * rng.standard_normal(2)
+        v = 0.3 * rng.standard_normal(2)
+        frame = SensorFrame(i * T_S, q, np.zeros(N), np.zeros(N), np.zeros(2), True)
+        a = fast.step(q, task, stack[: 1 + i % 3], frame, x_d, v)
+        b = general.step(q, task, opaque[: 1 + i % 3], frame, x_d, v)
+        assert fast._plan is not None and general._plan is None  # the two paths ran
+        assert a.mode is b.mode and np.array_equal(a.dq_rad, b.dq_rad)
+        kin.update(q)
+        rows = task.rows(kin, x_d, v)
+        ctx = SubtaskContext(frame.t_s, q, kin, frame, T_S, None)
+        conditions = [c for c in (s.rows(ctx) for s in stack[: 1 + i % 3]) if c is not None]
+        lo, hi = bounds(q)
+        _assert_same(a, reference_step(rows.J_main, rows.dx_main, conditions, lo, hi, settings))
+
+
+def _small_rotation(rng: np.random.Generator) -> np.ndarray:
+    from scipy.spatial.transform import Rotation
+
+    return Rotation.from_rotvec(0.03 * rng.standard_normal(3)).as_matrix()
+
+
+@dataclass(frozen=True)
+class _Frame:
+    """One recorded IK step: the QP's inputs (copied) and the step it gave."""
+
+    J: np.ndarray
+    dx: np.ndarray
+    conditions: list[LinearCondition]
+    lo: np.ndarray
+    hi: np.ndarray
+    step: IkStep
+    preallocated: bool
+
+
+def _record(monkeypatch: pytest.MonkeyPatch, scenario: str, duration_s: float) -> list[_Frame]:
+    """Every IK step of a short closed-loop run. General path: the inputs `IkSolver.solve` got.
+    Preallocated path (stateless RowWriter subtasks only): the rows recomputed at the step's
+    configuration by the general code (`MainTask.rows`, `rows`, `JointStepBounds`)."""
+    from nullspace_balance.scenarios.base import RunRequest
+    from nullspace_balance.scenarios.catalogue import get_scenario
+
+    frames: list[_Frame] = []
+    general: list[tuple] = []
+    solve, step = IkSolver.solve, IkStepper.step
+
+    def record_solve(self, J, dx, conditions, lo, hi):  # type: ignore[no-untyped-def]
+        result = solve(self, J, dx, conditions, lo, hi)
+        general.append((J.copy(), dx.copy(), list(conditions), lo.copy(), hi.copy()))
+        return result
+
+    def record_step(self, q, task, stack, frame, x_d, xd_dot, tau_ext=None):  # type: ignore[no-untyped-def]
+        before = len(general)
+        q0, x0, v0 = q.copy(), np.array(x_d, dtype=float), np.array(xd_dot, dtype=float)
+        result = step(self, q, task, stack, frame, x_d, xd_dot, tau_ext)
+        if len(general) > before:
+            frames.append(_Frame(*general[-1], result, False))
+            return result
+        kin = self.kinematics
+        kin.update(q0)
+        rows = task.rows(kin, x0, v0)
+        ctx = SubtaskContext(frame.t_s, q0, kin, frame, self.sample_time_s, tau_ext)
+        conditions = [c for c in (s.rows(ctx) for s in stack) if c is not None]
+        lo, hi = self.bounds(q0)
+        frames.append(_Frame(rows.J_main, rows.dx_main, conditions, lo, hi, result, True))
+        return result
+
+    monkeypatch.setattr(IkSolver, "solve", record_solve)
+    monkeypatch.setattr(IkStepper, "step", record_step)
+    chosen = get_scenario(scenario)
+    config = load_config(None, (), extra=chosen.config_defaults)
+    chosen.run(RunRequest(config=config, seed=0, duration_s=duration_s))
+    monkeypatch.undo()
+    return frames
+
+
+@pytest.mark.acceptance
+@pytest.mark.parametrize(("scenario", "duration_s"), [("stabilize", 1.5), ("interact", 7.0)])
+def test_recorded_frames_equal_reference(
+    monkeypatch: pytest.MonkeyPatch, scenario: str, duration_s: float
+) -> None:
+    frames = _record(monkeypatch, scenario, duration_s)
+    assert len(frames) >= round(duration_s / T_S) - 1
+    settings = ik_solver_settings_from_config(load_config())
+    for f in frames:
+        ref = reference_step(f.J, f.dx, f.conditions, f.lo, f.hi, settings)
+        _assert_same(f.step, ref, atol=1e-10)
+    preallocated = sum(f.preallocated for f in frames)
+    if scenario == "stabilize":
+        assert preallocated == len(frames)  # the default stack runs preallocated
+    else:
+        assert preallocated < len(frames)  # touch, command, avoid: the general path
+        names = {c.name for f in frames for c in f.conditions}
+        assert {"touch", "command", "avoid"} <= {n.split("_")[0] for n in names}, names
