@@ -4,15 +4,21 @@
 
 Every path follows the same horizontal circle of the flange (radius 2 cm, 1 Hz) from `home` at the
 6 ms control period, keeping the flange orientation:
-- ours, IK only: `RedundantIk.step` (5-row main task as equality, minimum norm + height hold,
-  joint-step bounds, daqp) and the update of q;
+- ours, IK step: `RedundantIk.step` alone (kinematics, 5-row main task as equality, minimum norm
+  + height hold, joint-step bounds, daqp; the preallocated path of `ik.stepper`);
+- ours, IK step (follow): `NullspaceBalanceController.follow` (the target's velocity, the
+  compensator if configured, `RedundantIk.step`) and the update of q;
 - ours, whole control step: Kalman + LQR + IK + supervisor (`NullspaceBalanceController.step`) on a
   frame whose tilt is zero, so the balance controller is exercised but the circle is commanded;
 - mink 1.3 `solve_ik`: the flange FrameTask as a hard constraint (6 rows: mink cannot free world z),
   a posture task in the cost, configuration and velocity limits, daqp; plus `integrate_inplace`;
 - pink 4.4 `solve_ik`: the same on Pinocchio (which reads our MJCF), configuration and velocity
-  limits, daqp; plus `integrate_inplace`.
-Medians and p90 in microseconds, and ratios to mink. The machine is noisy: run it more than once.
+  limits, daqp; plus `integrate_inplace`;
+- lean reference: the paper's problem written for speed and nothing else (MuJoCo kinematics and site
+  Jacobian into preallocated arrays, the 5 main-task rows, constant minimum-norm cost and velocity
+  bounds, daqp called directly; no checks, no fallback, no subtask objects).
+Medians and p99 in microseconds, each path's median as a ratio to mink's (< 1: faster) and mink's
+median over the path's ("x faster"). The machine is noisy: run it more than once.
 """
 
 from __future__ import annotations
@@ -48,16 +54,102 @@ def _circle(p0: np.ndarray, k: int) -> np.ndarray:
 
 def _stats(samples_us: list[float]) -> tuple[float, float]:
     v = np.array(samples_us)
-    return float(np.median(v)), float(np.percentile(v, 90))
+    return float(np.median(v)), float(np.percentile(v, 99))
 
 
-def ours_ik(n: int) -> tuple[list[float], float]:
+def _controller() -> tuple[NullspaceBalanceController, SensorFrame]:
     config = load_config(overrides=["pendulum.locked=true"])
     robot = SimulatedRobot(config, seed=0)
     controller = NullspaceBalanceController(config, robot.description)
     frame = robot.read()
     controller.reset(frame)
     controller.install(StackRequest())
+    return controller, frame
+
+
+def ours_ik_step(n: int) -> tuple[list[float], float]:
+    """`RedundantIk.step` alone toward the circle (x_d due now, x_d_dot over the period)."""
+    controller, frame = _controller()
+    ik: RedundantIk = controller.ik
+    p0 = ik.flange_position(ik.q_cmd_rad)
+    x_d = p0[:2].copy()
+    times = []
+    clock = time.perf_counter_ns
+    for k in range(1, n + 1):
+        x_next = _circle(p0, k)
+        xd_dot = (x_next - x_d) / T_S
+        t0 = clock()
+        step = ik.step(frame, x_d, xd_dot)
+        times.append((clock() - t0) / 1e3)
+        ik.q_cmd_rad = ik.q_cmd_rad + step.dq_rad
+        x_d = x_next
+    error = np.linalg.norm(ik.flange_position(ik.q_cmd_rad)[:2] - _circle(p0, n))
+    return times, float(error)
+
+
+def lean_reference(n: int) -> tuple[list[float], float]:
+    """The same circle with the least Python: preallocated arrays, daqp called directly."""
+    from ctypes import c_int
+
+    import daqp
+    import mujoco
+
+    config = load_config()
+    model = build_model(config)
+    data = mujoco.MjData(model)
+    site = model.site(FLANGE_SITE).id
+    nq = 7
+    q = np.array(model.key("home").qpos[:nq])
+    data.qpos[:nq] = q
+    mujoco.mj_kinematics(model, data)
+    R_d = data.site_xmat[site].reshape(3, 3).copy()
+    p0 = data.site_xpos[site].copy()
+    jp, jr = np.zeros((3, model.nv)), np.zeros((3, model.nv))
+    J = np.empty((5, nq))
+    H = np.eye(nq) * (1.0 + config.ik.damping)  # minimum norm + damping
+    f = np.zeros(nq)
+    v = np.asarray(JOINT_VELOCITY_LIMITS_RAD_S) * T_S
+    bu = np.concatenate([v, np.zeros(5)])
+    bl = np.concatenate([-v, np.zeros(5)])
+    sense = np.zeros(nq + 5, dtype=c_int)
+    sense[nq:] = 5
+    E, quat, rotvec = np.empty((3, 3)), np.empty(4), np.empty(3)
+    E_flat = E.reshape(-1)
+    gain = config.ik.main_task_gain
+    x_d = p0[:2].copy()
+    times = []
+    clock = time.perf_counter_ns
+    for k in range(1, n + 1):
+        x_next = _circle(p0, k)
+        vx, vy = ((x_next - x_d) / T_S).tolist()
+        xdx, xdy = x_d.tolist()
+        t0 = clock()
+        data.qpos[:nq] = q
+        mujoco.mj_kinematics(model, data)
+        mujoco.mj_comPos(model, data)
+        mujoco.mj_jacSite(model, data, jp, jr, site)
+        J[:2] = jp[:2, :nq]
+        J[2:] = jr[:, :nq]
+        np.dot(R_d, data.site_xmat[site].reshape(3, 3).T, out=E)
+        mujoco.mju_mat2Quat(quat, E_flat)
+        mujoco.mju_quat2Vel(rotvec, quat, 1.0)
+        px, py, _pz = data.site_xpos[site].tolist()
+        rx, ry, rz = rotvec.tolist()
+        dx = (vx * T_S + gain * (xdx - px), vy * T_S + gain * (xdy - py),
+              gain * rx, gain * ry, gain * rz)  # fmt: skip
+        bu[nq:] = dx
+        bl[nq:] = dx
+        x, _fval, _flag, _info = daqp.solve(H, f, J, bu, bl, sense)
+        q += x
+        times.append((clock() - t0) / 1e3)
+        x_d = x_next
+    data.qpos[:nq] = q
+    mujoco.mj_kinematics(model, data)
+    return times, float(np.linalg.norm(data.site_xpos[site][:2] - _circle(p0, n)))
+
+
+def ours_ik(n: int) -> tuple[list[float], float]:
+    controller, frame = _controller()
     ik: RedundantIk = controller.ik
     p0 = ik.flange_position(ik.q_cmd_rad)
     times = []
@@ -162,14 +254,14 @@ def pink_ik(n: int) -> tuple[list[float], float] | None:
 
 def main(n: int) -> None:
     ik_times, ik_error = ours_ik(n)
+    step_times, step_error = ours_ik_step(n)
     rows = [
+        ("ours: IK step (RedundantIk.step)", step_times, step_error),
         ("ours: IK step (follow)", ik_times, ik_error),
         ("ours: whole control step", ours_whole_step(n), float("nan")),
     ]
-    peer = mink_ik(n)
     print(f"{n} steps of a 2 cm / 1 Hz flange circle at Ta = 6 ms")
-    print(f"{'path':34s} {'median_us':>10s} {'p90_us':>10s} {'vs mink':>8s} {'final_err_mm':>13s}")
-    base = _stats(peer[0])[0] if peer is not None else float("nan")
+    peer = mink_ik(n)
     if peer is not None:
         rows.append(("mink 1.3 solve_ik + integrate", peer[0], peer[1]))
     else:
@@ -179,9 +271,17 @@ def main(n: int) -> None:
         rows.append(("pink 4.4 solve_ik + integrate", pink_result[0], pink_result[1]))
     else:
         print("(pink not installed: pip install -e '.[bench]')")
+    lean_times, lean_error = lean_reference(n)
+    rows.append(("lean reference (daqp direct)", lean_times, lean_error))
+    base = _stats(peer[0])[0] if peer is not None else float("nan")
+    header = f"{'path':34s} {'median_us':>10s} {'p99_us':>10s} {'vs mink':>8s} {'x faster':>9s}"
+    print(f"{header} {'final_err_mm':>13s}")
     for name, samples, error in rows:
-        med, p90 = _stats(samples)
-        print(f"{name:34s} {med:10.1f} {p90:10.1f} {med / base:8.2f} {1e3 * error:13.3f}")
+        med, p99 = _stats(samples)
+        print(
+            f"{name:34s} {med:10.1f} {p99:10.1f} {med / base:8.2f} {base / med:9.2f} "
+            f"{1e3 * error:13.3f}"
+        )
 
 
 if __name__ == "__main__":

@@ -251,9 +251,13 @@ class IkSolver:
         cost: tuple[np.ndarray, np.ndarray] | None,
         dq_min_rad: np.ndarray,
         dq_max_rad: np.ndarray,
+        *,
+        fast: bool = True,
     ) -> IkStep:
         try:
-            step = self._solve_fast(J_main, dx_main, conditions, cost, dq_min_rad, dq_max_rad)
+            step = None
+            if fast:
+                step = self._solve_fast(J_main, dx_main, conditions, cost, dq_min_rad, dq_max_rad)
             if step is None:  # anything unusual: the checked path decides, naming the reason
                 step = self._solve(J_main, dx_main, conditions, cost, dq_min_rad, dq_max_rad)
             return step
@@ -351,8 +355,8 @@ class IkSolver:
             step = self._solve_prepared(J_main, dx_main, H, g, dq_min_rad, dq_max_rad)
         except Exception:
             step = None
-        if step is None:
-            return self._policy(J_main, dx_main, (), (H, g), dq_min_rad, dq_max_rad)
+        if step is None:  # the checked path decides, naming the reason
+            return self._policy(J_main, dx_main, (), (H, g), dq_min_rad, dq_max_rad, fast=False)
         return step
 
     def _solve(
