@@ -3,12 +3,13 @@
 Paths, all solving the same problem (eq. 14-20) from the same `LinearCondition` list:
   - IkSolver, daqp called directly (preallocated workspaces), with and without the SVD check
   - IkSolver, quadprog
+  - build_ik_problem + ik.backends.solve (the inspectable problem, plain; HARD only)
   - qpsolvers.solve_ls(..., solver="daqp"): the generic peer path, stacking R, s with numpy
 
 Run:  python benchmarks/bench_ik_solve.py [--problems 2000] [--seed 0]
-Prints the median and p90 time in microseconds per call (time.perf_counter_ns, after a warm-up)
+Prints the median and p99 time in microseconds per call (time.perf_counter_ns, after a warm-up)
 and each path's ratio to IkSolver/daqp, plus the largest dq difference to IkSolver/daqp over the
-problems IkSolver solved in HARD mode (the peer path returns no solution for the infeasible ones).
+problems IkSolver solved in HARD mode (the peer paths return no solution for the infeasible ones).
 """
 
 from __future__ import annotations
@@ -20,7 +21,9 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from nullspace_balance.ik import backends
 from nullspace_balance.ik.linear import IkMode, LinearCondition
+from nullspace_balance.ik.problem import QpSolution, build_ik_problem
 from nullspace_balance.ik.solve import IkSolver, IkSolverSettings, available_solvers
 
 N, M, N_SUBTASKS = 7, 5, 3
@@ -56,6 +59,18 @@ def ik_solver_path(settings: IkSolverSettings) -> Callable[[Problem], np.ndarray
 
     def run(p: Problem) -> np.ndarray:
         return solver.solve(p.J, p.dx, p.conditions, p.lo, p.hi).dq_rad
+
+    return run
+
+
+def problem_path(damping: float) -> Callable[[Problem], np.ndarray]:
+    zeros = np.zeros(N)
+
+    def run(p: Problem) -> np.ndarray:
+        main = LinearCondition(p.J, p.dx, 1.0, "main_task")
+        problem = build_ik_problem(main, p.conditions, p.lo, p.hi, damping=damping)
+        result = backends.solve(problem, "daqp")
+        return result.dq_rad if isinstance(result, QpSolution) else zeros
 
     return run
 
@@ -108,6 +123,7 @@ def main() -> None:
     }
     if "quadprog" in available_solvers():
         paths["IkSolver quadprog"] = ik_solver_path(IkSolverSettings(solver="quadprog"))
+    paths["build_ik_problem + backends.solve"] = problem_path(settings.damping)
     try:
         import qpsolvers
 
@@ -138,7 +154,7 @@ def main() -> None:
     for name, run in paths.items():
         times, results = time_path(run, problems, args.warmup)
         median = float(np.median(times))
-        p90 = float(np.percentile(times, 90))
+        p99 = float(np.percentile(times, 99))
         if base_median is None:
             base_median, base_results = median, results
         assert base_results is not None
@@ -147,11 +163,11 @@ def main() -> None:
             for a, b, mode in zip(results, base_results, modes, strict=True)
             if mode is IkMode.HARD
         )
-        rows.append((name, median, p90, median / base_median, diff))
+        rows.append((name, median, p99, median / base_median, diff))
 
-    print(f"{'path':34s} {'median_us':>10s} {'p90_us':>10s} {'ratio':>7s} {'max|ddq|_rad':>13s}")
-    for name, median, p90, ratio, diff in rows:
-        print(f"{name:34s} {median:10.1f} {p90:10.1f} {ratio:7.2f} {diff:13.2e}")
+    print(f"{'path':34s} {'median_us':>10s} {'p99_us':>10s} {'ratio':>7s} {'max|ddq|_rad':>13s}")
+    for name, median, p99, ratio, diff in rows:
+        print(f"{name:34s} {median:10.1f} {p99:10.1f} {ratio:7.2f} {diff:13.2e}")
 
 
 if __name__ == "__main__":
