@@ -164,3 +164,35 @@ def test_invalid_configuration_is_refused(kwargs: dict[str, object], match: str)
     args.update(kwargs)
     with pytest.raises(IkInputError, match=match):
         joint_step_bounds(**args)  # type: ignore[arg-type]
+
+
+def test_branch_free_bounds_equal_the_piecewise_definition() -> None:
+    """Eq. 18 with the recovery rule written out case by case (the module docstring) equals the
+    implementation's min / max form exactly, also at and beyond the soft limits and for NaN."""
+    rng = np.random.default_rng(5)
+    n = 7
+    q_min, q_max = -rng.uniform(1.0, 3.0, n), rng.uniform(1.0, 3.0, n)
+    qd_max = rng.uniform(1.0, 2.0, n)
+    T, margin, scale, recovery = 0.006, 0.05, 0.8, 0.5
+    v = scale * qd_max * T
+    for _ in range(3000):
+        q = rng.uniform(q_min - 0.2, q_max + 0.2)
+        near = rng.random(n) < 0.5
+        q = np.where(near, q_min + margin + rng.normal(0, 0.01, n), q)
+        if rng.random() < 0.05:
+            q[rng.integers(n)] = np.nan
+        lo, hi = joint_step_bounds(q, q_min, q_max, qd_max, T, margin, scale,
+                                   recovery_fraction=recovery)  # fmt: skip
+        for i in range(n):
+            p_lo = q_min[i] + margin - q[i]
+            p_hi = q_max[i] - margin - q[i]
+            if np.isnan(q[i]):
+                assert np.isnan(lo[i]) and np.isnan(hi[i])
+                continue
+            if p_lo > 0.0:  # below the lower soft limit
+                expected = (min(p_lo, recovery * v[i]), min(v[i], p_hi))
+            elif p_hi < 0.0:  # above the upper soft limit
+                expected = (max(-v[i], p_lo), max(p_hi, -recovery * v[i]))
+            else:
+                expected = (max(-v[i], p_lo), min(v[i], p_hi))
+            assert (lo[i], hi[i]) == expected

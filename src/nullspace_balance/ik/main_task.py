@@ -94,5 +94,5 @@ class MainTask:
 def _floats(x: np.ndarray) -> list[float]:
     """`x` as a list of Python floats (an ndarray's own values, anything else via float64)."""
     if type(x) is np.ndarray and x.dtype == np.float64:
-        return x.tolist()  # type: ignore[no-any-return]
-    return np.asarray(x, dtype=float).tolist()  # type: ignore[no-any-return]
+        return x.tolist()
+    return np.asarray(x, dtype=float).tolist()

@@ -300,7 +300,7 @@ class IkSolver:
             return None
         if cost is None:
             filled = self._qp.fill(conditions)
-            if type(filled) is str:
+            if isinstance(filled, str):
                 return None
             H, g = filled
         else:
@@ -406,7 +406,7 @@ class IkSolver:
         # --- cost of eq. 15/20, filled in place ---
         if cost is None:
             filled = self._qp.fill(conditions)
-            if type(filled) is str:
+            if isinstance(filled, str):
                 return self._hold(filled, J, dx, lo, hi)
             H, g = filled
         else:
