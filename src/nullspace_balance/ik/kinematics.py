@@ -109,13 +109,3 @@ def _as_slice(index: np.ndarray) -> slice | np.ndarray:
         return slice(start, start + index.size)
     return index
 
-
-def rotation_error_world(R_desired: np.ndarray, R_actual: np.ndarray) -> np.ndarray:
-    """Rotation vector [rad] of R_desired R_actual^T in world coordinates: the orientation error that
-    the angular rows of the Jacobian act on (replaces the paper's Euler-angle difference, eq. 22; both
-    agree to first order)."""
-    quat = np.zeros(4)
-    mujoco.mju_mat2Quat(quat, (R_desired @ R_actual.T).reshape(-1))
-    vel = np.zeros(3)
-    mujoco.mju_quat2Vel(vel, quat, 1.0)
-    return vel

@@ -43,7 +43,9 @@ class MainTask:
         self.R_desired = np.array(R_world_flange_desired, dtype=float)
         self.gain = gain
         self.sample_time_s = sample_time_s
-        # workspaces of `rotation_error_world` (the same operations, without allocating)
+        # workspaces of the orientation error: the rotation vector [rad] of R_d R^T in world
+        # coordinates, which the angular Jacobian rows act on (replaces the paper's Euler-angle
+        # difference of eq. 22; both agree to first order)
         self._R_error = np.empty((3, 3))
         self._R_error_flat = self._R_error.reshape(-1)  # a view
         self._quat = np.empty(4)
@@ -69,7 +71,7 @@ class MainTask:
         """`rows` into preallocated J_out (5, n) and dx_out (5,) (the hot path); returns the
         position error (x_d - x, y_d - y) [m]."""
         pose = kin.flange
-        # rotation_error_world(R_desired, R) in preallocated arrays
+        # the orientation error rotvec(R_d R^T) [rad], in preallocated arrays
         np.dot(self.R_desired, pose.R_world.T, out=self._R_error)
         mujoco.mju_mat2Quat(self._quat, self._R_error_flat)
         mujoco.mju_quat2Vel(self._rotvec, self._quat, 1.0)
