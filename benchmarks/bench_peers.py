@@ -6,8 +6,10 @@ Every path follows the same horizontal circle of the flange (radius 2 cm, 1 Hz) 
 6 ms control period, keeping the flange orientation:
 - ours, IK step: `RedundantIk.step` alone (kinematics, 5-row main task as equality, minimum norm
   + height hold, joint-step bounds, daqp; the preallocated path of `ik.stepper`);
-- ours, IK step (follow): `NullspaceBalanceController.follow` (the target's velocity, the
-  compensator if configured, `RedundantIk.step`) and the update of q;
+- ours, IK step (follow): `NullspaceBalanceController.follow` (the target's velocity, the eq. 7
+  compensator when `compensation.enabled`, `RedundantIk.step`) and the update of q; with the
+  compensator on, the flange follows the compensated target, so its final error against the
+  circle is not zero;
 - ours, whole control step: Kalman + LQR + IK + supervisor (`NullspaceBalanceController.step`) on a
   frame whose tilt is zero, so the balance controller is exercised but the circle is commanded;
 - mink 1.3 `solve_ik`: the flange FrameTask as a hard constraint (6 rows: mink cannot free world z),
