@@ -17,6 +17,7 @@ import pytest
 
 from nullspace_balance.config import load_config
 from nullspace_balance.controller.ik_stage import ik_solver_settings_from_config
+from nullspace_balance.errors import IkInputError
 from nullspace_balance.ik.bounds import JointStepBounds
 from nullspace_balance.ik.kinematics import ArmKinematics
 from nullspace_balance.ik.linear import IkMode, IkStep, LinearCondition
@@ -277,3 +278,31 @@ def test_recorded_frames_equal_reference(
         assert preallocated < len(frames)  # touch, command, avoid: the general path
         names = {c.name for f in frames for c in f.conditions}
         assert {"touch", "command", "avoid"} <= {n.split("_")[0] for n in names}, names
+
+
+def test_preallocated_fallbacks_equal_general_path(kin: ArmKinematics) -> None:
+    """SOFT (an unreachable target) from the preallocated path is the general path's step, bit
+    for bit, with the same reason; at a NaN joint the general path raises (a subtask refuses
+    non-finite rows) and the preallocated one holds."""
+    settings = IkSolverSettings()
+    fast, _ = _stepper(kin, settings)
+    general, _ = _stepper(kin, settings)
+    q = np.array(kin.model.key("home").qpos[kin.index.arm_qpos])
+    kin.update(q)
+    task = MainTask(kin.flange.R_world, 0.5, T_S)
+    x_d = kin.flange.p_world_m[:2] + 0.3
+    frame = SensorFrame(0.0, q, np.zeros(N), np.zeros(N), np.zeros(2), True)
+    stack: list[Subtask] = [MinimumNorm(0.3), HeightHold(z0_m=1.0, weight=0.5)]
+    opaque = [_Opaque(s) for s in stack]
+    a = fast.step(q, task, stack, frame, x_d, np.zeros(2))
+    b = general.step(q, task, opaque, frame, x_d, np.zeros(2))
+    assert fast._plan is not None and general._plan is None
+    assert a.mode is b.mode is IkMode.SOFT
+    assert np.array_equal(a.dq_rad, b.dq_rad) and a.solver_status == b.solver_status
+    q_nan = q.copy()
+    q_nan[2] = np.nan
+    with pytest.raises(IkInputError, match="height_hold"):
+        general.step(q_nan, task, opaque, frame, x_d, np.zeros(2))
+    held = fast.step(q_nan, task, stack, frame, x_d, np.zeros(2))
+    assert held.mode is IkMode.HOLD and "J_main contains NaN" in held.solver_status
+    assert np.array_equal(held.dq_rad, np.zeros(N))  # NaN bounds at joint 2, 0 elsewhere

@@ -9,7 +9,9 @@ height hold, joint-limit avoidance) the step runs on arrays preallocated for tha
 main task writes J_main, dx_main in place, each subtask writes its rows into the QP's stacked rows,
 H, g are formed in place and the bounds written in place; no `LinearCondition` is built. Any other
 stack takes the general path (`rows` -> `IkSolver.solve`). Both give the same step, bit for bit
-(the same operations on the same values in the same order).
+(the same operations on the same values in the same order); the one difference: at a non-finite
+configuration the general path raises where a subtask refuses non-finite rows (`IkInputError`
+from `LinearCondition`), the preallocated one holds (HOLD naming the non-finite J_main).
 """
 
 from __future__ import annotations
