@@ -235,17 +235,18 @@ def _record(monkeypatch: pytest.MonkeyPatch, scenario: str, duration_s: float) -
         general.append((J.copy(), dx.copy(), list(conditions), lo.copy(), hi.copy()))
         return result
 
-    def record_step(self, q, task, stack, frame, x_d, xd_dot, tau_ext=None):  # type: ignore[no-untyped-def]
+    def record_step(self, q, task, stack, frame, x_d, xd_dot, tau_ext=None, obstacles=None):  # type: ignore[no-untyped-def]
         before = len(general)
         q0, x0, v0 = q.copy(), np.array(x_d, dtype=float), np.array(xd_dot, dtype=float)
-        result = step(self, q, task, stack, frame, x_d, xd_dot, tau_ext)
+        result = step(self, q, task, stack, frame, x_d, xd_dot, tau_ext, obstacles)
         if len(general) > before:
             frames.append(_Frame(*general[-1], result, False))
             return result
         kin = self.kinematics
         kin.update(q0)
         rows = task.rows(kin, x0, v0)
-        ctx = SubtaskContext(frame.t_s, q0, kin, frame, self.sample_time_s, tau_ext)
+        measured = None if obstacles is None else obstacles(frame.t_s)
+        ctx = SubtaskContext(frame.t_s, q0, kin, frame, self.sample_time_s, tau_ext, measured)
         conditions = [c for c in (s.rows(ctx) for s in stack) if c is not None]
         lo, hi = self.bounds(q0)
         frames.append(_Frame(rows.J_main, rows.dx_main, conditions, lo, hi, result, True))

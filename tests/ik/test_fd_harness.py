@@ -19,6 +19,7 @@ from scipy.spatial.transform import Rotation
 from nullspace_balance.config import load_config
 from nullspace_balance.devices.base import ScriptedDevice
 from nullspace_balance.ik import subtasks as subtask_module
+from nullspace_balance.ik.distance import nearest_obstacle_distance
 from nullspace_balance.ik.kinematics import ArmKinematics
 from nullspace_balance.ik.linear import LinearCondition
 from nullspace_balance.ik.main_task import MainTask
@@ -35,7 +36,6 @@ from nullspace_balance.ik.subtasks import (
 )
 from nullspace_balance.model.build import build_model
 from nullspace_balance.robot import SensorFrame
-from nullspace_balance.sensing.distance import nearest_obstacle_distance
 
 T_S = 0.006
 STEP_RAD = 1e-6  # finite-difference step along a unit direction
@@ -57,10 +57,21 @@ class Case:
     intended: np.ndarray  # the change of the quantity the rows ask for (k,)
 
 
-def _ctx(kin: ArmKinematics, q: np.ndarray, tau_ext_nm: np.ndarray | None = None) -> SubtaskContext:
+def _ctx(
+    kin: ArmKinematics,
+    q: np.ndarray,
+    tau_ext_nm: np.ndarray | None = None,
+    obstacles_world_m: list[np.ndarray] | None = None,
+    d0_m: float = 0.15,
+) -> SubtaskContext:
+    """The step's context at q; obstacle distances measured as the IK stage does (once)."""
     kin.update(q)
     frame = SensorFrame(1.0, q, np.zeros(q.size), np.zeros(q.size), np.zeros(2), True)
-    return SubtaskContext(1.0, q, kin, frame, T_S, tau_ext_nm)
+    measured = None
+    if obstacles_world_m is not None:
+        geoms = kin.index.arm_geoms
+        measured = tuple(nearest_obstacle_distance(kin, obstacles_world_m, geoms, d0_m))
+    return SubtaskContext(1.0, q, kin, frame, T_S, tau_ext_nm, measured)
 
 
 def _rotation_log(R: np.ndarray) -> np.ndarray:
@@ -199,9 +210,8 @@ def avoidance_case(kin: ArmKinematics, q: np.ndarray, rng: np.random.Generator) 
     d0, rate = 0.15, 0.3
     geoms = kin.index.arm_geoms
     obstacles = _near_obstacles(kin, q, rng, d0)
-    tracker = ScriptedDevice("tracker", lambda t, p=obstacles: np.array(p))
-    subtask = CollisionAvoidance(tracker, d0, 100.0, rate, 0.1, geoms)
-    condition = subtask.rows(_ctx(kin, q))
+    subtask = CollisionAvoidance(d0, 100.0, rate)
+    condition = subtask.rows(_ctx(kin, q, obstacles_world_m=obstacles, d0_m=d0))
     kin.update(q)
     near = [
         i for i, r in enumerate(nearest_obstacle_distance(kin, obstacles, geoms, d0))
@@ -234,12 +244,8 @@ def yielding_command_case(kin: ArmKinematics, q: np.ndarray, rng: np.random.Gene
         d = nearest_obstacle_distance(kin, [obstacle], geoms, 0.15)[0].distance_m
         if 0.09 < d < 0.14:
             break
-    tracker = ScriptedDevice("tracker", lambda t, p=obstacle: np.array([p]))
-    avoid = CollisionAvoidance(tracker, 0.15, 100.0, 0.3, 0.1, geoms)
-    gated = YieldToAvoidance(command, avoid, floor=0.5)
-    ctx = _ctx(kin, q)
-    avoid.rows(ctx)  # evaluated first in the stack
-    condition = gated.rows(ctx)
+    gated = YieldToAvoidance(command, 0.15, floor=0.5)
+    condition = gated.rows(_ctx(kin, q, obstacles_world_m=[obstacle]))
     assert 0.0 < gated.last_factor < 1.0  # the scaled copy of the inner rows is what is checked
     return Case(condition, inner.quantity, inner.intended)
 

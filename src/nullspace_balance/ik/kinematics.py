@@ -108,4 +108,3 @@ def _as_slice(index: np.ndarray) -> slice | np.ndarray:
     if index.size and np.array_equal(index, np.arange(start, start + index.size)):
         return slice(start, start + index.size)
     return index
-
