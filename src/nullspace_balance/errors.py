@@ -23,3 +23,7 @@ class ScenarioTooShortError(ConfigError):
 
 class NotResetError(NullspaceBalanceError):
     """A stateful block (IK, supervisor, estimator) was stepped before its `reset()`."""
+
+
+class IkInputError(NullspaceBalanceError, ValueError):
+    """Invalid IK input at construction time: bad shape, non-finite value, unknown solver name."""

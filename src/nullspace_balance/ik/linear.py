@@ -12,13 +12,9 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from nullspace_balance.errors import NullspaceBalanceError
+from nullspace_balance.errors import IkInputError
 
-__all__ = ["IkInputError", "IkMode", "IkStep", "LinearCondition"]
-
-
-class IkInputError(NullspaceBalanceError, ValueError):
-    """Invalid IK input at construction time: bad shape, non-finite value, unknown solver name."""
+__all__ = ["IkMode", "IkStep", "LinearCondition"]
 
 
 class IkMode(enum.Enum):
@@ -150,3 +146,24 @@ class IkStep:
     main_task_residual: float
     solver_status: str
     iterations: int | None = None
+
+    @classmethod
+    def of(
+        cls,
+        dq_rad: np.ndarray,
+        mode: IkMode,
+        main_task_residual: float,
+        solver_status: str,
+        iterations: int | None,
+    ) -> IkStep:
+        """The same as ``IkStep(...)`` (the fields are not validated there either), built
+        without the frozen dataclass's per-field ``object.__setattr__`` (the hot path)."""
+        step = object.__new__(cls)
+        step.__dict__.update(
+            dq_rad=dq_rad,
+            mode=mode,
+            main_task_residual=main_task_residual,
+            solver_status=solver_status,
+            iterations=iterations,
+        )
+        return step
