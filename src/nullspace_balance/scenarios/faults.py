@@ -19,6 +19,7 @@ from nullspace_balance.log import TimeSeries
 from nullspace_balance.robot import SensorFrame
 from nullspace_balance.safety.faults import Fault, FaultKind, FaultyRobot
 from nullspace_balance.safety.supervisor import StopReason
+from nullspace_balance.scenarios.arm_plane import arm_plane
 from nullspace_balance.scenarios.base import RunRequest, Scenario, ScenarioResult
 from nullspace_balance.scenarios.closed_loop import run_closed_loop
 from nullspace_balance.sim.plant import SimulatedRobot
@@ -38,7 +39,7 @@ class FaultCase:
     expected_stop: StopReason  # NONE: ride through
     max_stop_delay_s: float = math.inf  # a stop must come within this after the fault
     knock_rod: bool = False
-    push_n: float = 0.0  # a physical push along +y on link 4 from the fault time on [N]
+    push_n: float = 0.0  # a push on the spec's push point along the arm plane's normal [N]
     with_touch: bool = False  # the touch subtask reads the torque sensors (eq. 25)
 
 
@@ -99,9 +100,16 @@ def run_case(request: RunRequest, case: FaultCase) -> tuple[dict[str, Any], Time
         wrappers.append(FaultyRobot(robot, case.faults))
         return wrappers[-1]
 
+    # the push acts along the normal of the arm's plane at the start pose (world +y for the iiwa)
+    push_n = (
+        arm_plane(request.config).to_world(np.array([0.0, case.push_n, 0.0]))
+        if case.push_n > 0.0
+        else np.zeros(3)
+    )
+
     def events(t_s: float, robot: SimulatedRobot, controller: NullspaceBalanceController) -> None:
         if case.push_n > 0.0:
-            force = np.array([0.0, case.push_n, 0.0]) if t_s >= FAULT_AT_S else np.zeros(3)
+            force = push_n if t_s >= FAULT_AT_S else np.zeros(3)
             robot.apply_force("push", robot.spec.push_body, force, robot.spec.push_point_m)
         if case.knock_rod:
             on = FAULT_AT_S <= t_s < FAULT_AT_S + KNOCK_DURATION_S

@@ -1,9 +1,11 @@
 """Interactive nullspace motion while balancing (paper sec. 3.2-3.4, figs. 7-9).
 
-`command`: a teach device moves the elbow; `touch`: a person pushes link 4 (a physical force in the
-simulator, sensed only through the joint torque sensors); `avoid`: a tracked sphere moves into the
-elbow's path; `interact`: all three at once. Each run is paired with a baseline of the same seed
-without the interaction (for `avoid`: the obstacle moves but the subtask is off).
+`command`: a teach device moves the elbow; `touch`: a person pushes the elbow link (a physical force
+in the simulator, sensed only through the joint torque sensors); `avoid`: a tracked sphere moves into
+the elbow's path; `interact`: all three at once. Each run is paired with a baseline of the same seed
+without the interaction (for `avoid`: the obstacle moves but the subtask is off). The scripts are
+written in the frame of the arm's plane at the start pose (`arm_plane.py`; world axes for the iiwa):
+x in the plane, horizontal; y its normal; z in the plane, up.
 """
 
 from __future__ import annotations
@@ -27,6 +29,7 @@ from nullspace_balance.plots.interaction import (
     touch_figure,
 )
 from nullspace_balance.robot import SensorFrame
+from nullspace_balance.scenarios.arm_plane import ArmPlane, arm_plane
 from nullspace_balance.scenarios.base import RunRequest, Scenario, ScenarioResult
 from nullspace_balance.scenarios.closed_loop import (
     ClosedLoopResult,
@@ -43,16 +46,15 @@ class ScenarioTooShortError(NullspaceBalanceError):
 
 INTERACTION_START_S = 2.0  # the rod has settled by then (stabilize: settling < 1 s)
 
-# command: elbow out by 0.15 m along +y (perpendicular to the arm's plane), back, then -0.10 m and back
+# command: elbow out by 0.15 m along the plane normal (y of the plane frame), back, then -0.10 m and back
 COMMAND_LEGS = ((2.0, 2.0, 0.15), (4.0, 2.0, -0.15), (6.0, 2.0, -0.10), (8.0, 2.0, 0.10))
 
-# touch: 20 N along +y at the robot spec's push point (the elbow link), perpendicular to the plane
-# of the arm, for 2 s
-PUSH_FORCE_N = np.array([0.0, 20.0, 0.0])
+# touch: 20 N along the plane normal at the robot spec's push point (the elbow link), for 2 s
+PUSH_FORCE_N = np.array([0.0, 20.0, 0.0])  # in the plane frame
 PUSH_START_S, PUSH_END_S = 2.5, 4.5
 
-# avoid: a 5 cm sphere comes from +y toward the elbow, stops where it would cut links 3-5 (and
-# stays clear of the shoulder, which no self motion can move away), then leaves
+# avoid: a 5 cm sphere comes along the plane normal toward the elbow, stops where it would cut links
+# 3-5 (and stays clear of the shoulder, which no self motion can move away), then leaves (plane frame)
 OBSTACLE_START_OFFSET_M = np.array([0.05, 0.45, 0.05])
 OBSTACLE_STOP_OFFSET_M = np.array([0.05, 0.06, 0.05])
 OBSTACLE_APPROACH = (2.0, 7.0)  # start, end of the approach [s] (slow: the paper assumes it)
@@ -77,20 +79,20 @@ def _smooth_step(t_s: float, t0: float, t1: float) -> float:
     return 0.5 - 0.5 * math.cos(math.pi * (t_s - t0) / (t1 - t0))
 
 
-def teach_twist(t_s: float) -> np.ndarray:
+def teach_twist(t_s: float, plane: ArmPlane) -> np.ndarray:
     """The scripted teach device: a world-frame twist [vx, vy, vz, wx, wy, wz] for the elbow."""
     twist = np.zeros(6)
-    twist[1] = _smooth_leg_velocity(t_s, COMMAND_LEGS)
+    twist[:3] = plane.to_world(np.array([0.0, _smooth_leg_velocity(t_s, COMMAND_LEGS), 0.0]))
     return twist
 
 
-def obstacle_position(t_s: float, elbow_home_m: np.ndarray) -> np.ndarray:
+def obstacle_position(t_s: float, plane: ArmPlane) -> np.ndarray:
     """The scripted tracker: the sphere's center [m] over time."""
     s_in = _smooth_step(t_s, *OBSTACLE_APPROACH)
     s_out = _smooth_step(t_s, *OBSTACLE_LEAVE)
     offset = OBSTACLE_START_OFFSET_M + s_in * (OBSTACLE_STOP_OFFSET_M - OBSTACLE_START_OFFSET_M)
     offset = offset + s_out * (OBSTACLE_START_OFFSET_M - OBSTACLE_STOP_OFFSET_M)
-    return elbow_home_m + offset
+    return plane.p_world_elbow_m + plane.to_world(offset)
 
 
 @dataclass(frozen=True)
@@ -103,19 +105,17 @@ class InteractionPlan:
     avoid_subtask: bool = False
 
 
-def _elbow_home(config: Config) -> np.ndarray:
-    robot = SimulatedRobot(config, seed=0)
-    return robot.truth().p_world_elbow_m
-
-
 def run_plan(request: RunRequest, plan: InteractionPlan) -> ClosedLoopResult:
     """One closed-loop run with the interactions of `plan`."""
     config = request.config
     c = config.interaction
-    elbow_home = _elbow_home(config)
-    teach = ScriptedDevice("teach_device", teach_twist, period_s=0.01, start_s=0.0)
+    plane = arm_plane(config)
+    push_force_n = plane.to_world(PUSH_FORCE_N)
+    teach = ScriptedDevice(
+        "teach_device", lambda t: teach_twist(t, plane), period_s=0.01, start_s=0.0
+    )
     tracker = ScriptedDevice(
-        "tracker", lambda t: obstacle_position(t, elbow_home), period_s=0.01, start_s=0.0
+        "tracker", lambda t: obstacle_position(t, plane), period_s=0.01, start_s=0.0
     )
     # the controller estimates with `interaction.touch_estimator`; the other kind runs beside it on
     # the same frames, for the comparison of both with the truth
@@ -140,10 +140,10 @@ def run_plan(request: RunRequest, plan: InteractionPlan) -> ClosedLoopResult:
         if plan.touch:
             on = PUSH_START_S <= t_s < PUSH_END_S
             spec = robot.spec
-            force = PUSH_FORCE_N if on else np.zeros(3)
+            force = push_force_n if on else np.zeros(3)
             robot.apply_force("push", spec.push_body, force, spec.push_point_m)
         if plan.avoid_obstacle_moves:
-            robot.set_obstacle_position(obstacle_position(t_s, elbow_home))
+            robot.set_obstacle_position(obstacle_position(t_s, plane))
 
     def extra(
         robot: SimulatedRobot,
@@ -206,13 +206,14 @@ def touch_metrics(run: ClosedLoopResult, config: Config) -> dict[str, Any]:
     i1 = int(np.searchsorted(t, PUSH_END_S)) - 1
     elbow = log["p_world_elbow_m"]
     disp = elbow[i1] - elbow[i0]
-    push_dir = PUSH_FORCE_N / np.linalg.norm(PUSH_FORCE_N)
+    push_force_n = arm_plane(config).to_world(PUSH_FORCE_N)
+    push_dir = push_force_n / np.linalg.norm(push_force_n)
     cos = float(disp @ push_dir / max(np.linalg.norm(disp), 1e-12))
     steady = (t >= PUSH_START_S + 0.1) & (t < PUSH_END_S)
     truth = log["tau_ext_true_nm"]
     out: dict[str, Any] = {
         "yield_direction_cos": cos,
-        "push_force_n": float(np.linalg.norm(PUSH_FORCE_N)),
+        "push_force_n": float(np.linalg.norm(push_force_n)),
         "elbow_yield_during_push_m": float(np.linalg.norm(disp)),
     }
     for kind in ("momentum", "inverse_dynamics"):
