@@ -77,7 +77,7 @@ def test_panda_touch_yields_along_the_push() -> None:
 
 @pytest.mark.acceptance
 def test_panda_avoidance_keeps_the_obstacle_out() -> None:
-    m = _run(AVOID, AVOID.min_duration_s + 0.5)  # the sphere stops at 7 s
+    m = _run(AVOID, AVOID.min_duration_s)  # the sphere has stopped at its closest
     _common(m)
     assert m["min_obstacle_distance_without_subtask_m"] <= 0.0
     assert m["min_obstacle_distance_m"] >= 0.8 * m["influence_distance_m"]
