@@ -44,9 +44,11 @@ def test_the_arm_plane_is_the_world_for_the_iiwa_and_tilted_for_the_panda() -> N
 def test_panda_stabilize() -> None:
     m = _run(STABILIZE, 6.0)
     _common(m)
-    assert m["settling_time_s"] <= 2.5  # measured 0.94 s
+    # measured (seeds 0-5, 10 s): settling 0.91-0.94 s, tilt RMS 0.038-0.059 deg, TCP 0.073-0.075 m,
+    # orientation error 0.178-0.185 deg (the iiwa: 0.177-0.181 deg)
+    assert m["settling_time_s"] <= 2.5
     assert m["tilt_rms_deg_last_5s"] <= 0.15
-    assert m["tcp_max_excursion_m"] <= 0.15  # measured 0.074 m
+    assert m["tcp_max_excursion_m"] <= 0.15
     assert m["main_task_orientation_error_max_deg"] <= 0.2
 
 
@@ -54,7 +56,7 @@ def test_panda_stabilize() -> None:
 def test_panda_command_moves_the_elbow() -> None:
     m = _run(COMMAND, 4.5)  # the first leg: 0.15 m out along the plane normal by 4 s
     _common(m)
-    assert m["elbow_displacement_max_m"] >= 0.10
+    assert m["elbow_displacement_max_m"] >= 0.10  # measured 0.133 m (11 s run; the iiwa 0.116 m)
     assert (
         m["main_task_position_error_max_mm"] <= m["baseline_main_task_position_error_max_mm"] + 1.0
     )
@@ -69,9 +71,9 @@ def test_panda_command_moves_the_elbow() -> None:
 def test_panda_touch_yields_along_the_push() -> None:
     m = _run(TOUCH, TOUCH.min_duration_s)
     _common(m)
-    assert m["yield_direction_cos"] >= 0.7
-    assert m["elbow_displacement_max_m"] >= 0.05
-    assert m["tau_ext_error_rms_nm_momentum"] <= 0.5
+    assert m["yield_direction_cos"] >= 0.7  # measured 0.85 (the iiwa 0.96)
+    assert m["elbow_displacement_max_m"] >= 0.05  # measured 0.23 m
+    assert m["tau_ext_error_rms_nm_momentum"] <= 0.5  # measured 0.32 Nm, realistic plant
     assert m["tau_ext_error_rms_nm_inverse_dynamics"] <= 0.5
 
 
@@ -79,5 +81,5 @@ def test_panda_touch_yields_along_the_push() -> None:
 def test_panda_avoidance_keeps_the_obstacle_out() -> None:
     m = _run(AVOID, AVOID.min_duration_s)  # the sphere has stopped at its closest
     _common(m)
-    assert m["min_obstacle_distance_without_subtask_m"] <= 0.0
-    assert m["min_obstacle_distance_m"] >= 0.8 * m["influence_distance_m"]
+    assert m["min_obstacle_distance_without_subtask_m"] <= 0.0  # measured -0.035 m
+    assert m["min_obstacle_distance_m"] >= 0.8 * m["influence_distance_m"]  # measured 0.139 m
