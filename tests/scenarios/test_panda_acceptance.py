@@ -42,7 +42,7 @@ def test_the_arm_plane_is_the_world_for_the_iiwa_and_tilted_for_the_panda() -> N
 
 @pytest.mark.acceptance
 def test_panda_stabilize() -> None:
-    m = _run(STABILIZE, 6.0)
+    m = _run(STABILIZE, 7.0)  # the last 5 s start after the settling
     _common(m)
     # measured (seeds 0-5, 10 s): settling 0.91-0.94 s, tilt RMS 0.038-0.059 deg, TCP 0.073-0.075 m,
     # orientation error 0.178-0.185 deg (the iiwa: 0.177-0.181 deg)
