@@ -14,7 +14,8 @@ so the flange lies on the world +x axis, like the iiwa's; the singular values do
 
 Planar homes (joints 3 and 5 at zero, the arm in a vertical plane) exist but all have a nearly straight
 elbow: joint 6 cannot pass 3.75 rad, so with the flange up joint 2 leans far and joint 4 stays small
-(swivel radius below 0.08 m). The chosen home therefore has the arm's plane tilted.
+(a 60 x 60 grid of them at 0.5-0.9 m: swivel radius at most 0.118 m, with sigma_min 0.313 at 0.895 m
+and joint 2 on its 0.3 rad margin). The chosen home therefore has the arm's plane tilted.
 """
 
 from __future__ import annotations
