@@ -240,3 +240,17 @@ def test_solver_problem_is_what_solve_solves() -> None:
 def test_unknown_backend_lists_names() -> None:
     with pytest.raises(IkInputError, match="valid names: daqp, quadprog"):
         backends.make_workspace("cvxopt", N, M)
+
+
+def test_solve_cost_with_the_problems_cost_equals_solve() -> None:
+    """`IkSolver.solve_cost` on (H, g) of the inspectable problem gives `solve`'s step."""
+    rng = np.random.default_rng(10)
+    solver = IkSolver(N, M)
+    for _ in range(20):
+        main, conditions, lo, hi = _random_problem_inputs(rng, width=0.01)
+        p = solver.problem(main.A, main.a, conditions, lo, hi)
+        a = solver.solve(main.A, main.a, conditions, lo, hi)
+        b = solver.solve_cost(np.array(main.A), np.array(main.a), np.array(p.H), np.array(p.g),
+                              lo, hi)  # fmt: skip
+        assert a.mode is b.mode
+        np.testing.assert_allclose(a.dq_rad, b.dq_rad, atol=1e-10)
