@@ -307,3 +307,46 @@ def test_preallocated_fallbacks_equal_general_path(kin: ArmKinematics) -> None:
     held = fast.step(q_nan, task, stack, frame, x_d, np.zeros(2))
     assert held.mode is IkMode.HOLD and "J_main contains NaN" in held.solver_status
     assert np.array_equal(held.dq_rad, np.zeros(N))  # NaN bounds at joint 2, 0 elsewhere
+
+
+@dataclass
+class _ArrayEqual:
+    """A subtask whose == compares arrays (a plain dataclass): no truth value for the stack test."""
+
+    gains: np.ndarray
+    name: str = "array_equal"
+
+    def reset(self) -> None:
+        """Stateless."""
+
+    def rows(self, ctx: SubtaskContext) -> LinearCondition | None:
+        return None
+
+
+def test_stack_changes_are_seen_by_identity(kin: ArmKinematics) -> None:
+    fast, _ = _stepper(kin, IkSolverSettings())
+    q = np.array(kin.model.key("home").qpos[kin.index.arm_qpos])
+    kin.update(q)
+    task = MainTask(kin.flange.R_world, 0.5, T_S)
+    frame = SensorFrame(0.0, q, np.zeros(N), np.zeros(N), np.zeros(2), True)
+    x_d = kin.flange.p_world_m[:2].copy()
+    stack: list[Subtask] = [MinimumNorm(0.3), HeightHold(z0_m=1.0, weight=0.5)]
+    fast.step(q, task, stack, frame, x_d, np.zeros(2))
+    first = fast._plan
+    stack[1] = HeightHold(z0_m=1.2, weight=0.5)  # replaced in place: a new plan, new rows
+    step = fast.step(q, task, stack, frame, x_d, np.zeros(2))
+    assert first is not None and fast._plan is not None and fast._plan is not first
+    kin.update(q)
+    ctx = SubtaskContext(0.0, q, kin, frame, T_S)
+    conditions = [s.rows(ctx) for s in stack]
+    reference = IkSolver(N, M).solve(*_main_rows(kin, task, x_d), conditions, *fast.bounds(q))
+    assert np.array_equal(step.dq_rad, reference.dq_rad)
+    for _ in range(2):  # equal-looking new objects each step: compared by identity, no error
+        fast.step(q, task, [_ArrayEqual(np.ones(2))], frame, x_d, np.zeros(2))
+
+
+def _main_rows(
+    kin: ArmKinematics, task: MainTask, x_d: np.ndarray
+) -> tuple[np.ndarray, np.ndarray]:
+    rows = task.rows(kin, x_d, np.zeros(2))
+    return rows.J_main, rows.dx_main

@@ -73,7 +73,8 @@ class IkStepper:
         self._hi = np.empty(n)
         self._sqrt_damping = math.sqrt(float(solver.settings.damping))
         self._fast_main = m == MAIN_TASK_ROWS.size
-        self._stack: tuple[Subtask, ...] | None = None
+        self._stack: tuple[Subtask, ...] = ()  # keeps the planned subtasks alive: ids stay theirs
+        self._stack_ids: tuple[int, ...] | None = None
         self._plan: _Plan | None = None
 
     def _plan_for(self, stack: tuple[Subtask, ...], ctx: SubtaskContext) -> _Plan | None:
@@ -120,8 +121,10 @@ class IkStepper:
         kin = self.kinematics
         kin.update(q_rad)
         stack = tuple(subtasks)
-        if stack != self._stack:
+        ids = tuple(map(id, stack))  # identity, not ==: a subtask may define __eq__ on arrays
+        if ids != self._stack_ids:
             self._stack = stack
+            self._stack_ids = ids
             # constant rows (e.g. minimum norm) are written once, here
             self._plan = self._plan_for(stack, self._context(frame, q_rad, tau_ext_nm, None))
         plan = self._plan
