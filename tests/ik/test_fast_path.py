@@ -156,9 +156,10 @@ class _Opaque:
         return self.inner.rows(ctx)
 
 
-@pytest.fixture(scope="module")
-def kin() -> ArmKinematics:
-    return ArmKinematics(build_model(load_config()))
+@pytest.fixture(scope="module", params=["iiwa14", "panda"])
+def kin(request: pytest.FixtureRequest) -> ArmKinematics:
+    """The controller's kinematics of each arm the package ships."""
+    return ArmKinematics(build_model(load_config(overrides=[f"robot.name={request.param}"])))
 
 
 def _stepper(kin: ArmKinematics, settings: IkSolverSettings) -> tuple[IkStepper, JointStepBounds]:
@@ -219,7 +220,9 @@ class _Frame:
     preallocated: bool
 
 
-def _record(monkeypatch: pytest.MonkeyPatch, scenario: str, duration_s: float) -> list[_Frame]:
+def _record(
+    monkeypatch: pytest.MonkeyPatch, scenario: str, duration_s: float, robot: str
+) -> list[_Frame]:
     """Every IK step of a short closed-loop run. General path: the inputs `IkSolver.solve` got.
     Preallocated path (stateless RowWriter subtasks only): the rows recomputed at the step's
     configuration by the general code (`MainTask.rows`, `rows`, `JointStepBounds`)."""
@@ -255,18 +258,21 @@ def _record(monkeypatch: pytest.MonkeyPatch, scenario: str, duration_s: float) -
     monkeypatch.setattr(IkSolver, "solve", record_solve)
     monkeypatch.setattr(IkStepper, "step", record_step)
     chosen = get_scenario(scenario)
-    config = load_config(None, (), extra=chosen.config_defaults)
+    config = load_config(None, [f"robot.name={robot}"], extra=chosen.config_defaults)
     chosen.run(RunRequest(config=config, seed=0, duration_s=duration_s))
     monkeypatch.undo()
     return frames
 
 
 @pytest.mark.acceptance
-@pytest.mark.parametrize(("scenario", "duration_s"), [("stabilize", 1.5), ("interact", 7.0)])
+@pytest.mark.parametrize(
+    ("scenario", "duration_s", "robot"),
+    [("stabilize", 1.5, "iiwa14"), ("interact", 7.0, "iiwa14"), ("stabilize", 1.5, "panda")],
+)
 def test_recorded_frames_equal_reference(
-    monkeypatch: pytest.MonkeyPatch, scenario: str, duration_s: float
+    monkeypatch: pytest.MonkeyPatch, scenario: str, duration_s: float, robot: str
 ) -> None:
-    frames = _record(monkeypatch, scenario, duration_s)
+    frames = _record(monkeypatch, scenario, duration_s, robot)
     assert len(frames) >= round(duration_s / T_S) - 1
     settings = ik_solver_settings_from_config(load_config())
     for f in frames:

@@ -43,9 +43,10 @@ CONFIGURATIONS = 4  # random configurations per producer
 DIRECTIONS = 3  # random directions per configuration
 
 
-@pytest.fixture(scope="module")
-def kin() -> ArmKinematics:
-    return ArmKinematics(build_model(load_config()))
+@pytest.fixture(scope="module", params=["iiwa14", "panda"])
+def kin(request: pytest.FixtureRequest) -> ArmKinematics:
+    """The controller's kinematics of each arm the package ships."""
+    return ArmKinematics(build_model(load_config(overrides=[f"robot.name={request.param}"])))
 
 
 @dataclass(frozen=True)
