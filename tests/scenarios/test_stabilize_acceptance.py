@@ -17,12 +17,17 @@ pytestmark = pytest.mark.acceptance  # closed-loop runs in the simulator
 def test_default_configuration_twenty_seeds(seed: int) -> None:
     config = load_config()
     metrics = STABILIZE.run(RunRequest(config=config, seed=seed, duration_s=10.0)).metrics
+    # wave-1 thresholds: settle <= 2.5 s, tilt RMS <= 0.15 deg, TCP <= 0.15 m, orientation <= 0.2
+    # deg; guarded here near the README's 20-seed figures on the realistic plant (settle 0.89-0.96
+    # s, tilt RMS 0.038-0.050 deg, TCP 0.072-0.075 m, position 1.42-1.60 mm, orientation
+    # 0.173-0.187 deg)
     assert not metrics["fell"]
-    assert metrics["settling_time_s"] <= 2.5
-    assert metrics["tilt_rms_deg_last_5s"] <= 0.15
-    assert metrics["tcp_max_excursion_m"] <= 0.15
+    assert metrics["settling_time_s"] <= 1.2
+    assert metrics["tilt_rms_deg_last_5s"] <= 0.065
+    assert metrics["tcp_max_excursion_m"] <= 0.09
+    assert metrics["main_task_position_error_max_mm"] <= 2.0
     assert metrics["main_task_orientation_error_max_deg"] <= 0.2
-    assert metrics["ik_modes"]["hold"] == 0
+    assert metrics["ik_modes"]["hold"] == 0 and metrics["ik_modes"]["soft"] == 0
 
 
 @pytest.mark.parametrize(
