@@ -27,3 +27,7 @@ class NotResetError(NullspaceBalanceError):
 
 class IkInputError(NullspaceBalanceError, ValueError):
     """Invalid IK input at construction time: bad shape, non-finite value, unknown solver name."""
+
+
+class IdentificationError(NullspaceBalanceError):
+    """An identification experiment cannot run or its data do not determine the model."""
