@@ -117,6 +117,30 @@ class IdentifyConfig(BaseModel):
     frequencies_hz: Annotated[list[Annotated[float, Field(gt=0.0, le=50.0)]], Field(min_length=3)]
     amplitudes_m: Annotated[list[Annotated[float, Field(gt=0.0, le=0.2)]], Field(min_length=1)]
     cycles: Annotated[int, Field(ge=1, le=100)]
+    verdict_band_hz: Annotated[
+        list[Annotated[float, Field(gt=0.0, le=50.0)]], Field(min_length=2, max_length=2)
+    ]
+    rest_s: Annotated[float, Field(ge=0.05, le=10.0)]
+    dynamics_base_frequency_hz: Annotated[float, Field(ge=0.02, le=5.0)]
+    dynamics_harmonics: Annotated[int, Field(ge=1, le=20)]
+    dynamics_periods: Annotated[int, Field(ge=1, le=20)]
+    dynamics_ramp_s: Annotated[float, Field(ge=0.05, le=10.0)]
+    dynamics_amplitude_rad: Annotated[float, Field(gt=0.0, le=2.0)]
+    dynamics_limit_margin_rad: Annotated[float, Field(ge=0.0, le=1.0)]
+    dynamics_velocity_fraction: Annotated[float, Field(gt=0.0, le=1.0)]
+    dynamics_candidates: Annotated[int, Field(ge=1, le=1000)]
+    dynamics_seed: Annotated[int, Field(ge=0)]
+    dynamics_filter_hz: Annotated[float, Field(gt=0.0, le=500.0)]
+    dynamics_torque_period_mean: bool
+    dynamics_prior_fraction: Annotated[float, Field(gt=0.0, le=10.0)]
+    friction_velocity_eps_rad_s: Annotated[float, Field(gt=0.0, le=1.0)]
+
+    @model_validator(mode="after")
+    def _band_ascending(self) -> IdentifyConfig:
+        lo, hi = self.verdict_band_hz
+        if not lo < hi:
+            raise ValueError(f"identify.verdict_band_hz: [low, high] with low < high, got {[lo, hi]}")
+        return self
 
 
 class InteractionConfig(BaseModel):
