@@ -25,6 +25,7 @@ from collections.abc import Sequence
 from dataclasses import dataclass
 
 import numpy as np
+import scipy.optimize
 import scipy.signal
 
 from nullspace_balance.config import Config, IdentifyConfig
@@ -37,7 +38,7 @@ from nullspace_balance.identify.regressor import (
     com_inertia_from_parameters,
     consistency_violations,
 )
-from nullspace_balance.sim.interface import JointCommand, RobotDescription, RobotInterface
+from nullspace_balance.robot import JointCommand, RobotDescription, RobotInterface
 
 __all__ = [
     "DynamicsIdentification",
@@ -292,6 +293,7 @@ class DynamicsIdentification:
     validation_rms_identified_nm: np.ndarray  # (n,) on the validation trajectory
     validation_rms_nominal_nm: np.ndarray
     consistency: tuple[str, ...]  # physical-consistency violations of pi_identified (empty: ok)
+    unconstrained_violations: tuple[str, ...]  # of the linear estimate; non-empty: refit consistent
     excitation: ExcitationTrajectory
     validation: ExcitationTrajectory
 
@@ -329,6 +331,8 @@ def _structural_base(regressor: ArmRegressor, description: RobotDescription) -> 
     return base_parameters(Y, regressor.parameter_names)
 
 
+_N_LINK = len(LINK_PARAMETER_NAMES)
+_MAX_NFEV = 200  # iterations of the consistent refit (each a 70-column difference Jacobian)
 _PRIOR_FLOORS = np.array([1.0, 0.1, 0.1, 0.1, 0.01, 0.01, 0.01, 0.01, 0.01, 0.01])
 """Per-parameter scale floors (kg, kg m, kg m^2) where the nominal value is (near) zero."""
 
@@ -360,6 +364,8 @@ class _Fit:
     rms_nm: np.ndarray
     relative_residual: float
     cond_base_regressor: float
+    data_information: np.ndarray  # A^T W A of theta = (beta, offsets if fitted), final weights
+    data_gradient: np.ndarray  # A^T W y
 
 
 def fit_dynamics(
@@ -394,15 +400,107 @@ def fit_dynamics(
     for _ in range(3):
         w = 1.0 / sigma**2
         Aw = A * w[None, :, None]
-        H = np.einsum("kjp,kjq->pq", Aw, A) + P
-        g = np.einsum("kjp,kj->p", Aw, y) + P @ theta0
-        theta = np.linalg.solve(H, g)
+        H_data = np.einsum("kjp,kjq->pq", Aw, A)
+        g_data = np.einsum("kjp,kj->p", Aw, y)
+        theta = np.linalg.solve(H_data + P, g_data + P @ theta0)
         resid = y - A @ theta
         sigma = np.maximum(np.sqrt(np.mean(resid**2, axis=0)), 1e-6)
     offset = theta[r:] if known_offset_nm is None else np.asarray(known_offset_nm, dtype=float)
     rel = float(np.linalg.norm(resid) / max(np.linalg.norm(data.tau_sensed_nm), 1e-12))
     cond = float(np.linalg.cond(Yb.reshape(N * n, r)))
-    return _Fit(theta[:r], offset, sigma, rel, cond)
+    return _Fit(theta[:r], offset, sigma, rel, cond, H_data, g_data)
+
+
+def _pseudo_inertia_factor(pi: np.ndarray) -> np.ndarray:
+    """x (10,) of the upper-triangular U with J = U U^T (diagonal as logs), J the link's 4x4
+    pseudo-inertia [[tr(I)/2 1 - I, m c], [m c^T, m]] (I about the origin); J > 0 is exactly
+    physical consistency (Wensing et al. 2017)."""
+    J = _pseudo_inertia(pi)
+    w, V = np.linalg.eigh(J)
+    J = (V * np.maximum(w, 1e-9 * max(float(w.max()), 1e-12))) @ V.T  # nearest PD if needed
+    P = np.eye(4)[::-1]
+    U = P @ np.linalg.cholesky(P @ J @ P) @ P
+    iu = np.triu_indices(4)
+    x = U[iu].copy()
+    diag = iu[0] == iu[1]
+    x[diag] = np.log(x[diag])
+    return x
+
+
+def _pseudo_inertia(pi: np.ndarray) -> np.ndarray:
+    m, h = pi[0], pi[1:4]
+    xx, yy, zz, xy, xz, yz = pi[4:10]
+    inertia = np.array([[xx, xy, xz], [xy, yy, yz], [xz, yz, zz]])
+    J = np.zeros((4, 4))
+    J[:3, :3] = 0.5 * np.trace(inertia) * np.eye(3) - inertia
+    J[:3, 3] = J[3, :3] = h
+    J[3, 3] = m
+    return J
+
+
+def _parameters_from_factor(x: np.ndarray) -> np.ndarray:
+    iu = np.triu_indices(4)
+    U = np.zeros((4, 4))
+    vals = x.copy()
+    diag = iu[0] == iu[1]
+    vals[diag] = np.exp(vals[diag])
+    U[iu] = vals
+    J = U @ U.T
+    sigma = J[:3, :3]
+    inertia = np.trace(sigma) * np.eye(3) - sigma
+    return np.array(
+        [
+            J[3, 3],
+            *J[:3, 3],
+            inertia[0, 0],
+            inertia[1, 1],
+            inertia[2, 2],
+            inertia[0, 1],
+            inertia[0, 2],
+            inertia[1, 2],
+        ]
+    )
+
+
+def _consistent_fit(
+    pi_start: np.ndarray,
+    pi_nominal: np.ndarray,
+    prior_std: np.ndarray,
+    base: BaseParameters,
+    fit: _Fit,
+    n_links: int,
+) -> tuple[np.ndarray, np.ndarray]:
+    """The same objective as the least squares with its prior, over physically consistent links
+    only (pi = f(U), J = U U^T per link): (pi, offsets). Started from `pi_start` made consistent."""
+    B = base.projection
+    r = base.rank
+    n_theta = fit.data_information.shape[0]
+    n_off = n_theta - r
+    H = fit.data_information + 1e-12 * np.trace(fit.data_information) / n_theta * np.eye(n_theta)
+    R = np.linalg.cholesky(H).T  # H = R^T R
+    z = np.linalg.solve(R.T, fit.data_gradient)
+    per_link = pi_start.reshape(n_links, _N_LINK)
+    x0 = np.concatenate(
+        [np.concatenate([_pseudo_inertia_factor(p) for p in per_link]), fit.offset_nm[:n_off]]
+    )
+
+    def unpack(x: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        pi = np.concatenate(
+            [_parameters_from_factor(x[_N_LINK * j : _N_LINK * (j + 1)]) for j in range(n_links)]
+        )
+        return pi, x[_N_LINK * n_links :]
+
+    def residual(x: np.ndarray) -> np.ndarray:
+        pi, off = unpack(x)
+        theta = np.concatenate([B @ pi, off])
+        return np.concatenate([R @ theta - z, (pi - pi_nominal) / prior_std])
+
+    sol = scipy.optimize.least_squares(
+        residual, x0, method="trf", x_scale="jac", xtol=1e-10, ftol=1e-10, max_nfev=_MAX_NFEV
+    )
+    pi, off = unpack(sol.x)
+    offsets = off if n_off else fit.offset_nm
+    return pi, offsets
 
 
 def _fit_friction(data: _Processed) -> FrictionEstimate | None:
@@ -464,6 +562,14 @@ def identify_dynamics(
     fit = fit_dynamics(regressor, base, data, prior, motor_offset)
     pi_hat = _minimum_norm_correction(regressor.pi_nominal, base, fit.beta, prior)
     offset = fit.offset_nm
+    n_links = len(regressor.link_names)
+    unconstrained: list[str] = []
+    for link, p in zip(regressor.link_names, pi_hat.reshape(n_links, _N_LINK), strict=True):
+        unconstrained += consistency_violations(p, link)
+    if unconstrained:  # the same objective over physically consistent links only
+        pi_hat, offset = _consistent_fit(
+            pi_hat, regressor.pi_nominal, prior, base, fit, n_links
+        )
     consistency: list[str] = []
     per_link = pi_hat.reshape(len(regressor.link_names), len(LINK_PARAMETER_NAMES))
     for link, p in zip(regressor.link_names, per_link, strict=True):
@@ -487,7 +593,7 @@ def identify_dynamics(
         pi_nominal=regressor.pi_nominal.copy(),
         pi_identified=pi_hat,
         base=base,
-        beta_identified=fit.beta,
+        beta_identified=base.projection @ pi_hat,
         torque_offset_nm=offset,
         offset_source="motor side" if motor_offset is not None else "least squares",
         rest_offset_nm=rest_offset,
@@ -499,6 +605,7 @@ def identify_dynamics(
         validation_rms_identified_nm=np.sqrt(np.mean(err_id**2, axis=0)),
         validation_rms_nominal_nm=np.sqrt(np.mean(err_nom**2, axis=0)),
         consistency=tuple(consistency),
+        unconstrained_violations=tuple(unconstrained),
         excitation=excitation,
         validation=validation,
     )
