@@ -102,8 +102,10 @@ def identify(
     set_: SetOption = None,
     seed: SeedOption = 0,
 ) -> None:
-    """Identify the robot's Cartesian dynamics from circles (paper sec. 2.3, eq. 5-7); write
-    metrics.json, figures/fig3.png and compensation.toml (a `run --config` file) to --out."""
+    """Identify the simulated robot over its RobotInterface (rod locked): link parameters, friction
+    and torque offsets from the joint torque sensors, and the Cartesian dynamics from circles
+    (paper sec. 2.3, eq. 5-7); write metrics.json, figures/ and identified.toml (a `run --config`
+    file) to --out."""
     from nullspace_balance.config import load_config
     from nullspace_balance.controller.loop import check_design
 
@@ -121,29 +123,35 @@ def identify(
         _refuse(f"--out {out}: exists and is not a directory")
     import tomli_w
 
-    from nullspace_balance.identify.experiment import (
-        compensation_toml,
-        identification_metrics,
-        identify_robot,
-    )
+    from nullspace_balance.identify import identify_robot
     from nullspace_balance.log import write_metrics
-    from nullspace_balance.plots.identification import identification_figure
+    from nullspace_balance.plots.identification import dynamics_figure, identification_figure
+    from nullspace_balance.sim.plant import SimulatedRobot
 
     try:
-        result = identify_robot(cfg, seed=seed)
+        robot = SimulatedRobot(cfg, seed=seed)
+        result = identify_robot(robot, cfg, truth=lambda: robot.truth().p_world_flange_m[:2])
     except NullspaceBalanceError as exc:
         _err.print(f"identify failed: {exc}", markup=False)
         raise typer.Exit(code=1) from None
-    metrics = identification_metrics(result)
+    metrics = result.metrics()
     figures = out / "figures"
     figures.mkdir(parents=True, exist_ok=True)
     write_metrics(out / "metrics.json", metrics)
-    (out / "compensation.toml").write_text(compensation_toml(result, cfg))
+    result.write_toml(out / "identified.toml")
     (out / "config.toml").write_text(tomli_w.dumps(cfg.to_dict()))
-    identification_figure(result).savefig(figures / "fig3.png", dpi=110)
-    shown = {k: v for k, v in metrics.items() if k != "phase_gain_table"}
+    identification_figure(result.cartesian).savefig(figures / "fig3.png", dpi=110)
+    dynamics_figure(result.dynamics).savefig(figures / "dynamics.png", dpi=110)
+    shown = {k: v for k, v in metrics.items() if k not in ("phase_gain_table", "dynamics")}
+    shown.update(
+        {
+            f"dynamics.{k}": v
+            for k, v in metrics["dynamics"].items()
+            if not isinstance(v, list) or len(v) <= 7
+        }
+    )
     _summary("identify", shown, out)
-    _console.print(f"compensator config: {out / 'compensation.toml'}  ({result.verdict})")
+    _console.print(f"identified config: {out / 'identified.toml'}  ({result.cartesian.verdict})")
 
 
 @app.command()

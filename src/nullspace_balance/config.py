@@ -139,7 +139,9 @@ class IdentifyConfig(BaseModel):
     def _band_ascending(self) -> IdentifyConfig:
         lo, hi = self.verdict_band_hz
         if not lo < hi:
-            raise ValueError(f"identify.verdict_band_hz: [low, high] with low < high, got {[lo, hi]}")
+            raise ValueError(
+                f"identify.verdict_band_hz: [low, high] with low < high, got {[lo, hi]}"
+            )
         return self
 
 

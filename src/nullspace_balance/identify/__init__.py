@@ -1,7 +1,9 @@
-"""Identification of the robot's Cartesian dynamics from a frequency response (paper sec. 2.3).
+"""Identification of the robot over any `RobotInterface` (paper sec. 2.3, DESIGN.md section 13).
 
-`fit` fits eq. 5 to a frequency response; `experiment` measures it on the robot with circular paths
-(import it explicitly: it pulls in the plant and the controller).
+`identify_robot(robot, config)` runs both experiments and returns an `IdentificationResult` whose
+`write_toml(path)` writes one `run --config` file: `regressor` and `dynamics` identify the arm's
+inertial parameters, friction and torque-sensor offsets from its joint torque sensors; `experiment`
+measures the Cartesian dynamics with circles and `fit` fits eq. 5 to them.
 """
 
 from nullspace_balance.identify.fit import (
@@ -9,5 +11,12 @@ from nullspace_balance.identify.fit import (
     fit_second_order_squared,
     second_order_squared_response,
 )
+from nullspace_balance.identify.procedure import IdentificationResult, identify_robot
 
-__all__ = ["IdentifiedDynamics", "fit_second_order_squared", "second_order_squared_response"]
+__all__ = [
+    "IdentificationResult",
+    "IdentifiedDynamics",
+    "fit_second_order_squared",
+    "identify_robot",
+    "second_order_squared_response",
+]

@@ -296,6 +296,10 @@ class DynamicsIdentification:
     unconstrained_violations: tuple[str, ...]  # of the linear estimate; non-empty: refit consistent
     excitation: ExcitationTrajectory
     validation: ExcitationTrajectory
+    validation_sample_time_s: float  # spacing of the validation series below
+    validation_tau_sensed_nm: np.ndarray  # (N, n) filtered sensed torques
+    validation_tau_identified_nm: np.ndarray  # (N, n) predicted by the identified model
+    validation_tau_nominal_nm: np.ndarray  # (N, n) predicted by the nominal model
 
     @property
     def validation_rms_ratio(self) -> float:
@@ -332,7 +336,10 @@ def _structural_base(regressor: ArmRegressor, description: RobotDescription) -> 
 
 
 _N_LINK = len(LINK_PARAMETER_NAMES)
-_MAX_NFEV = 200  # iterations of the consistent refit (each a 70-column difference Jacobian)
+_MAX_NFEV = (
+    30  # evaluations of the consistent refit (it decreases the cost from its consistent start;
+)
+# an optimum on the consistency boundary is approached only slowly in the log-Cholesky factor)
 _PRIOR_FLOORS = np.array([1.0, 0.1, 0.1, 0.1, 0.01, 0.01, 0.01, 0.01, 0.01, 0.01])
 """Per-parameter scale floors (kg, kg m, kg m^2) where the nominal value is (near) zero."""
 
@@ -495,8 +502,32 @@ def _consistent_fit(
         theta = np.concatenate([B @ pi, off])
         return np.concatenate([R @ theta - z, (pi - pi_nominal) / prior_std])
 
+    RB = R[:, :r] @ B
+
+    def jacobian(x: np.ndarray) -> np.ndarray:
+        dpi = np.zeros((n_links * _N_LINK, n_links * _N_LINK))  # block diagonal d pi / d x
+        for j in range(n_links):
+            blk = slice(_N_LINK * j, _N_LINK * (j + 1))
+            xj = x[blk]
+            for k in range(_N_LINK):
+                e = np.zeros(_N_LINK)
+                e[k] = 1e-7
+                dpi[blk, _N_LINK * j + k] = (
+                    _parameters_from_factor(xj + e) - _parameters_from_factor(xj - e)
+                ) / 2e-7
+        top = np.concatenate([RB @ dpi, R[:, r:]], axis=1)
+        bottom = np.concatenate([dpi / prior_std[:, None], np.zeros((dpi.shape[0], n_off))], 1)
+        return np.concatenate([top, bottom], axis=0)
+
     sol = scipy.optimize.least_squares(
-        residual, x0, method="trf", x_scale="jac", xtol=1e-10, ftol=1e-10, max_nfev=_MAX_NFEV
+        residual,
+        x0,
+        jac=jacobian,
+        method="trf",
+        x_scale="jac",
+        xtol=1e-8,
+        ftol=1e-8,
+        max_nfev=_MAX_NFEV,
     )
     pi, off = unpack(sol.x)
     offsets = off if n_off else fit.offset_nm
@@ -567,9 +598,7 @@ def identify_dynamics(
     for link, p in zip(regressor.link_names, pi_hat.reshape(n_links, _N_LINK), strict=True):
         unconstrained += consistency_violations(p, link)
     if unconstrained:  # the same objective over physically consistent links only
-        pi_hat, offset = _consistent_fit(
-            pi_hat, regressor.pi_nominal, prior, base, fit, n_links
-        )
+        pi_hat, offset = _consistent_fit(pi_hat, regressor.pi_nominal, prior, base, fit, n_links)
     consistency: list[str] = []
     per_link = pi_hat.reshape(len(regressor.link_names), len(LINK_PARAMETER_NAMES))
     for link, p in zip(regressor.link_names, per_link, strict=True):
@@ -582,10 +611,12 @@ def identify_dynamics(
     # validation on a second trajectory
     val = _process(record_trajectory(robot, validation, settings.rest_s), settings, T)
     nom_off = np.zeros(regressor.n_joints) if nominal_offset_nm is None else nominal_offset_nm
-    err_id = val.tau_sensed_nm - predict_sensed_torque(regressor, pi_hat, offset, val)
-    err_nom = val.tau_sensed_nm - predict_sensed_torque(
+    pred_id = predict_sensed_torque(regressor, pi_hat, offset, val)
+    pred_nom = predict_sensed_torque(
         regressor, regressor.pi_nominal, np.asarray(nom_off, dtype=float), val
     )
+    err_id = val.tau_sensed_nm - pred_id
+    err_nom = val.tau_sensed_nm - pred_nom
     return DynamicsIdentification(
         joint_names=regressor.joint_names,
         link_names=regressor.link_names,
@@ -608,4 +639,8 @@ def identify_dynamics(
         unconstrained_violations=tuple(unconstrained),
         excitation=excitation,
         validation=validation,
+        validation_sample_time_s=T,
+        validation_tau_sensed_nm=val.tau_sensed_nm,
+        validation_tau_identified_nm=pred_id,
+        validation_tau_nominal_nm=pred_nom,
     )

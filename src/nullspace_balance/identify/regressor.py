@@ -181,7 +181,9 @@ class ArmRegressor:
         self, q_rad: np.ndarray, qd_rad_s: np.ndarray, qdd_rad_s2: np.ndarray
     ) -> np.ndarray:
         """(N, n) joint torques of the model as it currently is (rows: samples)."""
-        q, qd, qdd = (np.atleast_2d(np.asarray(a, dtype=float)) for a in (q_rad, qd_rad_s, qdd_rad_s2))
+        q, qd, qdd = (
+            np.atleast_2d(np.asarray(a, dtype=float)) for a in (q_rad, qd_rad_s, qdd_rad_s2)
+        )
         m, d = self._model, self._data
         out = np.empty(q.shape)
         qpos = self._qpos0.copy()
@@ -220,7 +222,12 @@ class ArmRegressor:
         n_samples = base.shape[0]
         Y = np.empty((n_samples, self.n_joints, self.n_parameters))
         saved = [
-            (m.body_mass[b], m.body_ipos[b].copy(), m.body_iquat[b].copy(), m.body_inertia[b].copy())
+            (
+                m.body_mass[b],
+                m.body_ipos[b].copy(),
+                m.body_iquat[b].copy(),
+                m.body_inertia[b].copy(),
+            )
             for b in self._bodies
         ]
         try:
@@ -287,8 +294,10 @@ class BaseParameters:
         combined_rows = [r for r in range(self.rank) if np.any(np.abs(K[r]) > 1e-9)]
         in_combination = [self.parameter_names[self.independent[r]] for r in combined_rows]
         used = np.any(np.abs(K) > 1e-9, axis=0) if K.size else np.zeros(0, dtype=bool)
-        in_combination += [self.parameter_names[i] for i, u in zip(self.dependent, used) if u]
-        none = [self.parameter_names[i] for i, u in zip(self.dependent, used) if not u]
+        in_combination += [
+            self.parameter_names[i] for i, u in zip(self.dependent, used, strict=True) if u
+        ]
+        none = [self.parameter_names[i] for i, u in zip(self.dependent, used, strict=True) if not u]
         return {
             "identifiable_alone": alone,
             "identifiable_in_combination": in_combination,

@@ -1,4 +1,5 @@
-"""Fig. 3 (identified robot dynamics and its compensation, eq. 5-7) and the compensation study."""
+"""Fig. 3 (identified robot dynamics and its compensation, eq. 5-7), and the torque-model validation of
+the dynamics identification."""
 
 from __future__ import annotations
 
@@ -12,10 +13,11 @@ from nullspace_balance.identify.fit import second_order_squared_response
 from nullspace_balance.pendulum.compensation import CompensatorSettings, frequency_responses
 
 if TYPE_CHECKING:
-    from nullspace_balance.identify.experiment import IdentificationResult
+    from nullspace_balance.identify.dynamics import DynamicsIdentification
+    from nullspace_balance.identify.experiment import CartesianIdentification
 
 
-def identification_figure(result: IdentificationResult) -> Figure:
+def identification_figure(result: CartesianIdentification) -> Figure:
     """Fig. 3: measured gain and phase vs frequency per amplitude, the eq. 5 fit, and the phase with
     eq. 7 on (measured on the plant; model G_assumed * G_comp, discrete)."""
     fig = Figure(figsize=(9, 7), constrained_layout=True)
@@ -80,5 +82,38 @@ def identification_figure(result: IdentificationResult) -> Figure:
     ax_p.set_ylabel("phase [deg]")
     for ax in (ax_g, ax_p):
         ax.grid(True, which="both", alpha=0.3)
+        ax.legend(fontsize=7)
+    return fig
+
+
+def dynamics_figure(result: DynamicsIdentification) -> Figure:
+    """Validation trajectory: per-joint RMS of sensed minus predicted torque (nominal vs identified
+    model), and the time series of the joint the nominal model misses most."""
+    fig = Figure(figsize=(11, 4.5), constrained_layout=True)
+    ax_b, ax_t = fig.subplots(1, 2)
+    n = len(result.joint_names)
+    x = np.arange(n)
+    ax_b.bar(x - 0.2, result.validation_rms_nominal_nm, 0.4, label="nominal model")
+    ax_b.bar(x + 0.2, result.validation_rms_identified_nm, 0.4, label="identified model")
+    ax_b.set_xticks(x, [str(i + 1) for i in range(n)])
+    ax_b.set_xlabel("joint")
+    ax_b.set_ylabel("RMS(sensed - predicted torque) [Nm]")
+    ax_b.set_title(
+        f"validation trajectory: identified / nominal RMS = {result.validation_rms_ratio:.2f}; "
+        f"{result.base.rank} base parameters, cond(Y_b) = {result.cond_base_regressor:.0f}",
+        fontsize=9,
+    )
+    j = int(np.argmax(result.validation_rms_nominal_nm))
+    t = result.validation_sample_time_s * np.arange(result.validation_tau_sensed_nm.shape[0])
+    ax_t.plot(t, result.validation_tau_sensed_nm[:, j], "k-", lw=1.5, label="sensed (filtered)")
+    ax_t.plot(t, result.validation_tau_nominal_nm[:, j], "C0--", lw=1.0, label="nominal model")
+    ax_t.plot(t, result.validation_tau_identified_nm[:, j], "C1-", lw=1.0, label="identified")
+    ax_t.set_xlabel("time [s]")
+    ax_t.set_ylabel(f"joint {j + 1} torque [Nm]")
+    ax_t.set_title(
+        f"joint {j + 1} (largest nominal error) on the validation trajectory", fontsize=9
+    )
+    for ax in (ax_b, ax_t):
+        ax.grid(True, alpha=0.3)
         ax.legend(fontsize=7)
     return fig

@@ -24,14 +24,15 @@ from matplotlib.figure import Figure
 from nullspace_balance.config import Config
 from nullspace_balance.identify.experiment import (
     REPORT_FREQUENCIES_HZ,
-    IdentificationResult,
+    CartesianIdentification,
     config_with,
-    identify_robot,
+    identify_cartesian,
     phase_lag_metrics,
 )
 from nullspace_balance.log import TimeSeries, TimeSeriesLog
 from nullspace_balance.scenarios.base import RunRequest, Scenario, ScenarioResult
 from nullspace_balance.scenarios.closed_loop import balancing_metrics, run_closed_loop
+from nullspace_balance.sim.plant import SimulatedRobot
 
 STUDY_JOINT_CONTROL = {"velocity_feedforward": False, "damping_ratio": 0.7}
 """The joint loop of the study (see module docstring)."""
@@ -53,7 +54,7 @@ class BandwidthRow:
     """One joint bandwidth of the study: identification, phase lags and both stabilize runs."""
 
     bandwidth_hz: float
-    identification: IdentificationResult
+    identification: CartesianIdentification
     without: StabilizeOutcome
     with_compensation: StabilizeOutcome | None  # None: eq. 7 could not be built from the fit
 
@@ -108,11 +109,14 @@ def run_study(
     rows: list[BandwidthRow] = []
     for bw in sorted(bandwidths_hz, reverse=True):
         cfg = config_with(config, joint_control={"bandwidth_hz": bw})
-        ident = identify_robot(
-            cfg,
-            seed=seed,
+        locked = config_with(cfg, pendulum={"locked": True})
+        robot = SimulatedRobot(locked, seed=seed)
+        ident = identify_cartesian(
+            robot,
+            locked,
             check_frequencies_hz=REPORT_FREQUENCIES_HZ,
             check_even_if_unacceptable=True,
+            truth=lambda r=robot: r.truth().p_world_flange_m[:2],
         )
         plain = config_with(cfg, compensation={"enabled": False}, pendulum={"locked": False})
         without = _stabilize(plain, seed, duration_s, settling_limit_s)
