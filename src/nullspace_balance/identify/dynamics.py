@@ -340,14 +340,22 @@ _MAX_NFEV = (
     30  # evaluations of the consistent refit (it decreases the cost from its consistent start;
 )
 # an optimum on the consistency boundary is approached only slowly in the log-Cholesky factor)
-_PRIOR_FLOORS = np.array([1.0, 0.1, 0.1, 0.1, 0.01, 0.01, 0.01, 0.01, 0.01, 0.01])
-"""Per-parameter scale floors (kg, kg m, kg m^2) where the nominal value is (near) zero."""
+_COM_FLOOR_M = 0.02
+"""First moments are scaled by at least m_link * this (a COM shift of 2 cm)."""
 
 
 def prior_scale(pi_nominal: np.ndarray, fraction: float) -> np.ndarray:
-    """Prior standard deviation of each link parameter: fraction * max(|nominal|, floor)."""
-    floors = np.tile(_PRIOR_FLOORS, pi_nominal.size // _PRIOR_FLOORS.size)
-    return fraction * np.maximum(np.abs(pi_nominal), floors)
+    """Prior standard deviation of each link parameter: `fraction` times its nominal magnitude,
+    floored per link where the nominal value is (near) zero: mass m, first moments m * 2 cm,
+    inertias the mean diagonal inertia of that link (about its origin)."""
+    per_link = np.abs(pi_nominal.reshape(-1, _N_LINK))
+    scale = per_link.copy()
+    mass = per_link[:, 0:1]
+    scale[:, 1:4] = np.maximum(per_link[:, 1:4], mass * _COM_FLOOR_M)
+    inertia_floor = np.mean(per_link[:, 4:7], axis=1, keepdims=True)
+    scale[:, 4:10] = np.maximum(per_link[:, 4:10], inertia_floor)
+    scale[:, 0:1] = np.maximum(mass, 1e-3)
+    return fraction * scale.reshape(-1)
 
 
 def _minimum_norm_correction(
@@ -450,7 +458,7 @@ def _parameters_from_factor(x: np.ndarray) -> np.ndarray:
     U = np.zeros((4, 4))
     vals = x.copy()
     diag = iu[0] == iu[1]
-    vals[diag] = np.exp(vals[diag])
+    vals[diag] = np.exp(np.clip(vals[diag], -30.0, 5.0))  # trial steps may be wild
     U[iu] = vals
     J = U @ U.T
     sigma = J[:3, :3]

@@ -477,8 +477,12 @@ def identification_metrics(result: CartesianIdentification) -> dict[str, Any]:
 
 
 def compensation_table(result: CartesianIdentification) -> dict[str, Any]:
-    """The `[compensation]` keys of a `run --config` file from the fit (eq. 7)."""
+    """The `[compensation]` keys of a `run --config` file from the fit (eq. 7); only
+    `enabled = false` when the verdict refused it (a degenerate fit may lie outside the keys'
+    accepted ranges)."""
     p = result.pooled
+    if not result.acceptable:
+        return {"enabled": False}
     return {
         "enabled": result.acceptable,
         "omega_r_rad_s": p.omega_r_rad_s,
