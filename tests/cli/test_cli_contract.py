@@ -86,6 +86,8 @@ def test_identify_writes_a_config_that_run_accepts(tmp_path: Path) -> None:
         "identify.frequencies_hz=[0.5, 1.0, 2.0, 3.0]",
         "identify.amplitudes_m=[0.01]",
         "identify.cycles=1",
+        "identify.dynamics_base_frequency_hz=0.5",
+        "identify.dynamics_candidates=2",
     ]
     result = runner.invoke(
         app, ["identify", "--out", str(out), *[a for s in sets for a in ("--set", s)]]
@@ -95,7 +97,7 @@ def test_identify_writes_a_config_that_run_accepts(tmp_path: Path) -> None:
     assert metrics["omega_r_rad_s"] > 0
     from nullspace_balance.config import load_config
 
-    cfg = load_config(out / "compensation.toml")
+    cfg = load_config(out / "identified.toml")
     assert cfg.compensation.enabled
     assert abs(cfg.compensation.omega_r_rad_s - metrics["omega_r_rad_s"]) < 1e-9
     assert not cfg.joint_control.velocity_feedforward  # identified on this joint loop

@@ -6,6 +6,7 @@ import json
 import math
 from pathlib import Path
 
+import numpy as np
 import pytest
 from typer.testing import CliRunner
 
@@ -13,11 +14,16 @@ from nullspace_balance.cli import app
 from nullspace_balance.config import EXACT_PLANT_OVERRIDES, Config, load_config
 from nullspace_balance.controller.loop import compensator_settings_from_config
 from nullspace_balance.identify.experiment import (
-    IdentificationResult,
-    compensation_toml,
+    CartesianIdentification,
+    CircleResponse,
+    _band_figures,
+    _verdict,
+    compensation_table,
     identification_metrics,
-    identify_robot,
+    identify_cartesian,
 )
+from nullspace_balance.identify.fit import IdentifiedDynamics, second_order_squared_response
+from nullspace_balance.sim.plant import SimulatedRobot
 
 pytestmark = pytest.mark.acceptance  # closed-loop runs in the simulator
 
@@ -28,6 +34,13 @@ JOINT = [
     "joint_control.bandwidth_hz=6.0",
 ]
 FREQS_HZ = (0.5, 1.0, 2.0, 3.0)
+# a short dynamics excitation (one 2 s period) where only the circles are under test
+SHORT_DYNAMICS = [
+    "identify.dynamics_base_frequency_hz=0.5",
+    "identify.dynamics_ramp_s=0.3",
+    "identify.rest_s=0.2",
+    "identify.dynamics_candidates=2",
+]
 
 
 @pytest.fixture(scope="module")
@@ -35,11 +48,22 @@ def config() -> Config:
     return load_config(overrides=[*EXACT_PLANT_OVERRIDES, "pendulum.locked=true", *JOINT])
 
 
-@pytest.fixture(scope="module")
-def result(config: Config) -> IdentificationResult:
-    return identify_robot(
+def _identify(config: Config, seed: int, **kwargs: object) -> CartesianIdentification:
+    """Circles on a simulated robot through its RobotInterface, with its truth as cross-check."""
+    robot = SimulatedRobot(config, seed=seed)
+    return identify_cartesian(
+        robot,
         config,
-        seed=4,
+        truth=lambda: robot.truth().p_world_flange_m[:2],
+        **kwargs,  # type: ignore[arg-type]
+    )
+
+
+@pytest.fixture(scope="module")
+def result(config: Config) -> CartesianIdentification:
+    return _identify(
+        config,
+        4,
         frequencies_hz=FREQS_HZ,
         amplitudes_m=(0.01, 0.02),
         cycles=1,
@@ -47,7 +71,7 @@ def result(config: Config) -> IdentificationResult:
     )
 
 
-def test_omega_r_consistent_across_amplitudes(result: IdentificationResult) -> None:
+def test_omega_r_consistent_across_amplitudes(result: CartesianIdentification) -> None:
     assert result.acceptable, result.verdict
     w = [a.dynamics.omega_r_rad_s for a in result.per_amplitude]
     assert len(w) == 2
@@ -58,9 +82,9 @@ def test_omega_r_consistent_across_amplitudes(result: IdentificationResult) -> N
 def test_omega_r_is_plausible_for_the_joint_loop(config: Config) -> None:
     """Low-frequency lag of eq. 5 (b1 = 4 xi_r / omega_r) = that of the joint PD loop, 2 zeta /
     omega_n (the IK interface adds neither lag nor lead); omega_r a few times omega_n."""
-    res = identify_robot(
+    res = _identify(
         config,
-        seed=1,
+        1,
         frequencies_hz=FREQS_HZ,
         amplitudes_m=(0.01,),
         cycles=1,
@@ -74,9 +98,10 @@ def test_omega_r_is_plausible_for_the_joint_loop(config: Config) -> None:
     assert 1.5 * omega_n < p.omega_r_rad_s < 3.0 * omega_n
 
 
-def test_measurement_agrees_with_truth(result: IdentificationResult) -> None:
+def test_measurement_agrees_with_truth(result: CartesianIdentification) -> None:
     """Encoders + kinematics see the same phase as the simulator's truth (noise is small)."""
     for r in result.responses:
+        assert r.h_truth is not None
         assert (
             abs(
                 math.degrees(
@@ -91,7 +116,7 @@ def test_measurement_agrees_with_truth(result: IdentificationResult) -> None:
         assert abs(abs(r.h) - abs(r.h_truth)) < 0.01
 
 
-def test_compensation_halves_the_measured_phase_lag(result: IdentificationResult) -> None:
+def test_compensation_halves_the_measured_phase_lag(result: CartesianIdentification) -> None:
     for f in (1.0, 2.0):
         without = result.phase_lag_deg(f, compensated=False)
         with_ = result.phase_lag_deg(f, compensated=True)
@@ -102,29 +127,61 @@ def test_compensation_halves_the_measured_phase_lag(result: IdentificationResult
     assert m["phase_lag_reduction_fraction_2hz"] >= 0.5
 
 
-def test_written_toml_loads_and_enables_the_compensator(
-    result: IdentificationResult, config: Config, tmp_path: Path
+def test_compensation_table_loads_and_enables_the_compensator(
+    result: CartesianIdentification, tmp_path: Path
 ) -> None:
+    import tomli_w
+
     path = tmp_path / "compensation.toml"
-    path.write_text(compensation_toml(result, config))
-    loaded = load_config(path)
-    settings = compensator_settings_from_config(loaded)
+    path.write_text(tomli_w.dumps({"compensation": compensation_table(result)}))
+    settings = compensator_settings_from_config(load_config(path))
     assert settings is not None
     assert settings.omega_r_rad_s == pytest.approx(result.pooled.omega_r_rad_s)
     assert settings.xi_r == pytest.approx(result.pooled.xi_r)
     assert settings.omega_e_rad_s == pytest.approx(1.23 * result.pooled.omega_r_rad_s)
-    assert loaded.joint_control == config.joint_control
 
 
 def test_feedforward_robot_has_no_lag_and_gets_no_compensator() -> None:
-    """With velocity feed-forward the interface leads slightly: eq. 5 has nothing to compensate."""
+    """With velocity feed-forward the interface has (almost) no lag: eq. 5 has nothing to
+    compensate, and the file says only enabled = false."""
     cfg = load_config(overrides=[*EXACT_PLANT_OVERRIDES, "pendulum.locked=true"])
     assert cfg.joint_control.velocity_feedforward
-    res = identify_robot(cfg, frequencies_hz=(0.5, 1.0, 2.0), amplitudes_m=(0.01,), cycles=1)
+    res = _identify(cfg, 0, frequencies_hz=(0.5, 1.0, 2.0), amplitudes_m=(0.01,), cycles=1)
     assert res.phase_lag_deg(1.0, compensated=False) < 1.0
     assert not res.acceptable
     assert res.compensated == ()
-    assert "enabled = false" in compensation_toml(res, cfg)
+    assert compensation_table(res) == {"enabled": False}
+
+
+def _synthetic(freqs_hz: tuple[float, ...], omega_r: float, xi_r: float) -> list[CircleResponse]:
+    h = second_order_squared_response(np.array(freqs_hz), omega_r, xi_r)
+    return [
+        CircleResponse(f, 0.01, False, complex(v), complex(v))
+        for f, v in zip(freqs_hz, h, strict=True)
+    ]
+
+
+def test_verdict_is_decided_on_the_balancing_band_not_at_the_lowest_frequency() -> None:
+    """Eq. 5 with a several-degree lag at 1-4 Hz and a 0.08 deg *lead* at 0.25 Hz (what a real
+    PD loop with a little feed-forward shows) is accepted; a robot that leads on the band is not."""
+    freqs = (0.25, 0.5, 1.0, 2.0, 3.0, 4.0)
+    omega_r, xi_r = 60.0, 0.9
+    rows = _synthetic(freqs, omega_r, xi_r)
+    lead = complex(np.exp(1j * math.radians(0.08)))
+    rows[0] = CircleResponse(0.25, 0.01, False, lead, lead)
+    pooled = IdentifiedDynamics(omega_r, xi_r, 0.01)
+    band = _band_figures(pooled, rows, (1.0, 4.0))
+    assert band is not None
+    assert band.lag_deg > 5.0  # the lag balancing suffers
+    assert band.rms_residual < 1e-9  # eq. 5 is exact on the band
+    ok, why = _verdict(pooled, 0.0, 0.006, band, (1.0, 4.0))
+    assert ok, why
+    leading = [
+        CircleResponse(r.frequency_hz, 0.01, False, r.h.conjugate(), r.h.conjugate()) for r in rows
+    ]
+    band_lead = _band_figures(pooled, leading, (1.0, 4.0))
+    ok, why = _verdict(pooled, 0.0, 0.006, band_lead, (1.0, 4.0))
+    assert not ok and "leads" in why
 
 
 def test_cli_identify_writes_a_config_that_run_accepts(tmp_path: Path) -> None:
@@ -143,6 +200,7 @@ def test_cli_identify_writes_a_config_that_run_accepts(tmp_path: Path) -> None:
         "identify.amplitudes_m=[0.01]",
         *[x for s in JOINT for x in ("--set", s)],
         *("--set", "plant.profile=ideal"),
+        *[x for s in SHORT_DYNAMICS for x in ("--set", s)],
     ]
     res = CliRunner().invoke(app, args)
     assert res.exit_code == 0, res.output
@@ -150,7 +208,7 @@ def test_cli_identify_writes_a_config_that_run_accepts(tmp_path: Path) -> None:
     assert metrics["compensator_enabled"] is True
     assert metrics["phase_lag_reduction_fraction_1hz"] >= 0.5
     assert (out / "figures" / "fig3.png").stat().st_size > 10_000
-    assert load_config(out / "compensation.toml").compensation.enabled
+    assert load_config(out / "identified.toml").compensation.enabled
 
 
 @pytest.mark.parametrize(

@@ -13,7 +13,10 @@ The base-parameter least-squares method (DESIGN.md section 13), over any `RobotI
    are period means), least squares for the base parameters and one constant offset per joint;
 4. the full per-link set by the weighted minimum-norm correction of the nominal parameters that
    reproduces the identified base parameters; physical consistency is checked and reported;
-5. friction per joint from tau_commanded - tau_sensed = f_v qd + f_c tanh(qd / eps) - offset.
+5. friction per joint from tau_commanded - tau_sensed = f_v qd + f_c tanh(qd / eps) + I_a qdd
+   - offset (I_a: the motor's reflected inertia, also on the motor side of the sensor); its
+   constant is the sensor offset, free of the gravity terms, and replaces the least squares'
+   constant columns when the robot reports tau_commanded.
 
 The rod must be locked: it is then a rigid payload of the nominal model.
 """
@@ -263,10 +266,12 @@ def _process(rec: Recording, settings: IdentifyConfig, sample_time_s: float) -> 
 
 @dataclass(frozen=True)
 class FrictionEstimate:
-    """Per joint: tau_motor - tau_link = viscous qd + coulomb tanh(qd / eps) (+ constant)."""
+    """Per joint, what lies between the motor and the link-side sensor: tau_motor - tau_link =
+    viscous qd + coulomb tanh(qd / eps) + armature qdd (the rotor's reflected inertia) + constant."""
 
     viscous_nm_s_rad: tuple[float, ...]
     coulomb_nm: tuple[float, ...]
+    armature_kg_m2: tuple[float, ...]
     constant_nm: tuple[float, ...]  # = -(torque-sensor offset) when the motor side has none
     rms_residual_nm: tuple[float, ...]
 
@@ -297,6 +302,9 @@ class DynamicsIdentification:
     excitation: ExcitationTrajectory
     validation: ExcitationTrajectory
     validation_sample_time_s: float  # spacing of the validation series below
+    validation_q_rad: np.ndarray  # (N, n) filtered states the predictions were made at
+    validation_qd_rad_s: np.ndarray
+    validation_qdd_rad_s2: np.ndarray
     validation_tau_sensed_nm: np.ndarray  # (N, n) filtered sensed torques
     validation_tau_identified_nm: np.ndarray  # (N, n) predicted by the identified model
     validation_tau_nominal_nm: np.ndarray  # (N, n) predicted by the nominal model
@@ -546,16 +554,23 @@ def _fit_friction(data: _Processed) -> FrictionEstimate | None:
     if data.friction_columns is None or data.tau_motor_minus_sensed_nm is None:
         return None
     n = data.tau_motor_minus_sensed_nm.shape[1]
-    fv, fc, c0, rms = [], [], [], []
+    fv, fc, ia, c0, rms = [], [], [], [], []
     for j in range(n):
-        A = np.column_stack([data.friction_columns[:, j, :], np.ones(len(data.friction_columns))])
+        A = np.column_stack(
+            [
+                data.friction_columns[:, j, :],
+                data.qdd_rad_s2[:, j],
+                np.ones(len(data.friction_columns)),
+            ]
+        )
         y = data.tau_motor_minus_sensed_nm[:, j]
         theta, *_ = np.linalg.lstsq(A, y, rcond=None)
         fv.append(float(theta[0]))
         fc.append(float(theta[1]))
-        c0.append(float(theta[2]))
+        ia.append(float(theta[2]))
+        c0.append(float(theta[3]))
         rms.append(float(np.sqrt(np.mean((y - A @ theta) ** 2))))
-    return FrictionEstimate(tuple(fv), tuple(fc), tuple(c0), tuple(rms))
+    return FrictionEstimate(tuple(fv), tuple(fc), tuple(ia), tuple(c0), tuple(rms))
 
 
 def predict_sensed_torque(
@@ -648,6 +663,9 @@ def identify_dynamics(
         excitation=excitation,
         validation=validation,
         validation_sample_time_s=T,
+        validation_q_rad=val.q_rad,
+        validation_qd_rad_s=val.qd_rad_s,
+        validation_qdd_rad_s2=val.qdd_rad_s2,
         validation_tau_sensed_nm=val.tau_sensed_nm,
         validation_tau_identified_nm=pred_id,
         validation_tau_nominal_nm=pred_nom,

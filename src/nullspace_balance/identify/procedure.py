@@ -144,6 +144,7 @@ def dynamics_metrics(d: DynamicsIdentification) -> dict[str, Any]:
     if d.friction is not None:
         out["friction_viscous_nm_s_rad"] = list(d.friction.viscous_nm_s_rad)
         out["friction_coulomb_nm"] = list(d.friction.coulomb_nm)
+        out["motor_armature_kg_m2"] = list(d.friction.armature_kg_m2)
         out["friction_rms_residual_nm"] = list(d.friction.rms_residual_nm)
     return out
 
@@ -156,12 +157,14 @@ def identify_robot(
     frequencies_hz: tuple[float, ...] | None = None,
     amplitudes_m: tuple[float, ...] | None = None,
     cycles: int | None = None,
+    check_compensation: bool = True,
 ) -> IdentificationResult:
     """Identify `robot` (rod locked, `config.pendulum.locked`): dynamics from the torque sensors
     on an exciting trajectory and a validation trajectory, then the circles of eq. 5-7. Uses only
     read / write / wait_for_next_cycle and the description; the nominal model is the
     controller's (`build_nominal_model(config)`). `truth` is an optional simulator cross-check of
-    the flange position; the frequency/amplitude/cycle overrides default to `config.identify`."""
+    the flange position; the frequency/amplitude/cycle overrides default to `config.identify`;
+    `check_compensation` re-runs the circles with eq. 7 on when the verdict accepts it."""
     if not config.pendulum.locked:
         raise IdentificationError(
             "pendulum.locked: identification needs the rod locked (true), got false"
@@ -183,6 +186,7 @@ def identify_robot(
         frequencies_hz=frequencies_hz,
         amplitudes_m=amplitudes_m,
         cycles=cycles,
+        check_compensation=check_compensation,
         truth=truth,
     )
     if not all(math.isfinite(v) for v in dynamics.torque_offset_nm):
