@@ -429,7 +429,7 @@ def fit_dynamics(
         resid = y - A @ theta
         sigma = np.maximum(np.sqrt(np.mean(resid**2, axis=0)), 1e-6)
     offset = theta[r:] if known_offset_nm is None else np.asarray(known_offset_nm, dtype=float)
-    rel = float(np.linalg.norm(resid) / max(np.linalg.norm(data.tau_sensed_nm), 1e-12))
+    rel = float(np.linalg.norm(resid)) / max(float(np.linalg.norm(data.tau_sensed_nm)), 1e-12)
     cond = float(np.linalg.cond(Yb.reshape(N * n, r)))
     return _Fit(theta[:r], offset, sigma, rel, cond, H_data, g_data)
 

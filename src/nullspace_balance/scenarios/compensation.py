@@ -14,6 +14,7 @@ A run *settles* if the rod never falls and settling_time_s <= `compensation.stud
 
 from __future__ import annotations
 
+import functools
 import math
 from dataclasses import dataclass
 from typing import Any
@@ -95,6 +96,11 @@ def _stabilize(config: Config, seed: int, duration_s: float, limit_s: float) -> 
     )
 
 
+def _flange_xy_m(robot: SimulatedRobot) -> np.ndarray:
+    """The simulator's true horizontal flange position (the circles' cross-check)."""
+    return np.asarray(robot.truth().p_world_flange_m[:2])
+
+
 def run_study(
     config: Config,
     bandwidths_hz: tuple[float, ...],
@@ -116,7 +122,7 @@ def run_study(
             locked,
             check_frequencies_hz=REPORT_FREQUENCIES_HZ,
             check_even_if_unacceptable=True,
-            truth=lambda r=robot: r.truth().p_world_flange_m[:2],
+            truth=functools.partial(_flange_xy_m, robot),
         )
         plain = config_with(cfg, compensation={"enabled": False}, pendulum={"locked": False})
         without = _stabilize(plain, seed, duration_s, settling_limit_s)
