@@ -121,6 +121,8 @@ def identify(
         _refuse("pendulum.locked: identification needs the rod locked (true), got false")
     if out.exists() and not out.is_dir():
         _refuse(f"--out {out}: exists and is not a directory")
+    import dataclasses
+
     import tomli_w
 
     from nullspace_balance.identify import identify_robot
@@ -131,6 +133,7 @@ def identify(
     try:
         robot = SimulatedRobot(cfg, seed=seed)
         result = identify_robot(robot, cfg, truth=lambda: robot.truth().p_world_flange_m[:2])
+        result = dataclasses.replace(result, plant=cfg.plant.model_dump())  # the simulated robot
     except NullspaceBalanceError as exc:
         _err.print(f"identify failed: {exc}", markup=False)
         raise typer.Exit(code=1) from None

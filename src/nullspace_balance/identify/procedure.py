@@ -7,7 +7,8 @@
    eq. 7 compensator judged on the balancing band).
 
 The file holds `[robot] name`, `[nominal_model]` (per-link mass, COM, inertia about the COM; joint
-friction; sensor offsets), `[compensation]` (eq. 7) and the `[joint_control]` it was identified on;
+friction; sensor offsets), `[compensation]` (eq. 7) and the `[joint_control]` it was identified on
+(and, for a simulated robot, its `[plant]`, so that a run meets the robot that was identified);
 `run --config FILE` and `load_config(FILE)` accept it as it is.
 """
 
@@ -46,6 +47,7 @@ class IdentificationResult:
     dynamics: DynamicsIdentification
     cartesian: CartesianIdentification
     joint_control: dict[str, Any]  # the joint controller the Cartesian dynamics belong to
+    plant: dict[str, Any] | None = None  # a simulated robot's [plant], so runs meet the same one
 
     def nominal_model_table(self) -> dict[str, Any]:
         """`[nominal_model]`: identified link parameters, friction (>= 0) and sensor offsets."""
@@ -74,6 +76,8 @@ class IdentificationResult:
             "compensation": compensation_table(c),
             "joint_control": dict(self.joint_control),
         }
+        if self.plant is not None:
+            data["plant"] = dict(self.plant)
         friction = (
             "not reported by the robot (no tau_commanded)"
             if d.friction is None
@@ -93,6 +97,11 @@ class IdentificationResult:
             f"# Friction {friction}; offsets from the {d.offset_source}.\n"
             f"# Cartesian dynamics: {c.verdict}.\n"
             "# The compensator is valid for the joint controller below, on which it was identified.\n"
+            + (
+                "# [plant]: the simulated robot identified (simulator only; a real arm has none).\n"
+                if self.plant is not None
+                else ""
+            )
         )
         return header + tomli_w.dumps(data)
 
