@@ -58,6 +58,9 @@ __all__ = [
 _STRUCTURAL_SAMPLES = 60
 """Random states used to find the structural base parameters (rank is exact on these)."""
 
+_EDGE_S = 0.2
+"""Dropped at both ends of a recording: the filter's edge handling and the first frame's torque."""
+
 _DESIGN_SAMPLES = 120
 """Trajectory samples on which a candidate excitation's condition number is evaluated."""
 
@@ -253,7 +256,8 @@ def _process(rec: Recording, settings: IdentifyConfig, sample_time_s: float) -> 
         q, qd, qdd, fr_cols = mid(q), mid(qd), mid(qdd), mid(fr_cols)
         tau = tau[1:]
         dtau = None if dtau is None else dtau[1:]
-    cut = slice(3, -3)  # the ends of np.gradient and the filter's edge handling
+    edge = max(3, round(_EDGE_S / sample_time_s))
+    cut = slice(edge, -edge)  # the ends of np.gradient and the filter's edge handling
     return _Processed(
         q[cut],
         qd[cut],
