@@ -245,7 +245,8 @@ def test_identified_model_predicts_the_plant_five_times_better(
     of the nominal model's; and against the plant's true rigid-body torques (its own parameters,
     read from the simulator) likewise."""
     d = identified.dynamics
-    assert d.validation_rms_ratio < 0.2, (
+    # acceptance: below a fifth; measured 0.050 (regression guard at twice that)
+    assert d.validation_rms_ratio < 0.1, (
         d.validation_rms_identified_nm,
         d.validation_rms_nominal_nm,
     )
@@ -258,10 +259,10 @@ def test_identified_model_predicts_the_plant_five_times_better(
     tau_nom = Y @ d.pi_nominal + payload
     rms_id = np.sqrt(np.mean((tau_id - tau_true) ** 2))
     rms_nom = np.sqrt(np.mean((tau_nom - tau_true) ** 2))
-    assert rms_id < 0.2 * rms_nom, (rms_id, rms_nom)
+    assert rms_id < 0.1 * rms_nom, (rms_id, rms_nom)  # measured 0.021 vs 0.637 Nm
     assert d.base.rank == 43
-    assert d.cond_base_regressor < 5e3
-    assert d.fit_relative_residual < 0.02
+    assert d.cond_base_regressor < 3e3  # measured 1671
+    assert d.fit_relative_residual < 0.003  # measured 0.0013
 
 
 @pytest.mark.acceptance
@@ -269,15 +270,16 @@ def test_friction_and_offsets_are_recovered(
     identified: IdentificationResult, plant: SimulatedRobot
 ) -> None:
     """Motor side: viscous, Coulomb, rotor inertia; the sensor offsets within a few 0.01 Nm
-    (tolerances: about twice the errors measured at this trajectory length)."""
+    (tolerances: about twice the largest errors measured at this trajectory length: viscous
+    0.13 Nm s/rad, Coulomb 0.05 Nm, rotor inertia 0.024 kg m^2, offsets 0.036 Nm)."""
     d = identified.dynamics
     imp = plant.imperfections
     assert d.friction is not None and d.offset_source == "motor side"
-    assert np.max(np.abs(np.array(d.friction.viscous_nm_s_rad) - imp.viscous_nm_s_rad)) < 0.3
-    assert np.max(np.abs(np.array(d.friction.coulomb_nm) - imp.coulomb_nm)) < 0.15
-    assert np.max(np.abs(np.array(d.friction.armature_kg_m2) - imp.armature_kg_m2)) < 0.05
-    assert np.max(np.abs(d.torque_offset_nm - imp.torque_offset_nm)) < 0.06
-    assert np.max(np.abs(d.rest_offset_nm - imp.torque_offset_nm)) < 0.06
+    assert np.max(np.abs(np.array(d.friction.viscous_nm_s_rad) - imp.viscous_nm_s_rad)) < 0.25
+    assert np.max(np.abs(np.array(d.friction.coulomb_nm) - imp.coulomb_nm)) < 0.1
+    assert np.max(np.abs(np.array(d.friction.armature_kg_m2) - imp.armature_kg_m2)) < 0.04
+    assert np.max(np.abs(d.torque_offset_nm - imp.torque_offset_nm)) < 0.07
+    assert np.max(np.abs(d.rest_offset_nm - imp.torque_offset_nm)) < 0.07
 
 
 @pytest.mark.acceptance
