@@ -219,19 +219,28 @@ class MomentumObserver:
     of J^T F, time constant 1/K_O, no acceleration needed. In MuJoCo terms C^T qd - g = Mdot qd -
     (qfrc_bias - qfrc_passive).
 
-    Discretisation at T = Ta (6 ms). With u = tau_sens + qfrc_passive - qfrc_bias of the nominal model
-    (rod as pivot load) at each frame,
+    Discretisation at T = Ta (6 ms). The torque sensor reads the mean link-side torque over the
+    period that ended at the frame (`SensorFrame.tau_sensed_nm`; the simulator's sensor model), so
+    T tau_sens_k is already the exact integral of the torque over [t_{k-1}, t_k]; only the bias
+    b = qfrc_bias - qfrc_passive of the nominal model (rod as pivot load), known at the frame
+    instants, is integrated by the trapezoidal rule:
 
-        sigma_k = sigma_{k-1} + T/2 (u_k + u_{k-1}) + (M_k - M_{k-1}) (qd_k + qd_{k-1}) / 2 + T r_{k-1}
+        sigma_k = sigma_{k-1} + T tau_sens_k - T/2 (b_k + b_{k-1})
+                  + (M_k - M_{k-1}) (qd_k + qd_{k-1}) / 2 + T r_{k-1}
         r_k     = K_d (p_k - p_0 - sigma_k)
 
-    (trapezoidal integral of the known rate; (M_k - M_{k-1}) qd_mid integrates Mdot qd), exact for the
-    nominal model up to the second-order quadrature error. Then r_k = (1 - K_d T) r_{k-1} + K_d T tau_J,
-    with tau_J the interval mean of J^T F. The plain gain K_d = K_O has the pole 1 - K_O T = 0.7 at
-    K_O = 50/s, T = 6 ms (time constant 16.8 ms instead of 20 ms; it oscillates for K_O T > 1 and is
-    unstable beyond 2). This class uses the zero-order-hold gain K_d = (1 - exp(-K_O T)) / T (43.2/s),
-    whose pole exp(-K_O T) = 0.741 is exactly the continuous observer's: a 1/K_O = 20 ms lag, stable
-    for every K_O > 0.
+    ((M_k - M_{k-1}) qd_mid integrates Mdot qd), exact for the nominal model up to the
+    second-order quadrature error of b and Mdot qd. A trapezoid over two torque means,
+    T/2 (tau_sens_k + tau_sens_{k-1}), would shift the torque by half a period against the momentum
+    p_k - p_{k-1}: an error of K_d T/2 (tau_sens_k - tau_sens_{k-1}) per step, i.e. a high-pass of
+    the sensed torque. In fast self motion (joint 3 braking at its speed bound, joint 2's torque
+    changing by tens of Nm per period) that read as a ringing "touch" of up to 3.4 Nm.
+
+    Then r_k = (1 - K_d T) r_{k-1} + K_d T tau_J, with tau_J the interval mean of J^T F. The plain
+    gain K_d = K_O has the pole 1 - K_O T = 0.7 at K_O = 50/s, T = 6 ms (time constant 16.8 ms
+    instead of 20 ms; it oscillates for K_O T > 1 and is unstable beyond 2). This class uses the
+    zero-order-hold gain K_d = (1 - exp(-K_O T)) / T (43.2/s), whose pole exp(-K_O T) = 0.741 is
+    exactly the continuous observer's: a 1/K_O = 20 ms lag, stable for every K_O > 0.
     """
 
     def __init__(
@@ -247,7 +256,7 @@ class MomentumObserver:
         self._p0 = np.zeros(7)
         self._sigma = np.zeros(7)
         self._r = np.zeros(7)
-        self._u_prev = np.zeros(7)
+        self._bias_prev = np.zeros(7)
         self._m_prev = np.zeros((7, 7))
         self._qd_prev = np.zeros(7)
         self._t_prev = math.nan
@@ -264,10 +273,11 @@ class MomentumObserver:
         return -math.expm1(-self.gain_1_s * dt_s) / dt_s
 
     def _evaluate(self, frame: SensorFrame) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """M(q_k), b_k = qfrc_bias - qfrc_passive and qd_k of the nominal model at `frame`."""
         qd = np.asarray(frame.qd_rad_s, dtype=float)
         self._dyn.set_state(frame.q_rad, qd)
         mass, bias = self._dyn.mass_and_bias()
-        return mass, frame.tau_sensed_nm - bias, qd
+        return mass, bias, qd
 
     def reset(self, frame: SensorFrame) -> None:
         """p_0 = M(q) qd of `frame`, sigma = 0, r = 0."""
@@ -277,9 +287,9 @@ class MomentumObserver:
         if not _finite_frame(frame):
             self.rejected_frames += 1
             return
-        mass, u, qd = self._evaluate(frame)
+        mass, bias, qd = self._evaluate(frame)
         self._p0 = mass @ qd
-        self._u_prev, self._m_prev, self._qd_prev = u, mass, qd.copy()
+        self._bias_prev, self._m_prev, self._qd_prev = bias, mass, qd.copy()
         self._t_prev = frame.t_s
         self._started = True
 
@@ -294,15 +304,16 @@ class MomentumObserver:
         dt = frame.t_s - self._t_prev
         if not (dt > 0.0):
             dt = self._T
-        mass, u, qd = self._evaluate(frame)
+        mass, bias, qd = self._evaluate(frame)
         self._sigma = (
             self._sigma
-            + 0.5 * dt * (u + self._u_prev)
+            + dt * np.asarray(frame.tau_sensed_nm, dtype=float)  # period mean: exact integral
+            - 0.5 * dt * (bias + self._bias_prev)
             + 0.5 * (mass - self._m_prev) @ (qd + self._qd_prev)
             + dt * self._r
         )
         self._r = self.discrete_gain_1_s(dt) * (mass @ qd - self._p0 - self._sigma)
-        self._u_prev, self._m_prev, self._qd_prev = u, mass, qd
+        self._bias_prev, self._m_prev, self._qd_prev = bias, mass, qd
         self._t_prev = frame.t_s
         return -self._r
 
