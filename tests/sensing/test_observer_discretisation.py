@@ -18,8 +18,8 @@ import pytest
 
 from nullspace_balance.config import Config, load_config
 from nullspace_balance.model.build import build_model
+from nullspace_balance.robot import JointCommand, SensorFrame
 from nullspace_balance.sensing.external_torque import MomentumObserver
-from nullspace_balance.sim.interface import JointCommand, SensorFrame
 from nullspace_balance.sim.plant import SimulatedRobot
 
 K_O_1_S = 50.0
@@ -56,7 +56,8 @@ class ReferenceObserver:
         mass0, bias_prev = self._dyn(frames[0])
         m_prev, qd_prev, tau_prev = mass0, frames[0].qd_rad_s, frames[0].tau_sensed_nm
         p0 = mass0 @ qd_prev
-        sigma, r, out = np.zeros(7), np.zeros(7), []
+        r = -(tau_prev - bias_prev)  # steady state at rest: the estimate starts at the residual
+        sigma, out = -r / self.kd, []
         for f in frames[1:]:
             mass, bias = self._dyn(f)
             if self.rule == "period_mean":

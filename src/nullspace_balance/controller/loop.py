@@ -26,7 +26,6 @@ from nullspace_balance.ik.linear import IkStep
 from nullspace_balance.ik.solve import IkSolver
 from nullspace_balance.ik.subtasks import Subtask
 from nullspace_balance.model.build import (
-    build_nominal_model,
     check_start_configuration,
     robot_spec,
 )
@@ -37,7 +36,7 @@ from nullspace_balance.pendulum.observer import NoiseParameters
 from nullspace_balance.pendulum.tilt import tilt_in_world
 from nullspace_balance.robot import JointCommand, RobotDescription, SensorFrame
 from nullspace_balance.safety.supervisor import StopReason, Supervisor, SupervisorSettings
-from nullspace_balance.sensing.external_torque import make_external_torque_estimator
+from nullspace_balance.sensing.external_torque import external_torque_estimator_from_config
 
 
 def balance_settings_from_config(config: Config) -> BalanceSettings:
@@ -143,15 +142,8 @@ class NullspaceBalanceController:
                 reflex_torque_nm=config.control.reflex_torque_nm,
             ),
         )
-        c = config.interaction
         # sensing (sec. 3.3): the touch subtask and the supervisor's reflex read the same estimate
-        self.external_torque = make_external_torque_estimator(
-            c.touch_estimator,
-            build_nominal_model(config),
-            config.control.sample_time_s,
-            momentum_gain_1_s=c.momentum_observer_gain_1_s,
-            acceleration_filter_hz=c.acceleration_filter_hz,
-        )
+        self.external_torque = external_torque_estimator_from_config(config)
 
     @property
     def kinematics(self) -> ArmKinematics:

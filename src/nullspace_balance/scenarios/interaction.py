@@ -21,7 +21,6 @@ from nullspace_balance.controller.loop import ControlStep, NullspaceBalanceContr
 from nullspace_balance.controller.stack import StackRequest
 from nullspace_balance.devices.base import ScriptedDevice
 from nullspace_balance.errors import ScenarioTooShortError
-from nullspace_balance.model.build import build_nominal_model
 from nullspace_balance.plots.balancing import tilt_figure
 from nullspace_balance.plots.interaction import (
     avoidance_figure,
@@ -36,7 +35,7 @@ from nullspace_balance.scenarios.closed_loop import (
     balancing_metrics,
     run_closed_loop,
 )
-from nullspace_balance.sensing.external_torque import make_external_torque_estimator
+from nullspace_balance.sensing.external_torque import external_torque_estimator_from_config
 from nullspace_balance.sim.plant import SimulatedRobot, true_obstacle_distance_m
 
 INTERACTION_START_S = 2.0  # the rod has settled by then (stabilize: settling < 1 s)
@@ -115,13 +114,7 @@ def run_plan(request: RunRequest, plan: InteractionPlan) -> ClosedLoopResult:
     # the controller estimates with `interaction.touch_estimator`; the other kind runs beside it on
     # the same frames, for the comparison of both with the truth
     other_kind = "inverse_dynamics" if c.touch_estimator == "momentum" else "momentum"
-    shadow = make_external_torque_estimator(
-        other_kind,
-        build_nominal_model(config),
-        config.control.sample_time_s,
-        momentum_gain_1_s=c.momentum_observer_gain_1_s,
-        acceleration_filter_hz=c.acceleration_filter_hz,
-    )
+    shadow = external_torque_estimator_from_config(config, other_kind)
 
     def stack(robot: SimulatedRobot, frame: SensorFrame) -> StackRequest:
         shadow.reset(frame)

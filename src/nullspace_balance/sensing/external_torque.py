@@ -24,9 +24,11 @@ from typing import Protocol
 import mujoco
 import numpy as np
 
+from nullspace_balance.config import Config
 from nullspace_balance.errors import ConfigError, DesignError
-from nullspace_balance.model.build import ModelIndex
+from nullspace_balance.model.build import ModelIndex, build_nominal_model
 from nullspace_balance.robot import SensorFrame
+from nullspace_balance.sensing.rest_offset import RestOffsetEstimator, RestOffsetSettings
 
 ESTIMATOR_KINDS: tuple[str, ...] = ("momentum", "inverse_dynamics")
 
@@ -34,8 +36,14 @@ ESTIMATOR_KINDS: tuple[str, ...] = ("momentum", "inverse_dynamics")
 class ExternalTorqueEstimator(Protocol):
     """tau_ext = tau_sens - tau_nom (eq. 25 sign, = -J^T F) from one sensor frame per control step."""
 
+    @property
+    def estimate_nm(self) -> np.ndarray:
+        """The last tau_ext [Nm] (7,), a copy."""
+        ...
+
     def reset(self, frame: SensorFrame) -> None:
-        """Start (or restart) from `frame` with a zero estimate."""
+        """Start (or restart) at `frame` in the steady state of an arm at rest there: the estimate
+        is the static residual tau_sens - g(q) (zero for an exact model and nobody touching)."""
         ...
 
     def update(self, frame: SensorFrame) -> np.ndarray:
@@ -174,7 +182,7 @@ class InverseDynamicsEstimator:
         return self._estimate.copy()
 
     def reset(self, frame: SensorFrame) -> None:
-        """Filters at steady state for the arm at rest in `frame`; estimate zero."""
+        """Filters at steady state for the arm at rest in `frame`: estimate tau_sens - g(q)."""
         self._estimate = np.zeros(7)
         self._started = False
         if not _finite_frame(frame):
@@ -184,6 +192,7 @@ class InverseDynamicsEstimator:
         _, bias = self._dyn.inverse(np.zeros(7))
         self._meas_lp.reset(frame.tau_sensed_nm - bias)
         self._acc_lp.reset(np.zeros(7))
+        self._estimate = np.asarray(frame.tau_sensed_nm, dtype=float) - bias
         self._qd_prev = np.array(frame.qd_rad_s, dtype=float)
         self._t_prev = frame.t_s
         self._started = True
@@ -280,7 +289,9 @@ class MomentumObserver:
         return mass, bias, qd
 
     def reset(self, frame: SensorFrame) -> None:
-        """p_0 = M(q) qd of `frame`, sigma = 0, r = 0."""
+        """p_0 = M(q) qd of `frame` and the observer's steady state for an arm at rest there:
+        r = -(tau_sens - b), sigma = -r / K_d (so the estimate starts at the static residual, with
+        no 1/K_O transient)."""
         self._r = np.zeros(7)
         self._sigma = np.zeros(7)
         self._started = False
@@ -289,6 +300,8 @@ class MomentumObserver:
             return
         mass, bias, qd = self._evaluate(frame)
         self._p0 = mass @ qd
+        self._r = -(np.asarray(frame.tau_sensed_nm, dtype=float) - bias)
+        self._sigma = -self._r / self.discrete_gain_1_s(self._T)
         self._bias_prev, self._m_prev, self._qd_prev = bias, mass, qd.copy()
         self._t_prev = frame.t_s
         self._started = True
@@ -334,3 +347,33 @@ def make_external_torque_estimator(
     raise ConfigError(
         f"unknown external torque estimator '{kind}'; accepted: {', '.join(ESTIMATOR_KINDS)}"
     )
+
+
+def rest_offset_settings_from_config(config: Config) -> RestOffsetSettings:
+    """`[interaction] touch_rest_offset_s`, `touch_rest_speed_rad_s`, `touch_rest_relearn_rad`."""
+    c = config.interaction
+    return RestOffsetSettings(
+        window_s=c.touch_rest_offset_s,
+        speed_rad_s=c.touch_rest_speed_rad_s,
+        relearn_rad=c.touch_rest_relearn_rad,
+    )
+
+
+def external_torque_estimator_from_config(
+    config: Config, kind: str | None = None, nominal_model: mujoco.MjModel | None = None
+) -> ExternalTorqueEstimator:
+    """The controller's estimator: `kind` (default `interaction.touch_estimator`) on the nominal
+    model (`build_nominal_model(config)` unless given), with the rest offset learned while the arm
+    is still (`touch_rest_offset_s` > 0, module `rest_offset`)."""
+    c = config.interaction
+    estimator = make_external_torque_estimator(
+        c.touch_estimator if kind is None else kind,
+        build_nominal_model(config) if nominal_model is None else nominal_model,
+        config.control.sample_time_s,
+        momentum_gain_1_s=c.momentum_observer_gain_1_s,
+        acceleration_filter_hz=c.acceleration_filter_hz,
+    )
+    settings = rest_offset_settings_from_config(config)
+    if not settings.enabled:
+        return estimator
+    return RestOffsetEstimator(estimator, settings, config.control.sample_time_s)

@@ -1,0 +1,155 @@
+"""The rest offset of an external-torque estimate without an identified model (DESIGN.md 13).
+
+A nominal model that is not the robot (link masses off by 5-20 %, a torque-sensor offset) leaves a
+residual tau_sens - tau_nom of several Nm with nobody touching the arm: 10 % mass error reads about
+4 Nm on joint 2 of the iiwa at home, above the 1 Nm touch dead-band, and the arm "yields" to it.
+DLR's practice for contact sensing: subtract the residual measured with the arm still.
+
+`RestOffsetEstimator` wraps an `ExternalTorqueEstimator` and returns raw - offset, where the offset is
+what the raw estimate reads while the arm is still:
+
+- from `reset` on, for the first `window_s` (the start-up: nobody touches the arm yet, the
+  controller settles the rod and the joint loop its tracking error): the running mean of the raw
+  estimate, whatever the arm does (a simulated or real arm starting from a held pose is not in the
+  controller's equilibrium at once, and the rod's first balancing swing moves joints at 0.4 rad/s);
+- later, when the arm has been still (every |qd| < `speed_rad_s`) for `window_s`: the mean raw
+  estimate over that window, but only at a rest configuration at least `relearn_rad` (largest joint
+  difference) from where the offset was last learned. The model error depends on the configuration
+  (gravity torques), a touch does not move the configuration: a change of the residual at the same
+  rest configuration is a touch and is kept, a new rest configuration after a yield, a teach-device
+  move or an avoidance gets its own offset.
+
+Limits (documented, not hidden): a push during the start-up, or one that holds the arm still
+at a new configuration for `window_s` (e.g. against a joint limit), is taken as rest; between rest
+configurations the offset of the last one is used, so the model error's change along a motion
+still shows (the identified model of `[nominal_model]` removes that).
+"""
+
+from __future__ import annotations
+
+import math
+from collections import deque
+from dataclasses import dataclass
+from typing import Protocol
+
+import numpy as np
+
+from nullspace_balance.errors import DesignError
+from nullspace_balance.robot import SensorFrame
+
+
+class _Estimator(Protocol):
+    @property
+    def estimate_nm(self) -> np.ndarray: ...
+
+    def reset(self, frame: SensorFrame) -> None: ...
+
+    def update(self, frame: SensorFrame) -> np.ndarray: ...
+
+
+@dataclass(frozen=True)
+class RestOffsetSettings:
+    """`[interaction] touch_rest_*`: when the arm counts as still and how the offset is learned."""
+
+    window_s: float  # still this long before the mean residual is learned (0: never learn)
+    speed_rad_s: float  # still: every joint speed below this
+    relearn_rad: float  # a new offset only this far (largest joint) from the last rest pose
+
+    def __post_init__(self) -> None:
+        for name in ("window_s", "speed_rad_s", "relearn_rad"):
+            value = getattr(self, name)
+            if not (math.isfinite(value) and value >= 0.0):
+                raise DesignError(f"rest offset {name} must be finite and >= 0, got {value}")
+
+    @property
+    def enabled(self) -> bool:
+        """False for window_s = 0: the raw estimate is passed on unchanged."""
+        return self.window_s > 0.0
+
+
+class RestOffsetEstimator:
+    """tau_ext = raw - offset (eq. 25 sign), the offset learned while the arm is still."""
+
+    def __init__(
+        self, inner: _Estimator, settings: RestOffsetSettings, sample_time_s: float
+    ) -> None:
+        if not (math.isfinite(sample_time_s) and sample_time_s > 0.0):
+            raise DesignError(f"sample time must be positive, got {sample_time_s}")
+        self.inner = inner
+        self.settings = settings
+        self._T = sample_time_s
+        self._window: deque[np.ndarray] = deque(
+            maxlen=max(1, round(settings.window_s / sample_time_s))
+        )
+        self.offset_nm = np.zeros(7)
+        self.q_learned_rad: np.ndarray | None = None
+        self.learned_count = 0  # offsets taken: the start-up one, then one per new rest pose
+        self._estimate = np.zeros(7)
+        self._startup_sum = np.zeros(7)
+        self._startup_count = 0
+
+    @property
+    def rejected_frames(self) -> int:
+        """Non-finite frames the wrapped estimator refused."""
+        return int(getattr(self.inner, "rejected_frames", 0))
+
+    @property
+    def estimate_nm(self) -> np.ndarray:
+        """The last tau_ext = raw - offset [Nm] (a copy)."""
+        return self._estimate.copy()
+
+    def _still(self, frame: SensorFrame) -> bool:
+        qd = np.asarray(frame.qd_rad_s, dtype=float)
+        return bool(np.all(np.isfinite(qd)) and np.max(np.abs(qd)) < self.settings.speed_rad_s)
+
+    def _learn(self, offset_nm: np.ndarray, q_rad: np.ndarray) -> None:
+        self.offset_nm = np.array(offset_nm, dtype=float)
+        self.q_learned_rad = np.array(q_rad, dtype=float)
+        self.learned_count += 1
+
+    @property
+    def starting_up(self) -> bool:
+        """True during the first `window_s` after reset (the offset is the running mean)."""
+        return self.settings.enabled and self._startup_count < self._window.maxlen
+
+    def reset(self, frame: SensorFrame) -> None:
+        """Reset the wrapped estimator and start the start-up mean at `frame`."""
+        self.inner.reset(frame)
+        self._window.clear()
+        self.offset_nm = np.zeros(7)
+        self.q_learned_rad = None
+        self._startup_sum = np.zeros(7)
+        self._startup_count = 0
+        self._estimate = self._startup(self.inner.estimate_nm, frame)
+
+    def _startup(self, raw: np.ndarray, frame: SensorFrame) -> np.ndarray:
+        if np.all(np.isfinite(frame.q_rad)) and np.all(np.isfinite(raw)):
+            self._startup_sum += raw
+            self._startup_count += 1
+            self.offset_nm = self._startup_sum / self._startup_count
+            self.q_learned_rad = np.array(frame.q_rad, dtype=float)
+            if not self.starting_up:
+                self.learned_count += 1
+        return raw - self.offset_nm
+
+    def update(self, frame: SensorFrame) -> np.ndarray:
+        """tau_ext [Nm] (7,) = raw - offset; learns a new offset after `window_s` of rest."""
+        raw = self.inner.update(frame)
+        if self.starting_up:
+            self._estimate = self._startup(raw, frame)
+            return self._estimate.copy()
+        if self.settings.enabled:
+            if self._still(frame) and np.all(np.isfinite(frame.q_rad)):
+                self._window.append(raw)
+            else:
+                self._window.clear()
+            if len(self._window) == self._window.maxlen:
+                q = np.asarray(frame.q_rad, dtype=float)
+                moved = (
+                    self.q_learned_rad is None
+                    or float(np.max(np.abs(q - self.q_learned_rad))) > self.settings.relearn_rad
+                )
+                if moved:
+                    self._learn(np.mean(np.array(self._window), axis=0), q)
+        self._estimate = raw - self.offset_nm
+        return self._estimate.copy()
