@@ -163,7 +163,8 @@ class InteractionConfig(BaseModel):
     touch_estimator: Literal["momentum", "inverse_dynamics"]
     momentum_observer_gain_1_s: Annotated[float, Field(gt=0.0, le=1000.0)]
     acceleration_filter_hz: Annotated[float, Field(gt=0.0, le=500.0)]
-    touch_rest_offset_s: Annotated[float, Field(ge=0.0, le=60.0)]
+    touch_rest_offset: Literal["auto", "on", "off"]
+    touch_rest_offset_s: Annotated[float, Field(gt=0.0, le=60.0)]
     touch_rest_speed_rad_s: Annotated[float, Field(gt=0.0, le=1.0)]
     touch_rest_relearn_rad: Annotated[float, Field(ge=0.0, le=3.14)]
     avoidance_weight: NonNegativeFloat

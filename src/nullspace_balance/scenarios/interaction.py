@@ -46,6 +46,7 @@ COMMAND_LEGS = ((2.0, 2.0, 0.15), (4.0, 2.0, -0.15), (6.0, 2.0, -0.10), (8.0, 2.
 # touch: 20 N along the plane normal at the robot spec's push point (the elbow link), for 2 s
 PUSH_FORCE_N = np.array([0.0, 20.0, 0.0])  # in the plane frame
 PUSH_START_S, PUSH_END_S = 2.5, 4.5
+AFTER_PUSH_SETTLE_S = 0.2  # the estimate (1/K_O = 20 ms) and the yield's low-pass have settled
 
 # avoid: a 5 cm sphere comes along the plane normal toward the elbow, stops where it would cut links
 # 3-5 (and stays clear of the shoulder, which no self motion can move away), then leaves (plane frame)
@@ -95,6 +96,7 @@ class InteractionPlan:
 
     command: bool = False
     touch: bool = False
+    push: bool = True  # with `touch`: the scripted push (False: the touch subtask, nobody pushing)
     avoid_obstacle_moves: bool = False
     avoid_subtask: bool = False
 
@@ -125,7 +127,7 @@ def run_plan(request: RunRequest, plan: InteractionPlan) -> ClosedLoopResult:
         )
 
     def events(t_s: float, robot: SimulatedRobot, controller: NullspaceBalanceController) -> None:
-        if plan.touch:
+        if plan.touch and plan.push:
             on = PUSH_START_S <= t_s < PUSH_END_S
             spec = robot.spec
             force = push_force_n if on else np.zeros(3)
@@ -165,6 +167,7 @@ def interaction_metrics(
 
     n = min(len(t), len(base["t_s"]))
     base_window = base["t_s"][:n] >= INTERACTION_START_S
+    metrics.update(rest_metrics(baseline, config))
     metrics.update(
         {
             "elbow_displacement_max_m": float(np.max(np.linalg.norm(elbow - elbow[0], axis=1))),
@@ -180,6 +183,38 @@ def interaction_metrics(
         }
     )
     return metrics
+
+
+def rest_metrics(baseline: ClosedLoopResult, config: Config) -> dict[str, Any]:
+    """What the arm does with nobody touching it (issue 8), from the same-seed baseline run after it
+    settled (t >= INTERACTION_START_S, when the interactions of the paired run start):
+
+    - `tau_ext_rest_max_nm`: the largest |tau_ext| of the controller's estimate over joints and time
+      (model error and sensor offsets the estimator has not removed; compare the touch dead-band);
+    - `elbow_creep_baseline_m`: the elbow's largest displacement from where it was at that instant.
+    """
+    log = baseline.log
+    settled = log["t_s"] >= INTERACTION_START_S
+    if not np.any(settled):
+        raise ScenarioTooShortError(
+            f"the baseline run ended at {log['t_s'][-1]:.2f} s, before it settled at "
+            f"{INTERACTION_START_S} s"
+        )
+    estimate = log[f"tau_ext_{config.interaction.touch_estimator}_nm"][settled]
+    elbow = log["p_world_elbow_m"][settled]
+    return {
+        "tau_ext_rest_max_nm": float(np.max(np.abs(estimate))),
+        "elbow_creep_baseline_m": float(np.max(np.linalg.norm(elbow - elbow[0], axis=1))),
+    }
+
+
+def elbow_creep_after_push_m(run: ClosedLoopResult) -> float:
+    """`touch` only (nothing else moves the elbow then): the elbow's largest displacement after the
+    push from where it was once the push had ended; a phantom touch keeps the arm yielding."""
+    log = run.log
+    after = log["t_s"] >= PUSH_END_S + AFTER_PUSH_SETTLE_S
+    elbow = log["p_world_elbow_m"][after]
+    return float(np.max(np.linalg.norm(elbow - elbow[:1], axis=1), initial=0.0))
 
 
 def touch_metrics(run: ClosedLoopResult, config: Config) -> dict[str, Any]:
@@ -199,10 +234,15 @@ def touch_metrics(run: ClosedLoopResult, config: Config) -> dict[str, Any]:
     cos = float(disp @ push_dir / max(np.linalg.norm(disp), 1e-12))
     steady = (t >= PUSH_START_S + 0.1) & (t < PUSH_END_S)
     truth = log["tau_ext_true_nm"]
+    # after the push (truth 0 again, estimator settled): a model error the rest offset does not
+    # remove reads as a phantom touch at the yielded pose
+    after = t >= PUSH_END_S + AFTER_PUSH_SETTLE_S
+    estimate = log[f"tau_ext_{config.interaction.touch_estimator}_nm"]
     out: dict[str, Any] = {
         "yield_direction_cos": cos,
         "push_force_n": float(np.linalg.norm(push_force_n)),
         "elbow_yield_during_push_m": float(np.linalg.norm(disp)),
+        "tau_ext_after_push_max_nm": float(np.max(np.abs(estimate[after]), initial=0.0)),
     }
     for kind in ("momentum", "inverse_dynamics"):
         # the estimate is in the paper's sign, tau_sens - tau_nom = -J^T F
@@ -231,10 +271,14 @@ def run_command(request: RunRequest) -> ScenarioResult:
 
 
 def run_touch(request: RunRequest) -> ScenarioResult:
-    """A 20 N push on link 4 makes the arm yield through its nullspace (fig. 8)."""
-    run, base = _run_pair(request, InteractionPlan(touch=True), InteractionPlan())
+    """A 20 N push on link 4 makes the arm yield through its nullspace (fig. 8). The baseline has
+    the touch subtask on and nobody pushing: what a model error alone makes the arm do."""
+    run, base = _run_pair(
+        request, InteractionPlan(touch=True), InteractionPlan(touch=True, push=False)
+    )
     metrics = interaction_metrics(run, base, request.config)
     metrics.update(touch_metrics(run, request.config))
+    metrics["elbow_creep_after_push_m"] = elbow_creep_after_push_m(run)
     figures = {"fig8_touch": touch_figure(run.log, PUSH_START_S, PUSH_END_S)}
     return ScenarioResult(metrics=metrics, log=run.log, figures=figures)
 

@@ -28,7 +28,11 @@ from nullspace_balance.config import Config
 from nullspace_balance.errors import ConfigError, DesignError
 from nullspace_balance.model.build import ModelIndex, build_nominal_model
 from nullspace_balance.robot import SensorFrame
-from nullspace_balance.sensing.rest_offset import RestOffsetEstimator, RestOffsetSettings
+from nullspace_balance.sensing.rest_offset import (
+    RestOffsetEstimator,
+    RestOffsetSettings,
+    SensorOffsetCorrection,
+)
 
 ESTIMATOR_KINDS: tuple[str, ...] = ("momentum", "inverse_dynamics")
 
@@ -359,21 +363,43 @@ def rest_offset_settings_from_config(config: Config) -> RestOffsetSettings:
     )
 
 
+def has_identified_model(config: Config) -> bool:
+    """True when `[nominal_model]` carries identified link parameters or torque-sensor offsets."""
+    n = config.nominal_model
+    return bool(n.link_mass_kg or n.link_com_m or n.link_inertia_kg_m2 or n.torque_offset_nm)
+
+
+def rest_offset_enabled(config: Config) -> bool:
+    """`interaction.touch_rest_offset`: "on", "off", or "auto" (on without an identified model)."""
+    mode = config.interaction.touch_rest_offset
+    return mode == "on" or (mode == "auto" and not has_identified_model(config))
+
+
 def external_torque_estimator_from_config(
     config: Config, kind: str | None = None, nominal_model: mujoco.MjModel | None = None
 ) -> ExternalTorqueEstimator:
-    """The controller's estimator: `kind` (default `interaction.touch_estimator`) on the nominal
-    model (`build_nominal_model(config)` unless given), with the rest offset learned while the arm
-    is still (`touch_rest_offset_s` > 0, module `rest_offset`)."""
+    """The controller's estimator of eq. 25 as the configuration asks for it.
+
+    `kind` (default `interaction.touch_estimator`) on the nominal model (`build_nominal_model`:
+    the identified link parameters of `[nominal_model]` where given), fed tau_sensed minus the
+    identified `nominal_model.torque_offset_nm`, and with the rest offset learned while the arm is
+    still (`rest_offset.RestOffsetEstimator`) when `rest_offset_enabled(config)`. Joint friction
+    needs no model here: the torque sensors sit on the link side of the gearbox (DESIGN.md 7, 13).
+    """
     c = config.interaction
-    estimator = make_external_torque_estimator(
+    estimator: ExternalTorqueEstimator = make_external_torque_estimator(
         c.touch_estimator if kind is None else kind,
         build_nominal_model(config) if nominal_model is None else nominal_model,
         config.control.sample_time_s,
         momentum_gain_1_s=c.momentum_observer_gain_1_s,
         acceleration_filter_hz=c.acceleration_filter_hz,
     )
-    settings = rest_offset_settings_from_config(config)
-    if not settings.enabled:
-        return estimator
-    return RestOffsetEstimator(estimator, settings, config.control.sample_time_s)
+    if config.nominal_model.torque_offset_nm:
+        estimator = SensorOffsetCorrection(
+            estimator, np.array(config.nominal_model.torque_offset_nm)
+        )
+    if rest_offset_enabled(config):
+        estimator = RestOffsetEstimator(
+            estimator, rest_offset_settings_from_config(config), config.control.sample_time_s
+        )
+    return estimator

@@ -12,14 +12,17 @@ what the raw estimate reads while the arm is still:
   controller settles the rod and the joint loop its tracking error): the running mean of the raw
   estimate, whatever the arm does (a simulated or real arm starting from a held pose is not in the
   controller's equilibrium at once, and the rod's first balancing swing moves joints at 0.4 rad/s);
-- later, when the arm has been still (every |qd| < `speed_rad_s`) for `window_s`: the mean raw
-  estimate over that window, but only at a rest configuration at least `relearn_rad` (largest joint
-  difference) from where the offset was last learned. The model error depends on the configuration
+- at the first rest after the start-up (every |qd| < `speed_rad_s` for `window_s`): the mean raw
+  estimate over that window replaces the start-up mean (which includes the start transient);
+- later, after `window_s` of rest: the mean raw estimate over that window, but only at a rest
+  configuration at least `relearn_rad` (largest joint difference) from where the offset was last
+  learned. The model error depends on the configuration
   (gravity torques), a touch does not move the configuration: a change of the residual at the same
   rest configuration is a touch and is kept, a new rest configuration after a yield, a teach-device
   move or an avoidance gets its own offset.
 
-Limits (documented, not hidden): a push during the start-up, or one that holds the arm still
+Limits (documented, not hidden): a push during the start-up or the first rest after it, or one
+that holds the arm still
 at a new configuration for `window_s` (e.g. against a joint limit), is taken as rest; between rest
 configurations the offset of the last one is used, so the model error's change along a motion
 still shows (the identified model of `[nominal_model]` removes that).
@@ -27,6 +30,7 @@ still shows (the identified model of `[nominal_model]` removes that).
 
 from __future__ import annotations
 
+import dataclasses
 import math
 from collections import deque
 from dataclasses import dataclass
@@ -51,7 +55,7 @@ class _Estimator(Protocol):
 class RestOffsetSettings:
     """`[interaction] touch_rest_*`: when the arm counts as still and how the offset is learned."""
 
-    window_s: float  # still this long before the mean residual is learned (0: never learn)
+    window_s: float  # the start-up mean, and the rest needed before a new offset is learned
     speed_rad_s: float  # still: every joint speed below this
     relearn_rad: float  # a new offset only this far (largest joint) from the last rest pose
 
@@ -60,11 +64,45 @@ class RestOffsetSettings:
             value = getattr(self, name)
             if not (math.isfinite(value) and value >= 0.0):
                 raise DesignError(f"rest offset {name} must be finite and >= 0, got {value}")
+        if self.window_s <= 0.0 or self.speed_rad_s <= 0.0:
+            raise DesignError(
+                f"rest offset window_s and speed_rad_s must be > 0, got {self.window_s}, "
+                f"{self.speed_rad_s}"
+            )
+
+
+class SensorOffsetCorrection:
+    """Subtracts known torque-sensor offsets (`[nominal_model] torque_offset_nm`, identified) from
+    tau_sensed before the wrapped estimator sees the frame."""
+
+    def __init__(self, inner: _Estimator, torque_offset_nm: np.ndarray) -> None:
+        offset = np.asarray(torque_offset_nm, dtype=float)
+        if offset.shape != (7,) or not np.all(np.isfinite(offset)):
+            raise DesignError(f"torque_offset_nm must be 7 finite values, got {offset!r}")
+        self.inner = inner
+        self.torque_offset_nm = offset
 
     @property
-    def enabled(self) -> bool:
-        """False for window_s = 0: the raw estimate is passed on unchanged."""
-        return self.window_s > 0.0
+    def rejected_frames(self) -> int:
+        """Non-finite frames the wrapped estimator refused."""
+        return int(getattr(self.inner, "rejected_frames", 0))
+
+    @property
+    def estimate_nm(self) -> np.ndarray:
+        """The wrapped estimator's last tau_ext [Nm]."""
+        return self.inner.estimate_nm
+
+    def _corrected(self, frame: SensorFrame) -> SensorFrame:
+        tau = np.asarray(frame.tau_sensed_nm, dtype=float) - self.torque_offset_nm
+        return dataclasses.replace(frame, tau_sensed_nm=tau)
+
+    def reset(self, frame: SensorFrame) -> None:
+        """Reset the wrapped estimator on the corrected frame."""
+        self.inner.reset(self._corrected(frame))
+
+    def update(self, frame: SensorFrame) -> np.ndarray:
+        """tau_ext [Nm] of the wrapped estimator on tau_sensed - torque_offset_nm."""
+        return self.inner.update(self._corrected(frame))
 
 
 class RestOffsetEstimator:
@@ -78,6 +116,7 @@ class RestOffsetEstimator:
         self.inner = inner
         self.settings = settings
         self._T = sample_time_s
+        self._window_frames = max(1, round(settings.window_s / sample_time_s))
         self._window: deque[np.ndarray] = deque(
             maxlen=max(1, round(settings.window_s / sample_time_s))
         )
@@ -87,6 +126,7 @@ class RestOffsetEstimator:
         self._estimate = np.zeros(7)
         self._startup_sum = np.zeros(7)
         self._startup_count = 0
+        self._provisional = True  # the start-up offset, until the first rest window replaces it
 
     @property
     def rejected_frames(self) -> int:
@@ -110,7 +150,7 @@ class RestOffsetEstimator:
     @property
     def starting_up(self) -> bool:
         """True during the first `window_s` after reset (the offset is the running mean)."""
-        return self.settings.enabled and self._startup_count < self._window.maxlen
+        return self._startup_count < self._window_frames
 
     def reset(self, frame: SensorFrame) -> None:
         """Reset the wrapped estimator and start the start-up mean at `frame`."""
@@ -120,6 +160,7 @@ class RestOffsetEstimator:
         self.q_learned_rad = None
         self._startup_sum = np.zeros(7)
         self._startup_count = 0
+        self._provisional = True
         self._estimate = self._startup(self.inner.estimate_nm, frame)
 
     def _startup(self, raw: np.ndarray, frame: SensorFrame) -> np.ndarray:
@@ -138,18 +179,18 @@ class RestOffsetEstimator:
         if self.starting_up:
             self._estimate = self._startup(raw, frame)
             return self._estimate.copy()
-        if self.settings.enabled:
-            if self._still(frame) and np.all(np.isfinite(frame.q_rad)):
-                self._window.append(raw)
-            else:
-                self._window.clear()
-            if len(self._window) == self._window.maxlen:
-                q = np.asarray(frame.q_rad, dtype=float)
-                moved = (
-                    self.q_learned_rad is None
-                    or float(np.max(np.abs(q - self.q_learned_rad))) > self.settings.relearn_rad
-                )
-                if moved:
-                    self._learn(np.mean(np.array(self._window), axis=0), q)
+        if self._still(frame) and np.all(np.isfinite(frame.q_rad)):
+            self._window.append(raw)
+        else:
+            self._window.clear()
+        if len(self._window) == self._window.maxlen:
+            q = np.asarray(frame.q_rad, dtype=float)
+            moved = (
+                self.q_learned_rad is None
+                or float(np.max(np.abs(q - self.q_learned_rad))) > self.settings.relearn_rad
+            )
+            if moved or self._provisional:
+                self._learn(np.mean(np.array(self._window), axis=0), q)
+                self._provisional = False
         self._estimate = raw - self.offset_nm
         return self._estimate.copy()
