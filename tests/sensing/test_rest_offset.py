@@ -70,13 +70,13 @@ def _frame(t_s: float, q: np.ndarray, speed: float) -> SensorFrame:
 
 
 def test_learner_logic_startup_touch_kept_new_pose_relearned() -> None:
-    """Start-up mean while moving, replaced at the first rest; at the same pose a step is a touch;
+    """Start-up low-pass while moving, replaced at the first rest; at the same pose a step is a touch;
     a new rest pose relearns."""
     n_win = round(SETTINGS.window_s / T_S)  # 50 frames
     q0, q1 = np.zeros(7), np.full(7, 0.2)
     residual0, touch, residual1 = np.full(7, 4.0), np.full(7, 3.0), np.full(7, -2.0)
     script: list[tuple[np.ndarray, np.ndarray, float]] = []  # (raw, q, speed)
-    script += [(residual0 + 0.1 * (-1) ** k, q0, 0.3) for k in range(n_win)]  # start-up, moving
+    script += [(residual0 + 0.01 * (-1) ** k, q0, 0.3) for k in range(n_win)]  # start-up, moving
     script += [(residual0, q0, 0.0)] * (2 * n_win)  # at rest
     script += [(residual0 + touch, q0, 0.0)] * (2 * n_win)  # a push that does not move the arm
     script += [(residual1, q1, 0.5)] * 10  # moves to a new pose

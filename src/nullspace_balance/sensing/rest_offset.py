@@ -9,8 +9,9 @@ DLR's practice for contact sensing: subtract the residual measured with the arm 
 what the raw estimate reads while the arm is still:
 
 - from `reset` on, for the first `window_s` (the start-up: nobody touches the arm yet, the
-  controller settles the rod and the joint loop its tracking error): the running mean of the raw
-  estimate, whatever the arm does (a simulated or real arm starting from a held pose is not in the
+  controller settles the rod and the joint loop its tracking error): the raw estimate through a
+  first-order low-pass of time constant `window_s` / 4 (it forgets the start transient), frozen at
+  the end of the window, whatever the arm does (a simulated or real arm starting from a held pose is not in the
   controller's equilibrium at once, and the rod's first balancing swing moves joints at 0.4 rad/s);
 - at the first rest after the start-up (every |qd| < `speed_rad_s` for `window_s`): the mean raw
   estimate over that window replaces the start-up mean (which includes the start transient);
@@ -124,7 +125,6 @@ class RestOffsetEstimator:
         self.q_learned_rad: np.ndarray | None = None
         self.learned_count = 0  # offsets taken: the start-up one, then one per new rest pose
         self._estimate = np.zeros(7)
-        self._startup_sum = np.zeros(7)
         self._startup_count = 0
         self._provisional = True  # the start-up offset, until the first rest window replaces it
 
@@ -149,7 +149,7 @@ class RestOffsetEstimator:
 
     @property
     def starting_up(self) -> bool:
-        """True during the first `window_s` after reset (the offset is the running mean)."""
+        """True during the first `window_s` after reset (the offset follows the raw estimate)."""
         return self._startup_count < self._window_frames
 
     def reset(self, frame: SensorFrame) -> None:
@@ -158,16 +158,20 @@ class RestOffsetEstimator:
         self._window.clear()
         self.offset_nm = np.zeros(7)
         self.q_learned_rad = None
-        self._startup_sum = np.zeros(7)
         self._startup_count = 0
         self._provisional = True
         self._estimate = self._startup(self.inner.estimate_nm, frame)
 
     def _startup(self, raw: np.ndarray, frame: SensorFrame) -> np.ndarray:
         if np.all(np.isfinite(frame.q_rad)) and np.all(np.isfinite(raw)):
-            self._startup_sum += raw
+            if self._startup_count == 0:
+                self.offset_nm = np.array(raw, dtype=float)
+            else:
+                tau_s = self.settings.window_s / 4.0
+                self.offset_nm = self.offset_nm + (raw - self.offset_nm) * (
+                    self._T / (tau_s + self._T)
+                )
             self._startup_count += 1
-            self.offset_nm = self._startup_sum / self._startup_count
             self.q_learned_rad = np.array(frame.q_rad, dtype=float)
             if not self.starting_up:
                 self.learned_count += 1
