@@ -16,7 +16,7 @@ import mujoco
 import numpy as np
 import pytest
 
-from nullspace_balance.config import Config, load_config
+from nullspace_balance.config import EXACT_PLANT_OVERRIDES, Config, load_config
 from nullspace_balance.model.build import build_model
 from nullspace_balance.robot import JointCommand, SensorFrame
 from nullspace_balance.sensing.external_torque import MomentumObserver
@@ -86,7 +86,7 @@ class Swing:
 
 @pytest.fixture(scope="module")
 def locked() -> Config:
-    return load_config(overrides=["pendulum.locked=true"])
+    return load_config(overrides=[*EXACT_PLANT_OVERRIDES, "pendulum.locked=true"])
 
 
 @pytest.fixture(scope="module")

@@ -14,7 +14,7 @@ import mujoco
 import numpy as np
 import pytest
 
-from nullspace_balance.config import Config, load_config
+from nullspace_balance.config import EXACT_PLANT_OVERRIDES, Config, load_config
 from nullspace_balance.errors import NullspaceBalanceError
 from nullspace_balance.ik.kinematics import ArmKinematics
 from nullspace_balance.model.build import build_nominal_model, robot_spec
@@ -149,7 +149,7 @@ def _hold_then_move(
 
 @pytest.fixture(scope="module")
 def locked() -> Config:
-    return load_config(overrides=["pendulum.locked=true"])
+    return load_config(overrides=[*EXACT_PLANT_OVERRIDES, "pendulum.locked=true"])
 
 
 @pytest.fixture(scope="module")
@@ -205,14 +205,24 @@ def test_identified_sensor_offset_is_subtracted(locked: Config) -> None:
     offset = np.array([0.3, -0.25, 0.2, -0.3, 0.15, -0.1, 0.05])
     listed = "[" + ", ".join(str(v) for v in offset) + "]"
     identified = load_config(
-        overrides=["pendulum.locked=true", f"nominal_model.torque_offset_nm={listed}"]
+        overrides=[
+            *EXACT_PLANT_OVERRIDES,
+            "pendulum.locked=true",
+            f"nominal_model.torque_offset_nm={listed}",
+        ]
     )
     assert has_identified_model(identified) and not rest_offset_enabled(identified)
     assert rest_offset_enabled(locked) and not has_identified_model(locked)
     est = external_torque_estimator_from_config(identified)
     assert isinstance(est, SensorOffsetCorrection)
     bare = external_torque_estimator_from_config(
-        load_config(overrides=["pendulum.locked=true", "interaction.touch_rest_offset=off"])
+        load_config(
+            overrides=[
+                *EXACT_PLANT_OVERRIDES,
+                "pendulum.locked=true",
+                "interaction.touch_rest_offset=off",
+            ]
+        )
     )
     robot = SimulatedRobot(locked, seed=4)
     sensors = OffsetSensors(robot, offset)
