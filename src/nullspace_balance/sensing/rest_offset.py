@@ -1,32 +1,33 @@
 """The rest offset of an external-torque estimate without an identified model (DESIGN.md 13).
 
-A nominal model that is not the robot (link masses off by 5-20 %, a torque-sensor offset) leaves a
-residual tau_sens - tau_nom of several Nm with nobody touching the arm: 10 % mass error reads about
-4 Nm on joint 2 of the iiwa at home, above the 1 Nm touch dead-band, and the arm "yields" to it.
-DLR's practice for contact sensing: subtract the residual measured with the arm still.
+A nominal model that is not the robot (link parameters off by 5-20 %, torque-sensor offsets) leaves
+a residual tau_sens - tau_nom of Nm with nobody touching the arm: the iiwa at home reads 1.0 Nm on
+the default realistic plant, 1.65 Nm with `plant.link_mass_error_percent = 10`, 3.9 Nm with every
+link 10 % heavier, against a 1 Nm touch dead-band, and the arm "yields" to it. DLR's practice for
+contact sensing: subtract the residual measured with the arm still.
 
 `RestOffsetEstimator` wraps an `ExternalTorqueEstimator` and returns raw - offset, where the offset is
-what the raw estimate reads while the arm is still:
+what the raw estimate reads while the arm is still (`[interaction] touch_rest_*`):
 
-- from `reset` on, for the first `window_s` (the start-up: nobody touches the arm yet, the
-  controller settles the rod and the joint loop its tracking error): the raw estimate through a
-  first-order low-pass of time constant `window_s` / 4 (it forgets the start transient), frozen at
-  the end of the window, whatever the arm does (a simulated or real arm starting from a held pose is not in the
-  controller's equilibrium at once, and the rod's first balancing swing moves joints at 0.4 rad/s);
-- at the first rest after the start-up (every |qd| < `speed_rad_s` for `window_s`): the mean raw
-  estimate over that window replaces the start-up mean (which includes the start transient);
+- start-up, the first `window_s` after `reset` (nobody touches the arm yet): the offset follows the
+  raw estimate through a first-order low-pass of time constant `window_s` / 4, whatever the arm
+  does (an arm starting from a held pose is not in the controller's equilibrium at once, and the
+  rod's first balancing swing moves joints at 0.4 rad/s), and freezes at the end of the window;
+- the first rest after the start-up (every |qd| < `speed_rad_s` for `window_s`): the mean raw
+  estimate over that window replaces the start-up value;
 - later, after `window_s` of rest: the mean raw estimate over that window, but only at a rest
   configuration at least `relearn_rad` (largest joint difference) from where the offset was last
-  learned. The model error depends on the configuration
-  (gravity torques), a touch does not move the configuration: a change of the residual at the same
-  rest configuration is a touch and is kept, a new rest configuration after a yield, a teach-device
-  move or an avoidance gets its own offset.
+  learned. The model error depends on the configuration (gravity torques), a touch does not move
+  it: a change of the residual at the same rest configuration is a touch and is kept; a new rest
+  configuration after a yield, a teach-device move or an avoidance gets its own offset.
 
 Limits (documented, not hidden): a push during the start-up or the first rest after it, or one
-that holds the arm still
-at a new configuration for `window_s` (e.g. against a joint limit), is taken as rest; between rest
-configurations the offset of the last one is used, so the model error's change along a motion
-still shows (the identified model of `[nominal_model]` removes that).
+that holds the arm still at a new configuration for `window_s` (e.g. against a joint limit), is
+taken as rest. Between rest configurations the offset of the last one is used, so the model error's
+change along a motion still shows (`interact`, joint 3 swung by 110 deg: 1.1 Nm on joint 2 until the
+arm rests there, 0.07 Nm after); an identified `[nominal_model]` removes that. With every link 32 %
+light (another engine's iiwa) the phantom at a yielded pose exceeds the dead-band, the arm creeps and
+never rests: such a model needs identification.
 """
 
 from __future__ import annotations
