@@ -25,9 +25,10 @@ Limits (documented, not hidden): a push during the start-up or the first rest af
 that holds the arm still at a new configuration for `window_s` (e.g. against a joint limit), is
 taken as rest. Between rest configurations the offset of the last one is used, so the model error's
 change along a motion still shows (`interact`, joint 3 swung by 110 deg: 1.1 Nm on joint 2 until the
-arm rests there, 0.07 Nm after); an identified `[nominal_model]` removes that. With every link 32 %
-light (another engine's iiwa) the phantom at a yielded pose exceeds the dead-band, the arm creeps and
-never rests: such a model needs identification.
+arm rests there, 0.07 Nm after); an identified `[nominal_model]` removes that. With every link's
+mass and inertia x 0.68 (another engine's iiwa, 17.5 kg instead of 25.6 kg) `touch` read 5.5 Nm at
+the yielded pose after the push and the elbow crept 0.19 m without resting: such a model needs
+identification.
 """
 
 from __future__ import annotations
