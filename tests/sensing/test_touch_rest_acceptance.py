@@ -14,8 +14,13 @@ import numpy as np
 import pytest
 
 from nullspace_balance.config import EXACT_PLANT_OVERRIDES, load_config
+from nullspace_balance.controller.stack import StackRequest
+from nullspace_balance.devices.base import ScriptedDevice
+from nullspace_balance.robot import SensorFrame
 from nullspace_balance.scenarios.base import RunRequest
+from nullspace_balance.scenarios.closed_loop import run_closed_loop
 from nullspace_balance.scenarios.interaction import INTERACT, TOUCH
+from nullspace_balance.sim.plant import SimulatedRobot
 
 pytestmark = pytest.mark.acceptance
 
@@ -87,3 +92,34 @@ def test_interact_self_motion_on_the_default_plant() -> None:
     assert np.max(step) <= 0.2
     rested = t >= 8.3
     assert np.max(np.abs(est[rested])) <= 0.25
+
+
+def test_touch_loop_after_a_long_jog_needs_no_smoothing() -> None:
+    """README's touch-loop note: after a long elbow jog (live mode; touch paused while jogging) a
+    20 N push made the yield ring at the control rate through the estimate until the reflex stopped
+    the arm. Same run, exact plant, `touch_smoothing_s = 0`: with the old torque quadrature the
+    reflex stopped it (`excessive_force`, largest commanded joint step 0.0082 rad); with the period
+    mean it yields 0.094 m, largest joint step 0.0031 rad (measured)."""
+    config = load_config(overrides=[*EXACT_PLANT_OVERRIDES, "interaction.touch_smoothing_s=0"])
+    jog_end_s, push_s = 6.0, 7.0
+
+    def twist(t_s: float) -> np.ndarray:
+        return np.array([0.0, 0.06 if 2.0 <= t_s < jog_end_s else 0.0, 0.0, 0.0, 0.0, 0.0])
+
+    teach = ScriptedDevice("teach_device", twist, period_s=0.01, stop_s=jog_end_s)
+
+    def stack(robot: SimulatedRobot, frame: SensorFrame) -> StackRequest:
+        return StackRequest(teach_device=teach, touch=True, pause_touch_while_teaching=True)
+
+    def events(t_s: float, robot: SimulatedRobot, controller: object) -> None:
+        force = np.array([0.0, 20.0, 0.0]) if push_s <= t_s < push_s + 2.0 else np.zeros(3)
+        robot.apply_force("push", robot.spec.push_body, force, robot.spec.push_point_m)
+
+    result = run_closed_loop(RunRequest(config, 0, push_s + 2.0), stack=stack, events=events)
+    log = result.log
+    t, elbow = log["t_s"], log["p_world_elbow_m"]
+    i_push = int(np.searchsorted(t, push_s))
+    assert np.linalg.norm(elbow[i_push] - elbow[0]) > 0.12  # the jog: measured 0.167 m
+    assert result.stop_reason == "none"
+    assert np.linalg.norm(elbow[-1] - elbow[i_push]) >= 0.05  # measured 0.094 m
+    assert np.max(np.abs(np.diff(log["q_cmd_rad"][i_push:], axis=0))) <= 0.005
