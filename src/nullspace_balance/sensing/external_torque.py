@@ -155,9 +155,12 @@ class InverseDynamicsEstimator:
     one. The matching low-pass: the measured part tau_sens - (c + g) goes through the same filter, so
     both sides carry the same lag and the estimate is the low-passed true tau_ext, also while moving:
 
-        tau_ext = LP[tau_sens - c(q, qd) - g(q)] - M(q) LP[(qd_k - qd_{k-1}) / T]
+        tau_ext = LP[tau_sens - (b_k + b_{k-1}) / 2] - M(q) LP[(qd_k - qd_{k-1}) / T]
 
-    with c + g and M qdd from `mj_inverse` on the nominal model (M(q) varies slowly against the filter).
+    with b = c + g - passive and M qdd from `mj_inverse` on the nominal model (M(q) varies slowly
+    against the filter). tau_sens is the mean over the period [t_{k-1}, t_k], and so is the velocity
+    difference over T; the bias is taken at the same period mean (trapezoid of its end points; at
+    the end point alone, interact's fast swing read 0.40 Nm instead of 0.29 Nm with nobody touching).
     """
 
     def __init__(
@@ -175,6 +178,7 @@ class InverseDynamicsEstimator:
         self._acc_lp = _LowPass(acceleration_filter_hz, sample_time_s, filter_order, 7)
         self._meas_lp = _LowPass(acceleration_filter_hz, sample_time_s, filter_order, 7)
         self._qd_prev = np.zeros(7)
+        self._bias_prev = np.zeros(7)
         self._t_prev = math.nan
         self._estimate = np.zeros(7)
         self._started = False
@@ -197,6 +201,7 @@ class InverseDynamicsEstimator:
         self._meas_lp.reset(frame.tau_sensed_nm - bias)
         self._acc_lp.reset(np.zeros(7))
         self._estimate = np.asarray(frame.tau_sensed_nm, dtype=float) - bias
+        self._bias_prev = bias
         self._qd_prev = np.array(frame.qd_rad_s, dtype=float)
         self._t_prev = frame.t_s
         self._started = True
@@ -219,8 +224,9 @@ class InverseDynamicsEstimator:
         qdd_est = self._acc_lp(qdd_raw)
         self._dyn.set_state(frame.q_rad, qd)
         tau_nom, bias = self._dyn.inverse(qdd_est)
-        measured = self._meas_lp(frame.tau_sensed_nm - bias)
+        measured = self._meas_lp(frame.tau_sensed_nm - 0.5 * (bias + self._bias_prev))
         self._estimate = measured - (tau_nom - bias)
+        self._bias_prev = bias
         return self._estimate.copy()
 
 
