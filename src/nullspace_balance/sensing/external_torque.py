@@ -24,9 +24,15 @@ from typing import Protocol
 import mujoco
 import numpy as np
 
+from nullspace_balance.config import Config
 from nullspace_balance.errors import ConfigError, DesignError
-from nullspace_balance.model.build import ModelIndex
+from nullspace_balance.model.build import ModelIndex, build_nominal_model
 from nullspace_balance.robot import SensorFrame
+from nullspace_balance.sensing.rest_offset import (
+    RestOffsetEstimator,
+    RestOffsetSettings,
+    SensorOffsetCorrection,
+)
 
 ESTIMATOR_KINDS: tuple[str, ...] = ("momentum", "inverse_dynamics")
 
@@ -34,8 +40,14 @@ ESTIMATOR_KINDS: tuple[str, ...] = ("momentum", "inverse_dynamics")
 class ExternalTorqueEstimator(Protocol):
     """tau_ext = tau_sens - tau_nom (eq. 25 sign, = -J^T F) from one sensor frame per control step."""
 
+    @property
+    def estimate_nm(self) -> np.ndarray:
+        """The last tau_ext [Nm] (7,), a copy."""
+        ...
+
     def reset(self, frame: SensorFrame) -> None:
-        """Start (or restart) from `frame` with a zero estimate."""
+        """Start (or restart) at `frame` in the steady state of an arm at rest there: the estimate
+        is the static residual tau_sens - g(q) (zero for an exact model and nobody touching)."""
         ...
 
     def update(self, frame: SensorFrame) -> np.ndarray:
@@ -143,9 +155,12 @@ class InverseDynamicsEstimator:
     one. The matching low-pass: the measured part tau_sens - (c + g) goes through the same filter, so
     both sides carry the same lag and the estimate is the low-passed true tau_ext, also while moving:
 
-        tau_ext = LP[tau_sens - c(q, qd) - g(q)] - M(q) LP[(qd_k - qd_{k-1}) / T]
+        tau_ext = LP[tau_sens - (b_k + b_{k-1}) / 2] - M(q) LP[(qd_k - qd_{k-1}) / T]
 
-    with c + g and M qdd from `mj_inverse` on the nominal model (M(q) varies slowly against the filter).
+    with b = c + g - passive and M qdd from `mj_inverse` on the nominal model (M(q) varies slowly
+    against the filter). tau_sens is the mean over the period [t_{k-1}, t_k], and so is the velocity
+    difference over T; the bias is taken at the same period mean (trapezoid of its end points; at
+    the end point alone, interact's fast swing read 0.40 Nm instead of 0.29 Nm with nobody touching).
     """
 
     def __init__(
@@ -163,6 +178,7 @@ class InverseDynamicsEstimator:
         self._acc_lp = _LowPass(acceleration_filter_hz, sample_time_s, filter_order, 7)
         self._meas_lp = _LowPass(acceleration_filter_hz, sample_time_s, filter_order, 7)
         self._qd_prev = np.zeros(7)
+        self._bias_prev = np.zeros(7)
         self._t_prev = math.nan
         self._estimate = np.zeros(7)
         self._started = False
@@ -174,7 +190,7 @@ class InverseDynamicsEstimator:
         return self._estimate.copy()
 
     def reset(self, frame: SensorFrame) -> None:
-        """Filters at steady state for the arm at rest in `frame`; estimate zero."""
+        """Filters at steady state for the arm at rest in `frame`: estimate tau_sens - g(q)."""
         self._estimate = np.zeros(7)
         self._started = False
         if not _finite_frame(frame):
@@ -184,6 +200,8 @@ class InverseDynamicsEstimator:
         _, bias = self._dyn.inverse(np.zeros(7))
         self._meas_lp.reset(frame.tau_sensed_nm - bias)
         self._acc_lp.reset(np.zeros(7))
+        self._estimate = np.asarray(frame.tau_sensed_nm, dtype=float) - bias
+        self._bias_prev = bias
         self._qd_prev = np.array(frame.qd_rad_s, dtype=float)
         self._t_prev = frame.t_s
         self._started = True
@@ -206,8 +224,9 @@ class InverseDynamicsEstimator:
         qdd_est = self._acc_lp(qdd_raw)
         self._dyn.set_state(frame.q_rad, qd)
         tau_nom, bias = self._dyn.inverse(qdd_est)
-        measured = self._meas_lp(frame.tau_sensed_nm - bias)
+        measured = self._meas_lp(frame.tau_sensed_nm - 0.5 * (bias + self._bias_prev))
         self._estimate = measured - (tau_nom - bias)
+        self._bias_prev = bias
         return self._estimate.copy()
 
 
@@ -219,19 +238,28 @@ class MomentumObserver:
     of J^T F, time constant 1/K_O, no acceleration needed. In MuJoCo terms C^T qd - g = Mdot qd -
     (qfrc_bias - qfrc_passive).
 
-    Discretisation at T = Ta (6 ms). With u = tau_sens + qfrc_passive - qfrc_bias of the nominal model
-    (rod as pivot load) at each frame,
+    Discretisation at T = Ta (6 ms). The torque sensor reads the mean link-side torque over the
+    period that ended at the frame (`SensorFrame.tau_sensed_nm`; the simulator's sensor model), so
+    T tau_sens_k is already the exact integral of the torque over [t_{k-1}, t_k]; only the bias
+    b = qfrc_bias - qfrc_passive of the nominal model (rod as pivot load), known at the frame
+    instants, is integrated by the trapezoidal rule:
 
-        sigma_k = sigma_{k-1} + T/2 (u_k + u_{k-1}) + (M_k - M_{k-1}) (qd_k + qd_{k-1}) / 2 + T r_{k-1}
+        sigma_k = sigma_{k-1} + T tau_sens_k - T/2 (b_k + b_{k-1})
+                  + (M_k - M_{k-1}) (qd_k + qd_{k-1}) / 2 + T r_{k-1}
         r_k     = K_d (p_k - p_0 - sigma_k)
 
-    (trapezoidal integral of the known rate; (M_k - M_{k-1}) qd_mid integrates Mdot qd), exact for the
-    nominal model up to the second-order quadrature error. Then r_k = (1 - K_d T) r_{k-1} + K_d T tau_J,
-    with tau_J the interval mean of J^T F. The plain gain K_d = K_O has the pole 1 - K_O T = 0.7 at
-    K_O = 50/s, T = 6 ms (time constant 16.8 ms instead of 20 ms; it oscillates for K_O T > 1 and is
-    unstable beyond 2). This class uses the zero-order-hold gain K_d = (1 - exp(-K_O T)) / T (43.2/s),
-    whose pole exp(-K_O T) = 0.741 is exactly the continuous observer's: a 1/K_O = 20 ms lag, stable
-    for every K_O > 0.
+    ((M_k - M_{k-1}) qd_mid integrates Mdot qd), exact for the nominal model up to the
+    second-order quadrature error of b and Mdot qd. A trapezoid over two torque means,
+    T/2 (tau_sens_k + tau_sens_{k-1}), would shift the torque by half a period against the momentum
+    p_k - p_{k-1}: an error of K_d T/2 (tau_sens_k - tau_sens_{k-1}) per step, i.e. a high-pass of
+    the sensed torque. In fast self motion (joint 3 braking at its speed bound, joint 2's torque
+    changing by tens of Nm per period) that read as a ringing "touch" of up to 3.4 Nm.
+
+    Then r_k = (1 - K_d T) r_{k-1} + K_d T tau_J, with tau_J the interval mean of J^T F. The plain
+    gain K_d = K_O has the pole 1 - K_O T = 0.7 at K_O = 50/s, T = 6 ms (time constant 16.8 ms
+    instead of 20 ms; it oscillates for K_O T > 1 and is unstable beyond 2). This class uses the
+    zero-order-hold gain K_d = (1 - exp(-K_O T)) / T (43.2/s), whose pole exp(-K_O T) = 0.741 is
+    exactly the continuous observer's: a 1/K_O = 20 ms lag, stable for every K_O > 0.
     """
 
     def __init__(
@@ -247,7 +275,7 @@ class MomentumObserver:
         self._p0 = np.zeros(7)
         self._sigma = np.zeros(7)
         self._r = np.zeros(7)
-        self._u_prev = np.zeros(7)
+        self._bias_prev = np.zeros(7)
         self._m_prev = np.zeros((7, 7))
         self._qd_prev = np.zeros(7)
         self._t_prev = math.nan
@@ -264,22 +292,27 @@ class MomentumObserver:
         return -math.expm1(-self.gain_1_s * dt_s) / dt_s
 
     def _evaluate(self, frame: SensorFrame) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """M(q_k), b_k = qfrc_bias - qfrc_passive and qd_k of the nominal model at `frame`."""
         qd = np.asarray(frame.qd_rad_s, dtype=float)
         self._dyn.set_state(frame.q_rad, qd)
         mass, bias = self._dyn.mass_and_bias()
-        return mass, frame.tau_sensed_nm - bias, qd
+        return mass, bias, qd
 
     def reset(self, frame: SensorFrame) -> None:
-        """p_0 = M(q) qd of `frame`, sigma = 0, r = 0."""
+        """p_0 = M(q) qd of `frame` and the observer's steady state for an arm at rest there:
+        r = -(tau_sens - b), sigma = -r / K_d (so the estimate starts at the static residual, with
+        no 1/K_O transient)."""
         self._r = np.zeros(7)
         self._sigma = np.zeros(7)
         self._started = False
         if not _finite_frame(frame):
             self.rejected_frames += 1
             return
-        mass, u, qd = self._evaluate(frame)
+        mass, bias, qd = self._evaluate(frame)
         self._p0 = mass @ qd
-        self._u_prev, self._m_prev, self._qd_prev = u, mass, qd.copy()
+        self._r = -(np.asarray(frame.tau_sensed_nm, dtype=float) - bias)
+        self._sigma = -self._r / self.discrete_gain_1_s(self._T)
+        self._bias_prev, self._m_prev, self._qd_prev = bias, mass, qd.copy()
         self._t_prev = frame.t_s
         self._started = True
 
@@ -294,15 +327,16 @@ class MomentumObserver:
         dt = frame.t_s - self._t_prev
         if not (dt > 0.0):
             dt = self._T
-        mass, u, qd = self._evaluate(frame)
+        mass, bias, qd = self._evaluate(frame)
         self._sigma = (
             self._sigma
-            + 0.5 * dt * (u + self._u_prev)
+            + dt * np.asarray(frame.tau_sensed_nm, dtype=float)  # period mean: exact integral
+            - 0.5 * dt * (bias + self._bias_prev)
             + 0.5 * (mass - self._m_prev) @ (qd + self._qd_prev)
             + dt * self._r
         )
         self._r = self.discrete_gain_1_s(dt) * (mass @ qd - self._p0 - self._sigma)
-        self._u_prev, self._m_prev, self._qd_prev = u, mass, qd
+        self._bias_prev, self._m_prev, self._qd_prev = bias, mass, qd
         self._t_prev = frame.t_s
         return -self._r
 
@@ -323,3 +357,55 @@ def make_external_torque_estimator(
     raise ConfigError(
         f"unknown external torque estimator '{kind}'; accepted: {', '.join(ESTIMATOR_KINDS)}"
     )
+
+
+def rest_offset_settings_from_config(config: Config) -> RestOffsetSettings:
+    """`[interaction] touch_rest_offset_s`, `touch_rest_speed_rad_s`, `touch_rest_relearn_rad`."""
+    c = config.interaction
+    return RestOffsetSettings(
+        window_s=c.touch_rest_offset_s,
+        speed_rad_s=c.touch_rest_speed_rad_s,
+        relearn_rad=c.touch_rest_relearn_rad,
+    )
+
+
+def has_identified_model(config: Config) -> bool:
+    """True when `[nominal_model]` carries identified link parameters or torque-sensor offsets."""
+    n = config.nominal_model
+    return bool(n.link_mass_kg or n.link_com_m or n.link_inertia_kg_m2 or n.torque_offset_nm)
+
+
+def rest_offset_enabled(config: Config) -> bool:
+    """`interaction.touch_rest_offset`: "on", "off", or "auto" (on without an identified model)."""
+    mode = config.interaction.touch_rest_offset
+    return mode == "on" or (mode == "auto" and not has_identified_model(config))
+
+
+def external_torque_estimator_from_config(
+    config: Config, kind: str | None = None, nominal_model: mujoco.MjModel | None = None
+) -> ExternalTorqueEstimator:
+    """The controller's estimator of eq. 25 as the configuration asks for it.
+
+    `kind` (default `interaction.touch_estimator`) on the nominal model (`build_nominal_model`:
+    the identified link parameters of `[nominal_model]` where given), fed tau_sensed minus the
+    identified `nominal_model.torque_offset_nm`, and with the rest offset learned while the arm is
+    still (`rest_offset.RestOffsetEstimator`) when `rest_offset_enabled(config)`. Joint friction
+    needs no model here: the torque sensors sit on the link side of the gearbox (DESIGN.md 7, 13).
+    """
+    c = config.interaction
+    estimator: ExternalTorqueEstimator = make_external_torque_estimator(
+        c.touch_estimator if kind is None else kind,
+        build_nominal_model(config) if nominal_model is None else nominal_model,
+        config.control.sample_time_s,
+        momentum_gain_1_s=c.momentum_observer_gain_1_s,
+        acceleration_filter_hz=c.acceleration_filter_hz,
+    )
+    if config.nominal_model.torque_offset_nm:
+        estimator = SensorOffsetCorrection(
+            estimator, np.array(config.nominal_model.torque_offset_nm)
+        )
+    if rest_offset_enabled(config):
+        estimator = RestOffsetEstimator(
+            estimator, rest_offset_settings_from_config(config), config.control.sample_time_s
+        )
+    return estimator
