@@ -1,7 +1,7 @@
 """External joint torque from what a torque-sensing arm measures (paper sec. 3.3, eq. 25; DESIGN.md 9).
 
 Input per control instant (Ta = 6 ms): a `SensorFrame` with noisy encoders q, velocities qd and the
-link-side joint torques tau_sens. Output: tau_ext (7,) [Nm] in the paper's sign convention
+link-side joint torques tau_sens. Output: tau_ext (n,) [Nm] in the paper's sign convention
 
     tau_ext = tau_sens - tau_nom = -J^T F
 
@@ -12,7 +12,7 @@ Both estimators return this sign.
 The nominal model is `build_model(config, rod_as_pivot_load=True)`: the rod's mass sits at the pivot
 with no inertia and its hinges are held at 0 on the estimator's own `MjData`, so the rod's weight (and
 the inertial force of the pivot mass) is part of tau_nom and is not read as a touch (DESIGN.md 6).
-Only the 7 arm dofs enter. Non-finite frames are never propagated: the last estimate is held and
+Only the n arm dofs enter. Non-finite frames are never propagated: the last estimate is held and
 counted in `rejected_frames`.
 """
 
@@ -42,7 +42,7 @@ class ExternalTorqueEstimator(Protocol):
 
     @property
     def estimate_nm(self) -> np.ndarray:
-        """The last tau_ext [Nm] (7,), a copy."""
+        """The last tau_ext [Nm] (n,), a copy."""
         ...
 
     def reset(self, frame: SensorFrame) -> None:
@@ -51,7 +51,7 @@ class ExternalTorqueEstimator(Protocol):
         ...
 
     def update(self, frame: SensorFrame) -> np.ndarray:
-        """(7,) tau_ext [Nm] after `frame`; always finite."""
+        """(n,) tau_ext [Nm] after `frame`; always finite."""
         ...
 
 
@@ -83,7 +83,7 @@ class _NominalDynamics:
         d.qvel[ix.arm_dof] = qd_rad_s
 
     def mass_and_bias(self) -> tuple[np.ndarray, np.ndarray]:
-        """M(q) (7, 7) and qfrc_bias - qfrc_passive (7,) of the arm at the state set last."""
+        """M(q) (n, n) and qfrc_bias - qfrc_passive (n,) of the arm at the state set last."""
         m, d = self.model, self.data
         mujoco.mj_fwdPosition(m, d)
         mujoco.mj_fwdVelocity(m, d)
@@ -94,7 +94,7 @@ class _NominalDynamics:
     def inverse(self, qdd_rad_s2: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """mj_inverse at the state set last with arm acceleration `qdd`, hinge acceleration 0.
 
-        Returns (tau_nom = M qdd + c + g - passive, c + g - passive), both (7,).
+        Returns (tau_nom = M qdd + c + g - passive, c + g - passive), both (n,).
         """
         m, d, dof = self.model, self.data, self.index.arm_dof
         d.qacc[:] = 0.0
@@ -174,13 +174,14 @@ class InverseDynamicsEstimator:
         if not (math.isfinite(sample_time_s) and sample_time_s > 0.0):
             raise DesignError(f"sample time must be positive, got {sample_time_s}")
         self._dyn = _NominalDynamics(nominal_model)
+        self._n = self._dyn.index.n_joints
         self._T = sample_time_s
-        self._acc_lp = _LowPass(acceleration_filter_hz, sample_time_s, filter_order, 7)
-        self._meas_lp = _LowPass(acceleration_filter_hz, sample_time_s, filter_order, 7)
-        self._qd_prev = np.zeros(7)
-        self._bias_prev = np.zeros(7)
+        self._acc_lp = _LowPass(acceleration_filter_hz, sample_time_s, filter_order, self._n)
+        self._meas_lp = _LowPass(acceleration_filter_hz, sample_time_s, filter_order, self._n)
+        self._qd_prev = np.zeros(self._n)
+        self._bias_prev = np.zeros(self._n)
         self._t_prev = math.nan
-        self._estimate = np.zeros(7)
+        self._estimate = np.zeros(self._n)
         self._started = False
         self.rejected_frames = 0
 
@@ -191,15 +192,15 @@ class InverseDynamicsEstimator:
 
     def reset(self, frame: SensorFrame) -> None:
         """Filters at steady state for the arm at rest in `frame`: estimate tau_sens - g(q)."""
-        self._estimate = np.zeros(7)
+        self._estimate = np.zeros(self._n)
         self._started = False
         if not _finite_frame(frame):
             self.rejected_frames += 1
             return
         self._dyn.set_state(frame.q_rad, frame.qd_rad_s)
-        _, bias = self._dyn.inverse(np.zeros(7))
+        _, bias = self._dyn.inverse(np.zeros(self._n))
         self._meas_lp.reset(frame.tau_sensed_nm - bias)
-        self._acc_lp.reset(np.zeros(7))
+        self._acc_lp.reset(np.zeros(self._n))
         self._estimate = np.asarray(frame.tau_sensed_nm, dtype=float) - bias
         self._bias_prev = bias
         self._qd_prev = np.array(frame.qd_rad_s, dtype=float)
@@ -270,14 +271,15 @@ class MomentumObserver:
         if not (math.isfinite(gain_1_s) and gain_1_s > 0.0):
             raise DesignError(f"momentum observer gain K_O must be positive, got {gain_1_s} 1/s")
         self._dyn = _NominalDynamics(nominal_model)
+        self._n = self._dyn.index.n_joints
         self._T = sample_time_s
         self.gain_1_s = gain_1_s
-        self._p0 = np.zeros(7)
-        self._sigma = np.zeros(7)
-        self._r = np.zeros(7)
-        self._bias_prev = np.zeros(7)
-        self._m_prev = np.zeros((7, 7))
-        self._qd_prev = np.zeros(7)
+        self._p0 = np.zeros(self._n)
+        self._sigma = np.zeros(self._n)
+        self._r = np.zeros(self._n)
+        self._bias_prev = np.zeros(self._n)
+        self._m_prev = np.zeros((self._n, self._n))
+        self._qd_prev = np.zeros(self._n)
         self._t_prev = math.nan
         self._started = False
         self.rejected_frames = 0
@@ -302,8 +304,8 @@ class MomentumObserver:
         """p_0 = M(q) qd of `frame` and the observer's steady state for an arm at rest there:
         r = -(tau_sens - b), sigma = -r / K_d (so the estimate starts at the static residual, with
         no 1/K_O transient)."""
-        self._r = np.zeros(7)
-        self._sigma = np.zeros(7)
+        self._r = np.zeros(self._n)
+        self._sigma = np.zeros(self._n)
         self._started = False
         if not _finite_frame(frame):
             self.rejected_frames += 1

@@ -123,10 +123,10 @@ class RestOffsetEstimator:
         self._window: deque[np.ndarray] = deque(
             maxlen=max(1, round(settings.window_s / sample_time_s))
         )
-        self.offset_nm = np.zeros(7)
+        self.offset_nm = np.zeros_like(inner.estimate_nm)
         self.q_learned_rad: np.ndarray | None = None
         self.learned_count = 0  # offsets taken: the start-up one, then one per new rest pose
-        self._estimate = np.zeros(7)
+        self._estimate = np.zeros_like(inner.estimate_nm)
         self._startup_count = 0
         self._provisional = True  # the start-up offset, until the first rest window replaces it
 
@@ -158,7 +158,7 @@ class RestOffsetEstimator:
         """Reset the wrapped estimator and start the start-up mean at `frame`."""
         self.inner.reset(frame)
         self._window.clear()
-        self.offset_nm = np.zeros(7)
+        self.offset_nm = np.zeros_like(self.inner.estimate_nm)
         self.q_learned_rad = None
         self._startup_count = 0
         self._provisional = True
