@@ -1,26 +1,44 @@
-"""Command-line interface `nullspace-balance` (typer): list scenarios, run one headless."""
+"""Command-line interface `nullspace-balance` (typer): list scenarios, run one headless.
+
+Exit codes (README "Exit codes"): 0 success; 1 internal error (one line, the traceback in a file)
+or a simulation that diverged; 2 bad input (one line naming the field, path or option; nothing
+run, nothing written); 3 the run completed but failed its own criterion (`runs.failed_criterion`);
+130 / 143 interrupted by SIGINT / SIGTERM (the outputs of what ran are written).
+"""
 
 from __future__ import annotations
 
 import contextlib
 import math
 import os
+import signal
 import sys
+import traceback
+from collections.abc import Callable
+from dataclasses import dataclass
 from pathlib import Path
-from typing import Annotated
+from typing import TYPE_CHECKING, Annotated, Any, NoReturn
 
+import click
 import typer
 from rich.console import Console
 from rich.table import Table
+from rich.text import Text
 
-from nullspace_balance.errors import NullspaceBalanceError
+from nullspace_balance.errors import NullspaceBalanceError, OutputError, RunInterrupted
+
+if TYPE_CHECKING:
+    from nullspace_balance.runs import RunFolder
 
 app = typer.Typer(
     add_completion=False,
     no_args_is_help=True,
+    rich_markup_mode=None,  # help texts are plain: "[s]" is a unit, not markup
+    pretty_exceptions_enable=False,
     help="A redundant 7-DOF arm balances an inverted pendulum while you move its nullspace.",
 )
-_console = Console()
+_console = Console(highlight=False)
+_err = Console(stderr=True, soft_wrap=True, highlight=False)
 
 # the options `run` and `identify` share
 OutOption = Annotated[Path, typer.Option("--out", help="output directory")]
@@ -30,23 +48,111 @@ SetOption = Annotated[
     typer.Option("--set", help="override one parameter: section.key=value (repeatable)"),
 ]
 SeedOption = Annotated[int, typer.Option("--seed", help="random seed of the sensor noise")]
-_err = Console(stderr=True, soft_wrap=True)
 
 
-def _refuse(message: str) -> None:
-    _err.print(f"error: {message}", markup=False, highlight=False)
+def _one_line(text: str, limit: int = 400) -> str:
+    line = " ".join(str(text).split())
+    return line if len(line) <= limit else line[: limit - 3] + "..."
+
+
+def _tell(message: str) -> None:
+    """One plain line on stderr (user text is never read as markup)."""
+    _err.print(_one_line(message), markup=False, highlight=False)
+
+
+def _say(message: str) -> None:
+    """Plain text on stdout."""
+    _console.print(message, markup=False, highlight=False)
+
+
+def _refuse(message: str) -> NoReturn:
+    _tell(f"error: {message}")
     raise typer.Exit(code=2)
+
+
+def _table(*headers: str, title: str | None = None) -> Table:
+    """A table whose headers and title are plain text (units such as "[s]" stay)."""
+    table = Table(title=Text(title) if title is not None else None)
+    for header in headers:
+        table.add_column(Text(header))
+    return table
+
+
+@dataclass
+class _Session:
+    """One invocation: the run folder once there is one (where a traceback goes)."""
+
+    folder: RunFolder | None = None
+
+
+def _guarded(body: Callable[[_Session], int]) -> None:
+    """The one top-level handler of every command: an unexpected exception becomes one line and
+    exit 1, its traceback written to the run folder (or a temporary file), never to the terminal."""
+    from nullspace_balance.runs import EXIT_INTERNAL_ERROR, write_traceback
+
+    session = _Session()
+    try:
+        code = body(session)
+    except (typer.Exit, click.exceptions.Exit):
+        raise
+    except KeyboardInterrupt as exc:  # before the run's own handling took over
+        code = exc.exit_code if isinstance(exc, RunInterrupted) else 130
+        if session.folder is not None:
+            with contextlib.suppress(Exception):
+                session.folder.finish("interrupted", code, "interrupted")
+        _tell("interrupted")
+        raise typer.Exit(code) from None
+    except Exception as exc:
+        path = write_traceback(traceback.format_exc(), session.folder)
+        line = _one_line(f"{type(exc).__name__}: {exc}", 300)
+        if session.folder is not None:
+            with contextlib.suppress(Exception):
+                session.folder.finish("error", EXIT_INTERNAL_ERROR, line)
+        _tell(f"internal error: {line} (traceback: {path})")
+        raise typer.Exit(EXIT_INTERNAL_ERROR) from None
+    if code:
+        raise typer.Exit(code)
 
 
 @app.command("list")
 def list_scenarios() -> None:
     """List the scenarios with a one-line description each."""
-    from nullspace_balance.scenarios.catalogue import scenarios
 
-    table = Table("scenario", "default duration [s]", "description")
-    for s in scenarios().values():
-        table.add_row(s.name, f"{s.default_duration_s:g}", s.description)
-    _console.print(table)
+    def body(session: _Session) -> int:
+        from nullspace_balance.scenarios.catalogue import scenarios
+
+        table = _table("scenario", "default duration [s]", "description")
+        for s in scenarios().values():
+            table.add_row(Text(s.name), Text(f"{s.default_duration_s:g}"), Text(s.description))
+        _console.print(table)
+        return 0
+
+    _guarded(body)
+
+
+def _load(
+    config: Path | None, set_: list[str] | None, extra: Any = None
+) -> Any:  # -> Config, refusing bad input
+    from nullspace_balance.config import load_config
+    from nullspace_balance.controller.loop import check_design
+
+    try:
+        cfg = load_config(config, set_ or (), extra=extra)
+        check_design(cfg)  # an unstabilisable LQR, a missing solver, ... refused before the run
+    except NullspaceBalanceError as exc:
+        _refuse(str(exc))
+    return cfg
+
+
+def _prepare(out: Path, info: dict[str, Any], guard: Any, session: _Session) -> RunFolder:
+    from nullspace_balance.runs import RunFolder
+
+    try:
+        folder = RunFolder.prepare(out, info, guard)
+    except OutputError as exc:
+        _refuse(str(exc))
+    session.folder = folder
+    return folder
 
 
 @app.command()
@@ -58,19 +164,40 @@ def run(
     seed: SeedOption = 0,
     duration: Annotated[float | None, typer.Option("--duration", help="simulated time [s]")] = None,
 ) -> None:
-    """Run SCENARIO headless; write metrics.json, figures/*.png and timeseries.csv to --out."""
-    from nullspace_balance.config import load_config
-    from nullspace_balance.controller.loop import check_design
+    """Run SCENARIO headless; write run.json, metrics.json, timing.json, config.toml,
+    timeseries.csv (streamed as it runs) and figures/*.png to --out."""
+    _guarded(lambda session: _run(session, scenario, out, config, set_, seed, duration))
+
+
+def _run(
+    session: _Session,
+    scenario: str,
+    out: Path,
+    config: Path | None,
+    set_: list[str] | None,
+    seed: int,
+    duration: float | None,
+) -> int:
+    import tomli_w
+
+    from nullspace_balance.runs import (
+        EXIT_CRITERION_FAILED,
+        EXIT_INTERNAL_ERROR,
+        EXIT_OK,
+        SignalGuard,
+        command_line,
+        config_sha256,
+        failed_criterion,
+        interrupted_outputs,
+    )
     from nullspace_balance.scenarios.base import RunRequest
     from nullspace_balance.scenarios.catalogue import get_scenario
 
     try:
         chosen = get_scenario(scenario)
-        cfg = load_config(config, set_ or (), extra=chosen.config_defaults)
-        check_design(cfg)  # an unstabilisable LQR, a missing solver, ... refused before the run
     except NullspaceBalanceError as exc:
         _refuse(str(exc))
-        return
+    cfg = _load(config, set_, chosen.config_defaults)
     if seed < 0:
         _refuse(f"--seed {seed}: must be a non-negative integer")
     duration_s = chosen.default_duration_s if duration is None else duration
@@ -81,18 +208,66 @@ def run(
             f"--duration {duration_s}: {chosen.name} needs at least {chosen.min_duration_s:g} s "
             f"(its scripted events end then); accepted: [{chosen.min_duration_s:g}, 3600]"
         )
-    if out.exists() and not out.is_dir():
-        _refuse(f"--out {out}: exists and is not a directory")
-    try:
-        result = chosen.run(RunRequest(config=cfg, seed=seed, duration_s=duration_s))
-    except NullspaceBalanceError as exc:
-        _err.print(f"run failed: {exc}", markup=False)
-        raise typer.Exit(code=1) from None
-    _write_outputs(out, cfg, result)
+    config_toml = tomli_w.dumps(cfg.to_dict())
+    info = {
+        "command": "run",
+        "scenario": chosen.name,
+        "seed": seed,
+        "duration_s": duration_s,
+        "command_line": command_line(sys.argv),
+        "config_sha256": config_sha256(config_toml),
+    }
+    with SignalGuard() as guard:
+        folder = _prepare(out, info, guard, session)
+        folder.write_text("config.toml", config_toml)
+        try:
+            result = chosen.run(
+                RunRequest(config=cfg, seed=seed, duration_s=duration_s, recorder=folder)
+            )
+        except RunInterrupted as exc:
+            with folder.writing():
+                metrics, figures = interrupted_outputs(folder, cfg.control.fall_threshold_deg, exc)
+                folder.close_logs()
+                folder.write_metrics(metrics)
+                folder.write_figures(figures)
+                where = (
+                    f" at {metrics['simulated_time_s']:.2f} s simulated"
+                    if "simulated_time_s" in metrics
+                    else ""
+                )
+                message = f"interrupted by {exc.signal_name}{where}"
+                folder.finish("interrupted", exc.exit_code, message)
+            rows = metrics["samples_logged"]
+            _tell(f"{message}: log ({rows} samples), metrics and figures of what ran in {out}")
+            return exc.exit_code
+        except NullspaceBalanceError as exc:
+            folder.finish("failed", EXIT_INTERNAL_ERROR, _one_line(str(exc)))
+            _tell(f"run failed: {exc}")
+            return EXIT_INTERNAL_ERROR
+        late: RunInterrupted | None = None
+        try:
+            with folder.writing():
+                folder.write_metrics(result.metrics)
+                folder.write_log(result.log)
+                folder.write_figures(result.figures)
+        except RunInterrupted as exc:  # the outputs are complete: the run had ended
+            late = exc
+        code, status, message = EXIT_OK, "succeeded", None
+        if result.metrics.get("simulation_error"):
+            code, status = EXIT_INTERNAL_ERROR, "failed"
+            message = f"run ended early: {result.metrics['simulation_error']}"
+        elif (why := failed_criterion(result.metrics)) is not None:
+            code, status, message = EXIT_CRITERION_FAILED, "failed_criterion", why
+        if late is not None:
+            code, status = late.exit_code, "interrupted"
+            message = (
+                f"interrupted by {late.signal_name} after the run completed (outputs complete)"
+            )
+        folder.finish(status, code, message)
     _summary(chosen.name, result.metrics, out)
-    if result.metrics.get("simulation_error"):
-        _err.print(f"run ended early: {result.metrics['simulation_error']}", markup=False)
-        raise typer.Exit(code=1)
+    if message:
+        _tell(message)
+    return code
 
 
 @app.command()
@@ -106,45 +281,74 @@ def identify(
     and torque offsets from the joint torque sensors, and the Cartesian dynamics from circles
     (paper sec. 2.3, eq. 5-7); write metrics.json, figures/ and identified.toml (a `run --config`
     file) to --out."""
-    from nullspace_balance.config import load_config
-    from nullspace_balance.controller.loop import check_design
+    _guarded(lambda session: _identify(session, out, config, set_, seed))
 
-    try:
-        cfg = load_config(config, set_ or (), extra={"pendulum": {"locked": True}})
-        check_design(cfg)
-    except NullspaceBalanceError as exc:
-        _refuse(str(exc))
-        return
+
+def _identify(
+    session: _Session, out: Path, config: Path | None, set_: list[str] | None, seed: int
+) -> int:
+    import tomli_w
+
+    from nullspace_balance.runs import (
+        EXIT_INTERNAL_ERROR,
+        EXIT_OK,
+        SignalGuard,
+        command_line,
+        config_sha256,
+    )
+
+    cfg = _load(config, set_, {"pendulum": {"locked": True}})
     if seed < 0:
         _refuse(f"--seed {seed}: must be a non-negative integer")
     if not cfg.pendulum.locked:
         _refuse("pendulum.locked: identification needs the rod locked (true), got false")
-    if out.exists() and not out.is_dir():
-        _refuse(f"--out {out}: exists and is not a directory")
     import dataclasses
 
-    import tomli_w
-
     from nullspace_balance.identify import identify_robot
-    from nullspace_balance.log import write_metrics
     from nullspace_balance.plots.identification import dynamics_figure, identification_figure
     from nullspace_balance.sim.plant import SimulatedRobot
 
-    try:
-        robot = SimulatedRobot(cfg, seed=seed)
-        result = identify_robot(robot, cfg, truth=lambda: robot.truth().p_world_flange_m[:2])
-        result = dataclasses.replace(result, plant=cfg.plant.model_dump())  # the simulated robot
-    except NullspaceBalanceError as exc:
-        _err.print(f"identify failed: {exc}", markup=False)
-        raise typer.Exit(code=1) from None
-    metrics = result.metrics()
-    figures = out / "figures"
-    figures.mkdir(parents=True, exist_ok=True)
-    write_metrics(out / "metrics.json", metrics)
-    result.write_toml(out / "identified.toml")
-    (out / "config.toml").write_text(tomli_w.dumps(cfg.to_dict()))
-    identification_figure(result.cartesian).savefig(figures / "fig3.png", dpi=110)
-    dynamics_figure(result.dynamics).savefig(figures / "dynamics.png", dpi=110)
+    config_toml = tomli_w.dumps(cfg.to_dict())
+    info = {
+        "command": "identify",
+        "scenario": None,
+        "seed": seed,
+        "duration_s": None,
+        "command_line": command_line(sys.argv),
+        "config_sha256": config_sha256(config_toml),
+    }
+    with SignalGuard() as guard:
+        folder = _prepare(out, info, guard, session)
+        folder.write_text("config.toml", config_toml)
+        try:
+            robot = SimulatedRobot(cfg, seed=seed)
+            result = identify_robot(robot, cfg, truth=lambda: robot.truth().p_world_flange_m[:2])
+            result = dataclasses.replace(
+                result, plant=cfg.plant.model_dump()
+            )  # the simulated robot
+        except RunInterrupted as exc:
+            with folder.writing():
+                folder.write_metrics({"interrupted": True, "signal": exc.signal_name})
+                folder.finish("interrupted", exc.exit_code, f"interrupted by {exc.signal_name}")
+            _tell(f"interrupted by {exc.signal_name}: identification incomplete ({out})")
+            return exc.exit_code
+        except NullspaceBalanceError as exc:
+            folder.finish("failed", EXIT_INTERNAL_ERROR, _one_line(str(exc)))
+            _tell(f"identify failed: {exc}")
+            return EXIT_INTERNAL_ERROR
+        metrics = result.metrics()
+        with folder.writing():
+            folder.write_metrics(metrics)
+            toml_path = folder.path / "identified.toml"
+            result.write_toml(toml_path)
+            folder.record("identified.toml")
+            folder.write_figures(
+                {
+                    "fig3": identification_figure(result.cartesian),
+                    "dynamics": dynamics_figure(result.dynamics),
+                }
+            )
+            folder.finish("succeeded", EXIT_OK, result.cartesian.verdict)
     shown = {k: v for k, v in metrics.items() if k not in ("phase_gain_table", "dynamics")}
     shown.update(
         {
@@ -154,7 +358,8 @@ def identify(
         }
     )
     _summary("identify", shown, out)
-    _console.print(f"identified config: {out / 'identified.toml'}  ({result.cartesian.verdict})")
+    _say(f"identified config: {out / 'identified.toml'}  ({result.cartesian.verdict})")
+    return EXIT_OK
 
 
 @app.command()
@@ -175,16 +380,25 @@ def live(
 ) -> None:
     """Balance in real time. In the MuJoCo viewer, Ctrl + right-drag on a link pushes the arm (it
     yields through its nullspace) and on the green sphere moves the tracked obstacle (the arm
-    avoids it). With --panel a browser page jogs the elbow, pushes the arm and moves the sphere."""
-    from nullspace_balance.config import load_config
-    from nullspace_balance.controller.loop import check_design
+    avoids it). With --panel a browser page jogs the elbow, pushes the arm and moves the sphere
+    (open the printed URL: it carries the session's token). Ctrl+C ends the session (summary
+    printed, exit 130)."""
+    _guarded(lambda session: _live(session, config, set_, seed, duration, panel, port, viewer))
 
-    try:
-        cfg = load_config(config, set_ or ())
-        check_design(cfg)
-    except NullspaceBalanceError as exc:
-        _refuse(str(exc))
-        return
+
+def _live(
+    session: _Session,
+    config: Path | None,
+    set_: list[str] | None,
+    seed: int,
+    duration: float | None,
+    panel: bool,
+    port: int,
+    viewer: bool,
+) -> int:
+    from nullspace_balance.runs import EXIT_CRITERION_FAILED, EXIT_OK, SignalGuard
+
+    cfg = _load(config, set_)
     if duration is not None and not (math.isfinite(duration) and duration > 0.0):
         _refuse(f"--duration {duration}: must be a positive finite number of seconds")
     if not viewer and not panel:
@@ -204,18 +418,18 @@ def live(
     from nullspace_balance.live.panel import ControlPanel
 
     def stopped(reason: str) -> None:
-        _console.print(f"[bold red]supervisor stop:[/] {reason} (the arm is held)")
+        _say(f"supervisor stop: {reason} (the arm is held)")
 
-    try:
-        with contextlib.ExitStack() as stack:
-            server = None
-            if panel:
-                try:
-                    server = stack.enter_context(ControlPanel(port=port))
-                except OSError as exc:
-                    _refuse(f"--port {port}: cannot serve the panel there ({exc})")
-                assert server is not None
-                _console.print(f"control panel: {server.url}")
+    with contextlib.ExitStack() as stack:
+        server = None
+        if panel:
+            try:
+                server = stack.enter_context(ControlPanel(port=port))
+            except OSError as exc:
+                _refuse(f"--port {port}: cannot serve the panel there ({exc})")
+            _say(f"control panel: {server.url}" if server is not None else "")
+        stack.enter_context(SignalGuard())  # SIGTERM ends the session like Ctrl+C
+        try:
             summary = run_live(
                 cfg,
                 seed=seed,
@@ -224,33 +438,21 @@ def live(
                 on_stop=stopped,
                 panel=server,
             )
-    except NullspaceBalanceError as exc:
-        _err.print(f"live failed: {exc}", markup=False)
-        raise typer.Exit(code=1) from None
-    except KeyboardInterrupt:
-        _console.print("interrupted")
-        raise typer.Exit(code=130) from None
-    table = Table("live session", "value")
+        except NullspaceBalanceError as exc:
+            _tell(f"live failed: {exc}")
+            return 1
+    table = _table("live session", "value")
     for key, value in vars(summary).items():
-        table.add_row(key, _format_value(value))
+        table.add_row(Text(key), Text(_format_value(value)))
     _console.print(table)
-
-
-def _write_outputs(out: Path, cfg: object, result: object) -> None:
-    import tomli_w
-
-    from nullspace_balance.config import Config
-    from nullspace_balance.log import write_metrics
-    from nullspace_balance.scenarios.base import ScenarioResult
-
-    assert isinstance(cfg, Config) and isinstance(result, ScenarioResult)
-    figures = out / "figures"
-    figures.mkdir(parents=True, exist_ok=True)
-    write_metrics(out / "metrics.json", result.metrics)
-    result.log.write_csv(out / "timeseries.csv")
-    (out / "config.toml").write_text(tomli_w.dumps(cfg.to_dict()))
-    for name, fig in result.figures.items():
-        fig.savefig(figures / f"{name}.png", dpi=110)
+    if summary.interrupted_by:
+        code = 128 + int(signal.Signals[summary.interrupted_by])
+        _tell(f"interrupted by {summary.interrupted_by} (session summary above)")
+        return code
+    if summary.stop_reason != "none":
+        _tell(f"supervisor stop: {summary.stop_reason}")
+        return EXIT_CRITERION_FAILED
+    return EXIT_OK
 
 
 def _format_value(value: object) -> str:
@@ -263,19 +465,33 @@ def _format_value(value: object) -> str:
     return str(value)
 
 
-def _summary(name: str, metrics: object, out: Path) -> None:
-    assert isinstance(metrics, dict)
-    table = Table("metric", "value", title=f"{name}")
+def _summary(name: str, metrics: Any, out: Path) -> None:
+    table = _table("metric", "value", title=name)
     for key, value in metrics.items():
-        table.add_row(key, _format_value(value))
+        table.add_row(Text(str(key)), Text(_format_value(value)))
     _console.print(table)
-    _console.print(f"metrics: {out / 'metrics.json'}   figures: {out / 'figures'}/")
+    _say(f"metrics: {out / 'metrics.json'}   figures: {out / 'figures'}/")
 
 
-def main() -> None:
-    """Entry point of the `nullspace-balance` script."""
+def main(argv: list[str] | None = None) -> None:
+    """Entry point of the `nullspace-balance` script. Click reports usage errors (exit 2); the
+    commands' own handler reports everything else; this catches what is left (one line, exit 1)."""
     os.environ.setdefault("MPLBACKEND", "Agg")
-    app()
+    try:
+        app(args=argv, prog_name="nullspace-balance")
+    except SystemExit:
+        raise
+    except KeyboardInterrupt:
+        _tell("interrupted")
+        sys.exit(130)
+    except Exception as exc:
+        from nullspace_balance.runs import write_traceback
+
+        path = write_traceback(traceback.format_exc(), None)
+        _tell(
+            f"internal error: {_one_line(f'{type(exc).__name__}: {exc}', 300)} (traceback: {path})"
+        )
+        sys.exit(1)
 
 
 if __name__ == "__main__":

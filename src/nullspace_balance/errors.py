@@ -31,3 +31,26 @@ class IkInputError(NullspaceBalanceError, ValueError):
 
 class IdentificationError(NullspaceBalanceError):
     """An identification experiment cannot run or its data do not determine the model."""
+
+
+class OutputError(NullspaceBalanceError):
+    """An output location cannot be used: names the path and the problem (checked before a run)."""
+
+
+class LogFormatError(NullspaceBalanceError):
+    """A streamed log got a sample whose signals differ from its first sample's."""
+
+
+class RunInterrupted(KeyboardInterrupt):
+    """SIGINT or SIGTERM ended a run. A `KeyboardInterrupt` (not an error of the package): no
+    `except Exception` swallows it, and code that handles Ctrl+C handles SIGTERM the same way."""
+
+    def __init__(self, signal_number: int, signal_name: str) -> None:
+        super().__init__(signal_name)
+        self.signal_number = signal_number
+        self.signal_name = signal_name
+
+    @property
+    def exit_code(self) -> int:
+        """The shell's convention: 128 + the signal number (130 SIGINT, 143 SIGTERM)."""
+        return 128 + self.signal_number

@@ -1,37 +1,121 @@
-"""Time-series logs and metrics as data: a run's results are values, written by the runner only."""
+"""Time-series logs and metrics as data: a run's results are values, written by the runner only.
+
+A log may stream to disk as it grows (`CsvLogStream`): rows are appended to a CSV file and flushed
+at least every `flush_interval_s`, so an interrupted or killed run keeps what it logged.
+"""
 
 from __future__ import annotations
 
-import csv
+import contextlib
 import json
 import math
-from collections.abc import Mapping
+import time
+from collections.abc import Callable, Mapping
+from contextlib import AbstractContextManager
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any
+from typing import Any, TextIO
 
 import numpy as np
 
+from nullspace_balance.errors import LogFormatError
+
+CriticalSection = Callable[[], AbstractContextManager[object]]
+"""A block that a signal must not cut in half (the runner defers SIGINT/SIGTERM to its end)."""
+
+
+def _csv_header(layout: tuple[tuple[str, int], ...]) -> str:
+    """One column per scalar signal, `name[i]` per component of a vector signal."""
+    names: list[str] = []
+    for name, width in layout:
+        names.extend([name] if width == 1 else [f"{name}[{i}]" for i in range(width)])
+    return ",".join(names)
+
+
+def _csv_line(values: np.ndarray) -> str:
+    return ",".join(f"{v:.9g}" for v in values.tolist())
+
+
+class CsvLogStream:
+    """Appends a log's samples to `path` as CSV rows; flushed to the OS at least every
+    `flush_interval_s` of wall time (and on `close`). The header is the first sample's signals."""
+
+    def __init__(self, path: Path, flush_interval_s: float = 0.5) -> None:
+        self.path = path
+        self.flush_interval_s = flush_interval_s
+        self.rows = 0
+        self._fh: TextIO | None = path.open("w", newline="")
+        self._layout: tuple[tuple[str, int], ...] | None = None
+        self._pending: list[str] = []
+        self._last_flush_s = time.monotonic()
+
+    def append(self, sample: Mapping[str, np.ndarray]) -> None:
+        """One row; every sample must carry the same signals with the same sizes as the first."""
+        layout = tuple((name, int(value.size)) for name, value in sample.items())
+        if self._layout is None:
+            self._layout = layout
+            self._pending.append(_csv_header(layout))
+        elif layout != self._layout:
+            raise LogFormatError(
+                f"{self.path.name}: a sample with signals {[n for n, _ in layout]} after "
+                f"{[n for n, _ in self._layout]}"
+            )
+        self._pending.append(_csv_line(np.concatenate([v.reshape(-1) for v in sample.values()])))
+        self.rows += 1
+        if time.monotonic() - self._last_flush_s >= self.flush_interval_s:
+            self.flush()
+
+    def flush(self) -> None:
+        """Write the pending rows and hand them to the OS."""
+        if self._fh is None:
+            return
+        if self._pending:
+            chunk, self._pending = self._pending, []
+            self._fh.write("\n".join(chunk) + "\n")
+        self._fh.flush()
+        self._last_flush_s = time.monotonic()
+
+    def close(self) -> None:
+        """Flush and close (idempotent)."""
+        if self._fh is not None:
+            self.flush()
+            self._fh.close()
+            self._fh = None
+
 
 class TimeSeriesLog:
-    """Append-only table of named signals (scalars or fixed-size vectors) sampled per control step."""
+    """Append-only table of named signals (scalars or fixed-size vectors) sampled per control step.
 
-    def __init__(self) -> None:
+    With a `stream`, every sample is also appended to its CSV file; `critical` guards each append
+    against being cut in half by a signal (the memory copy and the file stay consistent)."""
+
+    def __init__(
+        self,
+        stream: CsvLogStream | None = None,
+        critical: CriticalSection = contextlib.nullcontext,
+    ) -> None:
         self._columns: dict[str, list[np.ndarray]] = {}
+        self._stream = stream
+        self._critical = critical
 
     def append(self, **signals: Any) -> None:
         """Record one sample of each named signal."""
-        for name, value in signals.items():
-            self._columns.setdefault(name, []).append(np.atleast_1d(np.asarray(value, dtype=float)))
+        sample = {k: np.atleast_1d(np.asarray(v, dtype=float)) for k, v in signals.items()}
+        with self._critical():
+            for name, value in sample.items():
+                self._columns.setdefault(name, []).append(value)
+            if self._stream is not None:
+                self._stream.append(sample)
 
     def __len__(self) -> int:
-        return max((len(v) for v in self._columns.values()), default=0)
+        return min((len(v) for v in self._columns.values()), default=0)
 
     def arrays(self) -> dict[str, np.ndarray]:
         """Each signal as an array of shape (samples,) or (samples, k)."""
+        n = len(self)
         out = {}
         for name, rows in self._columns.items():
-            arr = np.vstack(rows)
+            arr = np.vstack(rows[:n]) if n else np.empty((0, rows[0].size if rows else 1))
             out[name] = arr[:, 0] if arr.shape[1] == 1 else arr
         return out
 
@@ -45,24 +129,18 @@ class TimeSeries:
     def __getitem__(self, name: str) -> np.ndarray:
         return self.signals[name]
 
+    def __len__(self) -> int:
+        return min((len(v) for v in self.signals.values()), default=0)
+
     def write_csv(self, path: Path) -> None:
-        """One column per scalar signal, `name[i]` per component of a vector signal."""
-        headers: list[str] = []
-        columns: list[np.ndarray] = []
-        for name, arr in self.signals.items():
-            if arr.ndim == 1:
-                headers.append(name)
-                columns.append(arr)
-            else:
-                for i in range(arr.shape[1]):
-                    headers.append(f"{name}[{i}]")
-                    columns.append(arr[:, i])
-        n = min((len(c) for c in columns), default=0)
+        """The same format as `CsvLogStream`: one column per scalar, `name[i]` per component."""
+        layout = tuple((n, 1 if a.ndim == 1 else int(a.shape[1])) for n, a in self.signals.items())
+        columns = [a.reshape(len(a), -1) for a in self.signals.values()]
+        n = len(self)
+        table = np.hstack([c[:n] for c in columns]) if columns else np.empty((0, 0))
         with path.open("w", newline="") as fh:
-            writer = csv.writer(fh)
-            writer.writerow(headers)
-            for k in range(n):
-                writer.writerow([f"{c[k]:.9g}" for c in columns])
+            fh.write(_csv_header(layout) + "\n")
+            fh.writelines(_csv_line(row) + "\n" for row in table)
 
 
 def clean_metrics(metrics: Mapping[str, Any]) -> dict[str, Any]:

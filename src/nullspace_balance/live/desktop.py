@@ -47,6 +47,8 @@ class LiveSummary:
     tilt_max_deg: float
     elbow_displacement_max_m: float
     min_obstacle_distance_m: float  # ground truth, arm links to the sphere
+    real_time_factor: float  # simulated time / wall time
+    interrupted_by: str = ""  # "SIGINT" / "SIGTERM" when a signal ended the session
 
 
 def live_stack(robot: SimulatedRobot, teach_device: Device | None = None) -> StackRequest:
@@ -133,51 +135,63 @@ def run_live(
     tilt_max = elbow_max = 0.0
     min_distance = math.inf
     reported = False
+    interrupted_by = ""
     wall0 = time.perf_counter()
     with viewer_factory(robot.model, robot.data) as viewer:
         _frame_the_scene(viewer)
-        while viewer.is_running() and (duration_s is None or robot.data.time < duration_s):
-            t0 = time.perf_counter()
-            with viewer.lock():
-                if panel is not None:
-                    _apply_panel(panel, robot, obstacle0)
-                frame = robot.read()
-                step = controller.step(frame)
-                robot.write(step.command)
-                robot.wait_for_next_cycle()
-                truth = robot.truth()
-            viewer.sync()
-            steps += 1
-            tilt_max = max(tilt_max, float(np.max(np.abs(np.degrees(truth.tilt_rad)))))
-            elbow_max = max(elbow_max, float(np.linalg.norm(truth.p_world_elbow_m - elbow0)))
-            min_distance = min(min_distance, true_obstacle_distance_m(robot))
-            if panel is not None and steps % 10 == 0:
-                panel.inputs.publish(
-                    {
-                        "t_s": round(truth.t_s, 3),
-                        "tilt_deg": np.round(np.degrees(truth.tilt_rad), 3).tolist(),
-                        "stop_reason": step.stop_reason.value,
-                        "elbow_displacement_m": round(elbow_max, 4),
-                        "obstacle_distance_m": round(true_obstacle_distance_m(robot), 4),
-                        "ik_mode": step.ik.mode.name,
-                    }
-                )
-            if step.stopped and not reported:
-                reported = True
-                if on_stop is not None:
-                    on_stop(step.stop_reason.value)
-            elapsed = time.perf_counter() - t0
-            if elapsed > T:
-                overruns += 1
-            elif real_time:
-                time.sleep(T - elapsed)
+        try:
+            while viewer.is_running() and (duration_s is None or robot.data.time < duration_s):
+                t0 = time.perf_counter()
+                with viewer.lock():
+                    if panel is not None:
+                        _apply_panel(panel, robot, obstacle0)
+                    frame = robot.read()
+                    step = controller.step(frame)
+                    robot.write(step.command)
+                    robot.wait_for_next_cycle()
+                    truth = robot.truth()
+                viewer.sync()
+                steps += 1
+                tilt_max = max(tilt_max, float(np.max(np.abs(np.degrees(truth.tilt_rad)))))
+                elbow_max = max(elbow_max, float(np.linalg.norm(truth.p_world_elbow_m - elbow0)))
+                min_distance = min(min_distance, true_obstacle_distance_m(robot))
+                if panel is not None and steps % 10 == 0:
+                    panel.inputs.publish(
+                        {
+                            "t_s": round(truth.t_s, 3),
+                            "tilt_deg": np.round(np.degrees(truth.tilt_rad), 3).tolist(),
+                            "stop_reason": step.stop_reason.value,
+                            "elbow_displacement_m": round(elbow_max, 4),
+                            "obstacle_distance_m": round(true_obstacle_distance_m(robot), 4),
+                            "ik_mode": step.ik.mode.name,
+                            "control_steps": steps,
+                            "overruns": overruns,
+                            "real_time_factor": round(
+                                truth.t_s / max(time.perf_counter() - wall0, 1e-9), 3
+                            ),
+                        }
+                    )
+                if step.stopped and not reported:
+                    reported = True
+                    if on_stop is not None:
+                        on_stop(step.stop_reason.value)
+                elapsed = time.perf_counter() - t0
+                if elapsed > T:
+                    overruns += 1
+                elif real_time:
+                    time.sleep(T - elapsed)
+        except KeyboardInterrupt as exc:  # Ctrl+C, or SIGTERM through the CLI's signal guard
+            interrupted_by = getattr(exc, "signal_name", "SIGINT")
+    wall_s = time.perf_counter() - wall0
     return LiveSummary(
         control_steps=steps,
         simulated_time_s=float(robot.data.time),
-        wall_time_s=time.perf_counter() - wall0,
+        wall_time_s=wall_s,
         overruns=overruns,
         stop_reason=controller.supervisor.reason.value,
         tilt_max_deg=tilt_max,
         elbow_displacement_max_m=elbow_max,
         min_obstacle_distance_m=min_distance,
+        real_time_factor=float(robot.data.time) / wall_s if wall_s > 0 else math.nan,
+        interrupted_by=interrupted_by,
     )

@@ -4,21 +4,35 @@ from __future__ import annotations
 
 from collections.abc import Callable, Mapping
 from dataclasses import dataclass, field
-from typing import Any
+from typing import Any, Protocol
 
 from matplotlib.figure import Figure
 
 from nullspace_balance.config import Config
-from nullspace_balance.log import TimeSeries
+from nullspace_balance.log import TimeSeries, TimeSeriesLog
+
+
+class RunRecorder(Protocol):
+    """Where a run's logs go as they grow (the run folder of `nullspace_balance.runs`)."""
+
+    def new_log(self) -> TimeSeriesLog:
+        """A log that streams to the next log file of the run."""
+        ...
 
 
 @dataclass(frozen=True, eq=False)
 class RunRequest:
-    """What the user asked for: validated configuration, seed, duration."""
+    """What the user asked for: validated configuration, seed, duration; and, from the command
+    line, the recorder the run's logs stream to (None: in memory only)."""
 
     config: Config
     seed: int
     duration_s: float
+    recorder: RunRecorder | None = None
+
+    def new_log(self) -> TimeSeriesLog:
+        """The log of one closed-loop run: streamed to disk when there is a recorder."""
+        return TimeSeriesLog() if self.recorder is None else self.recorder.new_log()
 
 
 @dataclass(frozen=True, eq=False)

@@ -17,7 +17,7 @@ import numpy as np
 from nullspace_balance.controller.loop import ControlStep, NullspaceBalanceController
 from nullspace_balance.controller.stack import StackRequest
 from nullspace_balance.errors import SimulationError
-from nullspace_balance.log import TimeSeries, TimeSeriesLog
+from nullspace_balance.log import TimeSeries
 from nullspace_balance.robot import RobotInterface, SensorFrame
 from nullspace_balance.scenarios.base import RunRequest
 from nullspace_balance.sim.plant import SimulatedRobot
@@ -74,7 +74,7 @@ def run_closed_loop(
     controller.install(stack(robot, frame))
     p0 = robot.truth().p_world_flange_m
     R0 = robot.truth().R_world_flange
-    log = TimeSeriesLog()
+    log = request.new_log()  # streamed to the run folder when run from the CLI
     n_cycles = round(request.duration_s / config.control.sample_time_s)
     fall_rad = math.radians(config.control.fall_threshold_deg)
     stop_after_fall = round(1.0 / config.control.sample_time_s)

@@ -8,7 +8,7 @@ import time
 import numpy as np
 from scipy.optimize import least_squares
 
-from nullspace_balance.log import TimeSeries, TimeSeriesLog
+from nullspace_balance.log import TimeSeries
 from nullspace_balance.plots.hold import hold_figure
 from nullspace_balance.robot import JointCommand
 from nullspace_balance.scenarios.base import RunRequest, Scenario, ScenarioResult
@@ -50,7 +50,7 @@ def run_hold(request: RunRequest) -> ScenarioResult:
     robot = SimulatedRobot(config, seed=request.seed)
     q_home = robot.truth().q_rad
     p0 = robot.truth().p_world_flange_m
-    log = TimeSeriesLog()
+    log = request.new_log()  # streamed to the run folder when run from the CLI
     n_cycles = round(request.duration_s / config.control.sample_time_s)
     wall0 = time.perf_counter()
     for _ in range(n_cycles):
