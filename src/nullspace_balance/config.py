@@ -18,7 +18,8 @@ from pydantic import BaseModel, ConfigDict, Field, ValidationError, model_valida
 from nullspace_balance.errors import ConfigError
 from nullspace_balance.model.spec import available_robots, load_robot_spec
 
-_FROZEN = ConfigDict(extra="forbid", frozen=True, allow_inf_nan=False, strict=False)
+# strict: a bool is not a number, a number is not a bool, a string is not read as either
+_FROZEN = ConfigDict(extra="forbid", frozen=True, allow_inf_nan=False, strict=True)
 
 PositiveFloat = Annotated[float, Field(gt=0.0)]
 NonNegativeFloat = Annotated[float, Field(ge=0.0)]
@@ -329,10 +330,46 @@ def parse_set_option(item: str) -> tuple[str, str, Any]:
     return section, key, value
 
 
+_TYPE_WORDS = {
+    "float_type": "a number",
+    "int_type": "a whole number",
+    "bool_type": "true or false",
+    "string_type": "a string",
+    "list_type": "a list [ ... ]",
+    "tuple_type": "a list [ ... ]",
+    "dict_type": "a table",
+    "model_type": "a table",
+}
+
+
+def _toml_kind(value: object) -> str:
+    if isinstance(value, bool):
+        return "a boolean"
+    if isinstance(value, int):
+        return "an integer"
+    if isinstance(value, float):
+        return "a float"
+    if isinstance(value, str):
+        return "a string"
+    if isinstance(value, list):
+        return "a list"
+    if isinstance(value, dict):
+        return "a table"
+    return f"a {type(value).__name__}"
+
+
+def _show(value: object) -> str:
+    text = str(value).lower() if isinstance(value, bool) else repr(value)
+    return text if len(text) <= 60 else text[:57] + "..."
+
+
 def _describe(error: ValidationError) -> str:
     first = error.errors()[0]
     field = ".".join(str(p) for p in first["loc"]) or "config"
     got = first.get("input")
+    kind = str(first["type"])
+    if kind in _TYPE_WORDS:  # strict types: say what the field takes and what it got
+        return f"{field}: {_TYPE_WORDS[kind]} accepted, got {_toml_kind(got)} {_show(got)}"
     if isinstance(got, float) and not math.isfinite(got):
         return f"{field}: {got} is not accepted; {first['msg'].lower()} (finite numbers only)"
     if first["type"] == "missing":
@@ -359,12 +396,23 @@ def load_config(
         if not path.is_file():
             raise ConfigError(f"--config {path}: not a file; give the path of a TOML file")
         try:
-            user = tomllib.loads(path.read_text())
+            user = tomllib.loads(path.read_text(encoding="utf-8"))
+        except UnicodeDecodeError:
+            raise ConfigError(f"--config {path}: not a text file (TOML is UTF-8 text)") from None
+        except OSError as exc:
+            raise ConfigError(f"--config {path}: cannot read it ({exc.strerror or exc})") from None
         except tomllib.TOMLDecodeError as exc:
             raise ConfigError(f"--config {path}: not valid TOML ({exc})") from None
         data = _merge(data, user, str(path))
+    seen: dict[tuple[str, str], str] = {}
     for item in overrides:
         section, key, value = parse_set_option(item)
+        if (section, key) in seen:
+            raise ConfigError(
+                f"--set {item}: {section}.{key} is already set by --set {seen[section, key]}; "
+                "give each key once"
+            )
+        seen[section, key] = item
         data = _merge(data, {section: {key: value}}, f"--set {item}")
     try:
         return Config.model_validate(data)
