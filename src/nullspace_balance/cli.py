@@ -37,7 +37,7 @@ app = typer.Typer(
     pretty_exceptions_enable=False,
     help="A redundant 7-DOF arm balances an inverted pendulum while you move its nullspace.",
 )
-_console = Console(highlight=False)
+_console = Console(highlight=False, soft_wrap=True)
 _err = Console(stderr=True, soft_wrap=True, highlight=False)
 
 # the options `run` and `identify` share
