@@ -387,7 +387,22 @@ def load_config(
     """Build the validated configuration: shipped defaults, then `config_file`, then `overrides`.
 
     `extra` (applied before `overrides`) lets a scenario set its own defaults, e.g. a locked rod.
+    Every refusal is a ConfigError of one printable line (control characters of the input escaped).
     """
+    try:
+        return _load_config(config_file, overrides, extra)
+    except ConfigError as exc:
+        text = str(exc)
+        if text.isprintable():
+            raise
+        raise ConfigError("".join(c if c.isprintable() else repr(c)[1:-1] for c in text)) from None
+
+
+def _load_config(
+    config_file: Path | None,
+    overrides: Sequence[str],
+    extra: Mapping[str, Mapping[str, Any]] | None,
+) -> Config:
     data = default_config_dict()
     if extra:
         data = _merge(data, extra, "scenario defaults")
