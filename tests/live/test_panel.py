@@ -227,3 +227,49 @@ def test_hostile_bodies_get_one_line_errors_and_no_traceback(
         assert _raw(panel, "GET", "/api/state", None, {})[0] == 200
     captured = capfd.readouterr()
     assert "Traceback" not in captured.err + captured.out
+
+
+def test_fifty_clients_are_all_served_without_a_client_error() -> None:
+    """Bounded load (50 threads x 8 requests, loopback): every request answered, none lost;
+    the overrun figure under load is measured by benchmarks/bench_panel_load.py."""
+    import threading
+
+    with ControlPanel(port=0) as panel:
+        panel.inputs.publish({"t_s": 0.0, "overruns": 0})
+        codes: list[int] = []
+        lock = threading.Lock()
+
+        def client() -> None:
+            for k in range(8):
+                if k % 2:
+                    code, _ = _post(panel, "api/twist", {"twist": [0, 0, 0, 0, 0, 0]})
+                else:
+                    with urllib.request.urlopen(panel.base_url + "api/state", timeout=30) as r:
+                        code = r.status
+                with lock:
+                    codes.append(code)
+
+        threads = [threading.Thread(target=client) for _ in range(50)]
+        for t in threads:
+            t.start()
+        for t in threads:
+            t.join(timeout=60)
+        assert codes == [200] * 400
+        assert panel.client_errors == 0
+
+
+def test_the_state_reports_overruns_and_the_real_time_factor() -> None:
+    with ControlPanel(port=0) as panel:
+
+        class Viewer(_PageViewer):
+            def sync(self) -> None:
+                self.count += 1
+
+        summary = run_live(
+            load_config(), viewer_factory=Viewer(panel, 40), real_time=False, panel=panel
+        )
+        with urllib.request.urlopen(panel.base_url + "api/state", timeout=5) as r:
+            state = json.loads(r.read())
+    assert summary.control_steps == 40 and summary.real_time_factor > 0
+    assert state["control_steps"] == 40 and state["overruns"] <= 40
+    assert state["real_time_factor"] > 0

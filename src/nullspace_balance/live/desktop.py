@@ -136,7 +136,7 @@ def run_live(
     min_distance = math.inf
     reported = False
     interrupted_by = ""
-    wall0 = time.perf_counter()
+    wall0 = schedule0 = time.perf_counter()
     with viewer_factory(robot.model, robot.data) as viewer:
         _frame_the_scene(viewer)
         try:
@@ -175,11 +175,15 @@ def run_live(
                     reported = True
                     if on_stop is not None:
                         on_stop(step.stop_reason.value)
-                elapsed = time.perf_counter() - t0
-                if elapsed > T:
+                now = time.perf_counter()
+                if now - t0 > T:
                     overruns += 1
-                elif real_time:
-                    time.sleep(T - elapsed)
+                if real_time:  # to a schedule, so late wake-ups do not add up to a slow clock
+                    due = schedule0 + steps * T
+                    if due - now < -0.1:  # too far behind (e.g. a stalled window): start afresh
+                        schedule0 = now - steps * T
+                    elif due > now:
+                        time.sleep(due - now)
         except KeyboardInterrupt as exc:  # Ctrl+C, or SIGTERM through the CLI's signal guard
             interrupted_by = getattr(exc, "signal_name", "SIGINT")
     wall_s = time.perf_counter() - wall0

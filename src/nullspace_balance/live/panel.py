@@ -13,8 +13,9 @@ No other web page can drive it: every request must name a loopback `Host` (127.0
 must have that `Origin`, `Content-Type: application/json` and the session's token (header
 `X-Panel-Token`; a random `secrets.token_urlsafe`, printed in the URL at start). Refusals are 403.
 Robustness: socket timeout `SOCKET_TIMEOUT_S`, bodies up to `MAX_BODY_BYTES` (413 above) nested at
-most `MAX_JSON_DEPTH` deep, a listen backlog of `LISTEN_BACKLOG`, a fixed pool of `WORKERS` handler
-threads (50 clients cannot starve the control loop of the interpreter), and a client that hangs up
+most `MAX_JSON_DEPTH` deep, a listen backlog of `LISTEN_BACKLOG`, at most `MAX_REQUESTS_PER_S` connections
+accepted per second and a fixed pool of `WORKERS` handler threads (50 clients hammering the API
+cannot starve the control loop of the interpreter lock), and a client that hangs up
 or times out is counted (`client_errors`), never printed.
 
 The page repeats a held button's request every 100 ms; an input older than `hold_s` counts as
@@ -48,6 +49,7 @@ MAX_BODY_BYTES = 4096
 MAX_JSON_DEPTH = 4
 LISTEN_BACKLOG = 64
 WORKERS = 4
+MAX_REQUESTS_PER_S = 400.0  # accepted connections per second (a page needs about 15)
 LOOPBACK_NAMES = ("127.0.0.1", "localhost", "[::1]")
 TOKEN_HEADER = "X-Panel-Token"
 
@@ -269,8 +271,15 @@ class _PanelServer(HTTPServer):
         self._pool = ThreadPoolExecutor(max_workers=WORKERS, thread_name_prefix="panel")
         self._errors_lock = threading.Lock()
         self.client_errors = 0
+        self._next_s = -math.inf
 
     def process_request(self, request: Any, client_address: Any) -> None:
+        # pace the accept loop: beyond MAX_REQUESTS_PER_S the clients wait in the kernel's listen
+        # queue, where they cost the control loop nothing (no thread, no interpreter lock)
+        now = time.monotonic()
+        self._next_s = max(self._next_s + 1.0 / MAX_REQUESTS_PER_S, now)
+        if self._next_s > now:
+            time.sleep(self._next_s - now)
         self._pool.submit(self._work, request, client_address)
 
     def _work(self, request: socket, client_address: Any) -> None:
