@@ -235,10 +235,10 @@ def _run(
                     if "simulated_time_s" in metrics
                     else ""
                 )
-                message = f"interrupted by {exc.signal_name}{where}"
-                folder.finish("interrupted", exc.exit_code, message)
+                said = f"interrupted by {exc.signal_name}{where}"
+                folder.finish("interrupted", exc.exit_code, said)
             rows = metrics["samples_logged"]
-            _tell(f"{message}: log ({rows} samples), metrics and figures of what ran in {out}")
+            _tell(f"{said}: log ({rows} samples), metrics and figures of what ran in {out}")
             return exc.exit_code
         except NullspaceBalanceError as exc:
             folder.finish("failed", EXIT_INTERNAL_ERROR, _one_line(str(exc)))
@@ -252,7 +252,8 @@ def _run(
                 folder.write_figures(result.figures)
         except RunInterrupted as exc:  # the outputs are complete: the run had ended
             late = exc
-        code, status, message = EXIT_OK, "succeeded", None
+        code, status = EXIT_OK, "succeeded"
+        message: str | None = None
         if result.metrics.get("simulation_error"):
             code, status = EXIT_INTERNAL_ERROR, "failed"
             message = f"run ended early: {result.metrics['simulation_error']}"

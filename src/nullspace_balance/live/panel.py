@@ -323,9 +323,10 @@ class ControlPanel:
     @property
     def base_url(self) -> str:
         """Where the page and the API are served."""
-        host, port = self._server.server_address[:2]
-        host = f"[{host}]" if ":" in str(host) else str(host)
-        return f"http://{host}:{port}/"
+        address, port = self._server.server_address[:2]
+        name = address.decode() if isinstance(address, bytes) else str(address)
+        name = f"[{name}]" if ":" in name else name
+        return f"http://{name}:{port}/"
 
     @property
     def url(self) -> str:
