@@ -238,7 +238,10 @@ def _run(
                 said = f"interrupted by {exc.signal_name}{where}"
                 folder.finish("interrupted", exc.exit_code, said)
             rows = metrics["samples_logged"]
-            _tell(f"{said}: log ({rows} samples), metrics and figures of what ran in {out}")
+            if rows:
+                _tell(f"{said}: log ({rows} samples), metrics and figures of what ran in {out}")
+            else:
+                _tell(f"{said}: nothing was logged yet (metrics.json and run.json say so, {out})")
             return exc.exit_code
         except NullspaceBalanceError as exc:
             folder.finish("failed", EXIT_INTERNAL_ERROR, _one_line(str(exc)))

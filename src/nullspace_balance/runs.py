@@ -373,7 +373,8 @@ class RunFolder:
 
     def write_figures(self, figures: Mapping[str, Any]) -> None:
         """figures/NAME.png."""
-        (self.path / "figures").mkdir(exist_ok=True)
+        if figures:
+            (self.path / "figures").mkdir(exist_ok=True)
         for name, fig in figures.items():
             fig.savefig(self.record(f"figures/{name}.png"), dpi=110)
 
