@@ -133,10 +133,11 @@ def list_scenarios() -> None:
 def _load(
     config: Path | None, set_: list[str] | None, extra: Any = None
 ) -> Any:  # -> Config, refusing bad input
-    from nullspace_balance.config import load_config
+    from nullspace_balance.config import load_config, refuse_repeated_keys
     from nullspace_balance.controller.loop import check_design
 
     try:
+        refuse_repeated_keys(set_ or ())
         cfg = load_config(config, set_ or (), extra=extra)
         check_design(cfg)  # an unstabilisable LQR, a missing solver, ... refused before the run
     except NullspaceBalanceError as exc:

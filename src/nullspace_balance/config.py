@@ -363,6 +363,20 @@ def _show(value: object) -> str:
     return text if len(text) <= 60 else text[:57] + "..."
 
 
+def refuse_repeated_keys(overrides: Sequence[str]) -> None:
+    """The command line's `--set` items name each key once (ConfigError otherwise); the library's
+    `load_config(overrides=...)` layers them, later wins."""
+    seen: dict[tuple[str, str], str] = {}
+    for item in overrides:
+        section, key, _ = parse_set_option(item)
+        if (section.strip(), key.strip()) in seen:
+            raise ConfigError(
+                f"--set {item}: {section}.{key} is already set by "
+                f"--set {seen[section.strip(), key.strip()]}; give each key once"
+            )
+        seen[section.strip(), key.strip()] = item
+
+
 def _describe(error: ValidationError) -> str:
     first = error.errors()[0]
     field = ".".join(str(p) for p in first["loc"]) or "config"
@@ -419,15 +433,8 @@ def _load_config(
         except tomllib.TOMLDecodeError as exc:
             raise ConfigError(f"--config {path}: not valid TOML ({exc})") from None
         data = _merge(data, user, str(path))
-    seen: dict[tuple[str, str], str] = {}
     for item in overrides:
         section, key, value = parse_set_option(item)
-        if (section, key) in seen:
-            raise ConfigError(
-                f"--set {item}: {section}.{key} is already set by --set {seen[section, key]}; "
-                "give each key once"
-            )
-        seen[section, key] = item
         data = _merge(data, {section: {key: value}}, f"--set {item}")
     try:
         return Config.model_validate(data)
