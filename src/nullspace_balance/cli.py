@@ -145,11 +145,13 @@ def _load(
     return cfg
 
 
-def _prepare(out: Path, info: dict[str, Any], guard: Any, session: _Session) -> RunFolder:
+def _prepare(
+    out: Path, info: dict[str, Any], guard: Any, session: _Session, config: Path | None
+) -> RunFolder:
     from nullspace_balance.runs import RunFolder
 
-    try:
-        folder = RunFolder.prepare(out, info, guard)
+    try:  # the run's own --config is never deleted, even if an earlier run wrote it there
+        folder = RunFolder.prepare(out, info, guard, keep=(config,) if config else ())
     except OutputError as exc:
         _refuse(str(exc))
     session.folder = folder
@@ -219,7 +221,7 @@ def _run(
         "config_sha256": config_sha256(config_toml),
     }
     with SignalGuard() as guard:
-        folder = _prepare(out, info, guard, session)
+        folder = _prepare(out, info, guard, session, config)
         folder.write_text("config.toml", config_toml)
         try:
             result = chosen.run(
@@ -323,7 +325,7 @@ def _identify(
         "config_sha256": config_sha256(config_toml),
     }
     with SignalGuard() as guard:
-        folder = _prepare(out, info, guard, session)
+        folder = _prepare(out, info, guard, session, config)
         folder.write_text("config.toml", config_toml)
         try:
             robot = SimulatedRobot(cfg, seed=seed)

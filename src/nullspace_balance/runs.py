@@ -280,11 +280,19 @@ class RunFolder:
 
     @classmethod
     def prepare(
-        cls, path: Path, info: Mapping[str, Any], guard: SignalGuard | None = None
+        cls,
+        path: Path,
+        info: Mapping[str, Any],
+        guard: SignalGuard | None = None,
+        keep: Sequence[Path] = (),
     ) -> RunFolder:
-        """Check `path`, delete an earlier run's outputs there, write run.json ("running")."""
+        """Check `path`, delete an earlier run's outputs there (except the files in `keep`, e.g.
+        this run's --config), write run.json ("running")."""
         check_output_dir(path)
+        kept = {p.resolve() for p in keep}
         for old in _earlier_outputs(path):
+            if old.resolve() in kept:
+                continue
             try:
                 old.unlink()
             except OSError as exc:

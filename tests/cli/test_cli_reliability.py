@@ -252,3 +252,15 @@ def test_the_criterion_of_exit_3(metrics: dict[str, object], verdict: str | None
     why = failed_criterion(metrics)
     assert (why is None) == (verdict is None)
     assert verdict is None or verdict in str(why)
+
+
+def test_the_runs_own_config_is_kept_even_inside_the_replaced_folder(tmp_path: Path) -> None:
+    out = tmp_path / "o"
+    out.mkdir()
+    (out / "compensation.toml").write_text("[pendulum]\nmass_kg = 0.12\n")  # from `identify`
+    (out / "config.toml").write_text("[pendulum]\nmass_kg = 0.13\n")  # an earlier run's
+    args = ["run", "hold", "--duration", "0.3", "--config", str(out / "compensation.toml")]
+    result = runner.invoke(app, [*args, "--out", str(out)])
+    assert result.exit_code == 0, _text(result)
+    assert (out / "compensation.toml").read_text() == "[pendulum]\nmass_kg = 0.12\n"
+    assert "mass_kg = 0.12" in (out / "config.toml").read_text()  # this run's effective config

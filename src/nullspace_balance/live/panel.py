@@ -49,7 +49,7 @@ MAX_BODY_BYTES = 4096
 MAX_JSON_DEPTH = 4
 LISTEN_BACKLOG = 64
 WORKERS = 4
-MAX_REQUESTS_PER_S = 400.0  # accepted connections per second (a page needs about 15)
+MAX_REQUESTS_PER_S = 200.0  # accepted connections per second (a page needs about 15)
 LOOPBACK_NAMES = ("127.0.0.1", "localhost", "[::1]")
 TOKEN_HEADER = "X-Panel-Token"
 
