@@ -1,7 +1,7 @@
 """Load on the browser panel while the live loop balances in real time (issue 11).
 
 Starts `nullspace-balance live --no-viewer --panel --port 0 --duration D` in a subprocess, then N
-client threads in this process, on loopback only, each sending at most R requests as fast as the
+client threads in this process, on loopback only, each sending at most R requests (default 80) as fast as the
 server answers (GET /api/state, and every 4th a POST /api/twist of zeros, with the page's Origin
 and token); the clients stop by themselves (request budget, or the end of the session). Reports
 the session's control steps, overruns (periods longer than Ta) and real-time factor, with and
@@ -120,7 +120,7 @@ def run(clients: int, requests: int, duration_s: float) -> dict[str, float]:
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     parser.add_argument("--clients", type=int, default=50)
-    parser.add_argument("--requests", type=int, default=150, help="per client, at most")
+    parser.add_argument("--requests", type=int, default=80, help="per client, at most")
     parser.add_argument("--duration", type=float, default=20.0, help="simulated seconds")
     args = parser.parse_args()
     print(f"cpus: {os.cpu_count()}, load average: {os.getloadavg()[0]:.2f}")

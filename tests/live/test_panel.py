@@ -201,6 +201,9 @@ def test_hostile_bodies_get_one_line_errors_and_no_traceback(
         h = _page_headers(panel)
         deep = b'{"twist": ' + b"[" * 2000 + b"]" * 2000 + b"}"  # fits, once a RecursionError
         assert _raw(panel, "POST", "/api/twist", deep, h)[0] == 400
+        deeper = b'{"twist": ' + b"[" * 4000 + b"]" * 4000 + b"}"  # the issue's: too long now
+        code, reply = _raw(panel, "POST", "/api/twist", deeper, h)
+        assert code == 413 and b"4096 bytes" in reply
         big = b'{"twist": [' + b"0, " * MAX_BODY_BYTES + b"0]}"
         assert _raw(panel, "POST", "/api/twist", big, h)[0] == 413
         assert _raw(panel, "POST", "/api/twist", b"\xff\xfe\x00garbage", h)[0] == 400
