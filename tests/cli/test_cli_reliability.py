@@ -183,7 +183,7 @@ def test_outputs_of_an_earlier_run_are_replaced_never_mixed(tmp_path: Path) -> N
     run = json.loads((out / "run.json").read_text())
     assert run["scenario"] == "hold" and run["seed"] == 4 and run["duration_s"] == 0.3
     assert run["status"] == "succeeded" and run["exit_code"] == 0
-    assert run["command_line"][-2:] == ["--out", str(out)] or isinstance(run["command_line"], list)
+    assert all(isinstance(a, str) for a in run["command_line"])  # as typed: test_cli_signals
     assert len(run["config_sha256"]) == 64 and run["package_version"]
     assert run["started_utc"] <= run["ended_utc"]
     assert "notes.txt" not in run["files"] and "figures/hold.png" in run["files"]

@@ -53,6 +53,15 @@ def test_a_signal_ends_run_with_log_metrics_and_figures_of_what_ran(
         assert streamed >= 150  # about 1 s simulated, on disk while running
         run = json.loads((out / "run.json").read_text())
         assert run["status"] == "running" and run["exit_code"] is None
+        assert run["command_line"] == [
+            "cli.py",
+            "run",
+            "stabilize",
+            "--duration",
+            "60",
+            "--out",
+            str(out),
+        ]
         proc.send_signal(sig)
         stdout, stderr = proc.communicate(timeout=60)
     finally:
