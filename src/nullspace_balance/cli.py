@@ -19,7 +19,6 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import TYPE_CHECKING, Annotated, Any, NoReturn
 
-import click
 import typer
 from rich.console import Console
 from rich.table import Table
@@ -93,7 +92,7 @@ def _guarded(body: Callable[[_Session], int]) -> None:
     session = _Session()
     try:
         code = body(session)
-    except (typer.Exit, click.exceptions.Exit):
+    except typer.Exit:
         raise
     except KeyboardInterrupt as exc:  # before the run's own handling took over
         code = exc.exit_code if isinstance(exc, RunInterrupted) else 130
@@ -481,17 +480,29 @@ def _summary(name: str, metrics: Any, out: Path) -> None:
 
 
 def main(argv: list[str] | None = None) -> None:
-    """Entry point of the `nullspace-balance` script. Click reports usage errors (exit 2); the
-    commands' own handler reports everything else; this catches what is left (one line, exit 1)."""
+    """Entry point of the `nullspace-balance` script. A usage error (unknown option, a value that
+    is not a number, a missing argument) is one line and exit 2; the commands' own handler reports
+    everything else; what is left here is one line and exit 1 (traceback in a temporary file)."""
     os.environ.setdefault("MPLBACKEND", "Agg")
     try:
-        app(args=argv, prog_name="nullspace-balance")
-    except SystemExit:
-        raise
+        code = app(args=argv, prog_name="nullspace-balance", standalone_mode=False)
+    except typer.Abort:
+        _tell("interrupted")
+        sys.exit(130)
     except KeyboardInterrupt:
         _tell("interrupted")
         sys.exit(130)
     except Exception as exc:
+        message = getattr(exc, "format_message", None)
+        exit_code = getattr(exc, "exit_code", None)
+        if callable(message) and isinstance(exit_code, int):  # typer's usage errors
+            if type(exc).__name__ == "NoArgsIsHelpError":
+                _say(str(message()))  # the help text
+            else:
+                ctx = getattr(exc, "ctx", None)
+                where = getattr(ctx, "command_path", "nullspace-balance")
+                _tell(f"error: {message()} (see: {where} --help)")
+            sys.exit(exit_code)
         from nullspace_balance.runs import write_traceback
 
         path = write_traceback(traceback.format_exc(), None)
@@ -499,6 +510,7 @@ def main(argv: list[str] | None = None) -> None:
             f"internal error: {_one_line(f'{type(exc).__name__}: {exc}', 300)} (traceback: {path})"
         )
         sys.exit(1)
+    sys.exit(code if isinstance(code, int) else 0)
 
 
 if __name__ == "__main__":

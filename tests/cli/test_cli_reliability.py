@@ -264,3 +264,28 @@ def test_the_runs_own_config_is_kept_even_inside_the_replaced_folder(tmp_path: P
     assert result.exit_code == 0, _text(result)
     assert (out / "compensation.toml").read_text() == "[pendulum]\nmass_kg = 0.12\n"
     assert "mass_kg = 0.12" in (out / "config.toml").read_text()  # this run's effective config
+
+
+@pytest.mark.parametrize(
+    ("args", "needle"),
+    [
+        (["run", "hold", "--duration", "abc", "--out", "x"], "Invalid value for '--duration'"),
+        (["run", "hold", "--seed", "1.5", "--out", "x"], "Invalid value for '--seed'"),
+        (["run"], "Missing argument"),
+        (["frob"], "No such command 'frob'"),
+        (["list", "--bogus"], "No such option: --bogus"),
+        (["live", "--port", "http"], "Invalid value for '--port'"),
+    ],
+)
+def test_usage_errors_are_one_line_and_exit_2(
+    args: list[str], needle: str, capsys: pytest.CaptureFixture[str], tmp_path: Path
+) -> None:
+    from nullspace_balance.cli import main
+
+    with pytest.raises(SystemExit) as caught:
+        main([a.replace("x", str(tmp_path / "o")) if a == "x" else a for a in args])
+    captured = capsys.readouterr()
+    assert caught.value.code == 2
+    lines = [ln for ln in (captured.out + captured.err).splitlines() if ln.strip()]
+    assert len(lines) == 1 and needle in lines[0] and lines[0].startswith("error: "), lines
+    assert not (tmp_path / "o").exists()
