@@ -175,3 +175,34 @@ def test_the_cli_refuses_invalid_config_files_with_exit_2_and_one_line(content: 
         lines = [ln for ln in result.output.splitlines() if ln.strip()]
         assert result.exit_code == 2 and len(lines) == 1, result.output
         assert not out.exists()
+
+
+@settings(max_examples=50, deadline=None, suppress_health_check=[HealthCheck.too_slow])
+@given(
+    option=st.sampled_from(["--duration", "--seed", "--config", "--set", "--out"]),
+    value=st.text(max_size=20),
+)
+def test_any_option_value_is_refused_in_one_line_with_exit_2(option: str, value: str) -> None:
+    """Through the script's entry point; a pendulum mass of -1 guarantees a refusal even when the
+    random value happens to be valid."""
+    import contextlib
+    import io
+
+    from nullspace_balance.cli import main
+
+    assume(not value.startswith("-") and "\x00" not in value)
+    with tempfile.TemporaryDirectory() as tmp:
+        out = str(Path(tmp) / "out")
+        args = ["run", "hold", "--set", "pendulum.mass_kg=-1", "--out", out, option, value]
+        stdout, stderr = io.StringIO(), io.StringIO()
+        with contextlib.redirect_stdout(stdout), contextlib.redirect_stderr(stderr):
+            try:
+                main(args)
+            except SystemExit as exc:
+                code = exc.code
+            else:
+                code = 0
+        text = stdout.getvalue() + stderr.getvalue()
+        lines = [ln for ln in text.splitlines() if ln.strip()]
+        assert code == 2 and len(lines) == 1 and lines[0].startswith("error: "), text
+        assert "Traceback" not in text
