@@ -100,7 +100,7 @@ def test_a_repeated_set_is_refused(tmp_path: Path) -> None:
 @pytest.mark.parametrize("name", ["run[/x]", "[seed1]", "[bold]b[/bold]"])
 def test_brackets_in_out_are_printed_as_given(tmp_path: Path, name: str) -> None:
     out = tmp_path / "a" / name
-    result = runner.invoke(app, ["run", "hold", "--duration", "0.3", "--out", str(out)])
+    result = runner.invoke(app, ["run", "stabilize", "--duration", "0.3", "--out", str(out)])
     assert result.exit_code == 0, _text(result)
     assert f"metrics: {out / 'metrics.json'}" in result.output  # once: MarkupError, or eaten
     assert (out / "metrics.json").is_file()
@@ -166,13 +166,14 @@ def test_outputs_of_an_earlier_run_are_replaced_never_mixed(tmp_path: Path) -> N
     (out / "run.json").write_text(json.dumps({"files": ["old_extra.dat", "../escape.txt"]}))
     (tmp_path / "escape.txt").write_text("outside the folder: never touched")
     result = runner.invoke(
-        app, ["run", "hold", "--duration", "0.3", "--seed", "4", "--out", str(out)]
+        app, ["run", "stabilize", "--duration", "0.3", "--seed", "4", "--out", str(out)]
     )
     assert result.exit_code == 0, _text(result)
     names = sorted(str(p.relative_to(out)) for p in out.rglob("*") if p.is_file())
     assert names == [
         "config.toml",
-        "figures/hold.png",
+        "figures/fig5_tilt.png",
+        "figures/fig6_tcp.png",
         "metrics.json",
         "notes.txt",
         "run.json",
@@ -181,12 +182,12 @@ def test_outputs_of_an_earlier_run_are_replaced_never_mixed(tmp_path: Path) -> N
     ]
     assert (tmp_path / "escape.txt").exists()
     run = json.loads((out / "run.json").read_text())
-    assert run["scenario"] == "hold" and run["seed"] == 4 and run["duration_s"] == 0.3
+    assert run["scenario"] == "stabilize" and run["seed"] == 4 and run["duration_s"] == 0.3
     assert run["status"] == "succeeded" and run["exit_code"] == 0
     assert all(isinstance(a, str) for a in run["command_line"])  # as typed: test_cli_signals
     assert len(run["config_sha256"]) == 64 and run["package_version"]
     assert run["started_utc"] <= run["ended_utc"]
-    assert "notes.txt" not in run["files"] and "figures/hold.png" in run["files"]
+    assert "notes.txt" not in run["files"] and "figures/fig5_tilt.png" in run["files"]
     import hashlib
 
     assert hashlib.sha256((out / "config.toml").read_bytes()).hexdigest() == run["config_sha256"]
@@ -259,7 +260,7 @@ def test_the_runs_own_config_is_kept_even_inside_the_replaced_folder(tmp_path: P
     out.mkdir()
     (out / "compensation.toml").write_text("[pendulum]\nmass_kg = 0.12\n")  # from `identify`
     (out / "config.toml").write_text("[pendulum]\nmass_kg = 0.13\n")  # an earlier run's
-    args = ["run", "hold", "--duration", "0.3", "--config", str(out / "compensation.toml")]
+    args = ["run", "stabilize", "--duration", "0.3", "--config", str(out / "compensation.toml")]
     result = runner.invoke(app, [*args, "--out", str(out)])
     assert result.exit_code == 0, _text(result)
     assert (out / "compensation.toml").read_text() == "[pendulum]\nmass_kg = 0.12\n"
