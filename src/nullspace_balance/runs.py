@@ -43,6 +43,7 @@ PACKAGE_FILES = (
     "timing.json",
     "config.toml",
     "compensation.toml",
+    "identified.toml",
     "traceback.txt",
 )
 PACKAGE_PATTERNS = ("timeseries*.csv", "figures/*.png")
