@@ -388,7 +388,7 @@ def _describe(error: ValidationError) -> str:
         return f"{field}: {got} is not accepted; {first['msg'].lower()} (finite numbers only)"
     if first["type"] == "missing":
         return f"{field}: missing"
-    if not first["loc"]:
+    if not first["loc"] or kind == "value_error":  # our validators name the field themselves
         return str(first["msg"]).removeprefix("Value error, ")
     return f"{field}: {first['msg']} (got {got!r})"
 
