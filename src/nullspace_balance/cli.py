@@ -27,6 +27,7 @@ from rich.text import Text
 from nullspace_balance.errors import NullspaceBalanceError, OutputError, RunInterrupted
 
 if TYPE_CHECKING:
+    from nullspace_balance.config import Config
     from nullspace_balance.runs import RunFolder
 
 app = typer.Typer(
@@ -113,6 +114,25 @@ def _guarded(body: Callable[[_Session], int]) -> None:
         raise typer.Exit(code)
 
 
+def _manifest(
+    command: str, scenario: str | None, seed: int, duration_s: float | None, cfg: Config
+) -> tuple[str, dict[str, object]]:
+    """The effective configuration as TOML and the run.json fields known before the run."""
+    import tomli_w
+
+    from nullspace_balance.runs import command_line, config_sha256
+
+    config_toml = tomli_w.dumps(cfg.to_dict())
+    return config_toml, {
+        "command": command,
+        "scenario": scenario,
+        "seed": seed,
+        "duration_s": duration_s,
+        "command_line": command_line(sys.argv),
+        "config_sha256": config_sha256(config_toml),
+    }
+
+
 @app.command("list")
 def list_scenarios() -> None:
     """List the scenarios with a one-line description each."""
@@ -180,15 +200,12 @@ def _run(
     seed: int,
     duration: float | None,
 ) -> int:
-    import tomli_w
 
     from nullspace_balance.runs import (
         EXIT_CRITERION_FAILED,
         EXIT_INTERNAL_ERROR,
         EXIT_OK,
         SignalGuard,
-        command_line,
-        config_sha256,
         failed_criterion,
         interrupted_outputs,
     )
@@ -210,15 +227,7 @@ def _run(
             f"--duration {duration_s}: {chosen.name} needs at least {chosen.min_duration_s:g} s "
             f"(its scripted events end then); accepted: [{chosen.min_duration_s:g}, 3600]"
         )
-    config_toml = tomli_w.dumps(cfg.to_dict())
-    info = {
-        "command": "run",
-        "scenario": chosen.name,
-        "seed": seed,
-        "duration_s": duration_s,
-        "command_line": command_line(sys.argv),
-        "config_sha256": config_sha256(config_toml),
-    }
+    config_toml, info = _manifest("run", chosen.name, seed, duration_s, cfg)
     with SignalGuard() as guard:
         folder = _prepare(out, info, guard, session, config)
         folder.write_text("config.toml", config_toml)
@@ -293,14 +302,11 @@ def identify(
 def _identify(
     session: _Session, out: Path, config: Path | None, set_: list[str] | None, seed: int
 ) -> int:
-    import tomli_w
 
     from nullspace_balance.runs import (
         EXIT_INTERNAL_ERROR,
         EXIT_OK,
         SignalGuard,
-        command_line,
-        config_sha256,
     )
 
     cfg = _load(config, set_, {"pendulum": {"locked": True}})
@@ -314,15 +320,7 @@ def _identify(
     from nullspace_balance.plots.identification import dynamics_figure, identification_figure
     from nullspace_balance.sim.plant import SimulatedRobot
 
-    config_toml = tomli_w.dumps(cfg.to_dict())
-    info = {
-        "command": "identify",
-        "scenario": None,
-        "seed": seed,
-        "duration_s": None,
-        "command_line": command_line(sys.argv),
-        "config_sha256": config_sha256(config_toml),
-    }
+    config_toml, info = _manifest("identify", None, seed, None, cfg)
     with SignalGuard() as guard:
         folder = _prepare(out, info, guard, session, config)
         folder.write_text("config.toml", config_toml)

@@ -25,6 +25,7 @@ import numpy as np
 import scipy.linalg
 
 from nullspace_balance.errors import IdentificationError
+from nullspace_balance.model.build import set_inertia_tensor
 
 __all__ = [
     "LINK_PARAMETER_NAMES",
@@ -98,15 +99,9 @@ def set_link_parameters(model: mujoco.MjModel, body_id: int, pi: np.ndarray) -> 
     """Write the 10 parameters into MuJoCo's body_mass, body_ipos, body_iquat (principal axes) and
     body_inertia (principal moments; they may be non-physical, inverse dynamics stays exact)."""
     m, c, inertia_com = com_inertia_from_parameters(pi)
-    w, V = np.linalg.eigh(_sym(inertia_com))
-    if np.linalg.det(V) < 0.0:
-        V[:, 0] = -V[:, 0]
-    quat = np.zeros(4)
-    mujoco.mju_mat2Quat(quat, V.reshape(-1))
     model.body_mass[body_id] = m
     model.body_ipos[body_id] = c
-    model.body_iquat[body_id] = quat
-    model.body_inertia[body_id] = w
+    set_inertia_tensor(model, body_id, _sym(inertia_com))
 
 
 def consistency_violations(pi: np.ndarray, link: str) -> list[str]:

@@ -151,16 +151,22 @@ def apply_link_parameters(
         if params.link_inertia_kg_m2:
             ixx, iyy, izz, ixy, ixz, iyz = params.link_inertia_kg_m2[i]
             tensor = np.array([[ixx, ixy, ixz], [ixy, iyy, iyz], [ixz, iyz, izz]])
-            principal, axes = np.linalg.eigh(tensor)
-            if np.linalg.det(axes) < 0.0:
-                axes[:, 0] = -axes[:, 0]
-            quat = np.zeros(4)
-            mujoco.mju_mat2Quat(quat, axes.reshape(-1))
-            model.body_inertia[body] = principal
-            model.body_iquat[body] = quat
+            set_inertia_tensor(model, body, tensor)
     if params.link_mass_kg or params.link_com_m or params.link_inertia_kg_m2:
         data = mujoco.MjData(model)
         mujoco.mj_setConst(model, data)
+
+
+def set_inertia_tensor(model: mujoco.MjModel, body_id: int, tensor_kg_m2: np.ndarray) -> None:
+    """Write a body's inertia tensor (about its COM, body axes) as MuJoCo stores it: the principal
+    moments in `body_inertia` and their axes as `body_iquat` (a right-handed frame)."""
+    principal, axes = np.linalg.eigh(tensor_kg_m2)
+    if np.linalg.det(axes) < 0.0:
+        axes[:, 0] = -axes[:, 0]
+    quat = np.zeros(4)
+    mujoco.mju_mat2Quat(quat, np.ascontiguousarray(axes).reshape(-1))
+    model.body_inertia[body_id] = principal
+    model.body_iquat[body_id] = quat
 
 
 @dataclass(frozen=True, eq=False)
