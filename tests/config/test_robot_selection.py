@@ -35,5 +35,5 @@ def test_unknown_robot_is_refused_with_the_accepted_names(name: str, tmp_path: P
 
 
 def test_per_joint_lists_must_match_the_robot() -> None:
-    with pytest.raises(ConfigError, match="nominal_model.link_mass_kg: 7 entries required"):
+    with pytest.raises(ConfigError, match=r"nominal_model\.link_mass_kg: 7 entries required"):
         load_config(overrides=["nominal_model.link_mass_kg=[1.0, 2.0]"])
