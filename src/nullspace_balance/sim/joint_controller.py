@@ -64,6 +64,18 @@ class ComputedTorqueController:
         self._qacc = np.zeros(nominal_model.nv)
         self._dt = timestep_s
         self._integral = np.zeros(self._index.n_joints)
+        self._neg_tau_max = -self._tau_max
+        n = self._index.n_joints
+        self._error = np.zeros(n)
+        self._acc = np.zeros(n)
+        self._tmp = np.zeros(n)
+        d = self._data
+        self._qpos_slice = _contiguous(self._index.arm_qpos)
+        self._dof_slice = _contiguous(self._index.arm_dof)
+        self._qpos = d.qpos
+        self._qvel = d.qvel
+        self._qacc_view = d.qacc
+        self._qfrc_inverse = d.qfrc_inverse
 
     def reset(self) -> None:
         """Clear the integral of the position error."""
@@ -81,24 +93,47 @@ class ComputedTorqueController:
         q_d_rad: np.ndarray,
         qd_d_rad_s: np.ndarray,
         qdd_d_rad_s2: np.ndarray | None = None,
+        out: np.ndarray | None = None,
     ) -> np.ndarray:
-        """Joint torques [Nm] for the setpoint (q_d, qd_d, qdd_d), clipped to the torque limits."""
+        """Joint torques [Nm] for the setpoint (q_d, qd_d, qdd_d), clipped to the torque limits;
+        into `out` if given (the plant's 1 kHz loop), else a new array. The same operations in
+        the same order either way, on preallocated work arrays."""
         g = self._gains
-        qd_ref = qd_d_rad_s if g.velocity_feedforward else np.zeros_like(qd_d_rad_s)
-        error = q_d_rad - q_rad
-        acc = g.kp_1_s2 * error + g.kd_1_s * (qd_ref - qd_rad_s)
+        error = np.subtract(q_d_rad, q_rad, out=self._error)
+        acc = np.multiply(error, g.kp_1_s2, out=self._acc)
+        tmp = self._tmp
+        if g.velocity_feedforward:
+            np.subtract(qd_d_rad_s, qd_rad_s, out=tmp)
+        else:
+            np.subtract(0.0, qd_rad_s, out=tmp)  # (zeros - qd), as before
+        np.multiply(tmp, g.kd_1_s, out=tmp)
+        np.add(acc, tmp, out=acc)
         if g.ki_1_s3 > 0.0:
             limit = g.integral_limit_rad_s
-            self._integral = np.clip(self._integral + error * self._dt, -limit, limit)
-            acc = acc + g.ki_1_s3 * self._integral
+            integral = self._integral
+            np.multiply(error, self._dt, out=tmp)
+            np.add(integral, tmp, out=integral)
+            np.clip(integral, -limit, limit, out=integral)
+            np.multiply(integral, g.ki_1_s3, out=tmp)
+            np.add(acc, tmp, out=acc)
         if qdd_d_rad_s2 is not None and g.velocity_feedforward:
-            acc = acc + qdd_d_rad_s2
-        d = self._data
-        ix = self._index
-        d.qpos[ix.arm_qpos] = q_rad
-        d.qvel[ix.arm_dof] = qd_rad_s
-        self._qacc[ix.arm_dof] = acc
-        d.qacc[:] = self._qacc
-        mujoco.mj_inverse(self._model, d)
-        tau = d.qfrc_inverse[ix.arm_dof]
-        return np.clip(tau, -self._tau_max, self._tau_max)
+            np.add(acc, qdd_d_rad_s2, out=acc)
+        self._qpos[self._qpos_slice] = q_rad
+        self._qvel[self._dof_slice] = qd_rad_s
+        qacc = self._qacc_view
+        qacc[:] = 0.0
+        qacc[self._dof_slice] = acc
+        mujoco.mj_inverse(self._model, self._data)
+        tau = self._qfrc_inverse[self._dof_slice]
+        if out is None:
+            out = np.empty(self._index.n_joints)
+        np.clip(tau, self._neg_tau_max, self._tau_max, out=out)
+        return out
+
+
+def _contiguous(index: np.ndarray) -> slice | np.ndarray:
+    """`index` as an equal slice if it is a contiguous ascending run, else unchanged."""
+    start = int(index[0]) if index.size else 0
+    if index.size and np.array_equal(index, np.arange(start, start + index.size)):
+        return slice(start, start + index.size)
+    return index

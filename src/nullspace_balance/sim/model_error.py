@@ -84,3 +84,44 @@ def motor_side_torque_nm(model: mujoco.MjModel, data: mujoco.MjData, dof: np.nda
         np.add.at(total, data.efc_id[rows], data.efc_force[rows])
         friction += total[dof]
     return friction
+
+
+class MotorSideTorque:
+    """`motor_side_torque_nm` of one model with preallocated buffers (the plant's 1 kHz loop).
+
+    When the only friction rows are the arm's dof frictionloss rows, one per arm dof in dof order
+    and no tendon friction (the model `apply_imperfections` makes), MuJoCo instantiates them as the
+    constraint rows [ne, ne + nf) in dof order; then their forces are read as a slice. Otherwise (or
+    when a step's rows are not that block) it calls `motor_side_torque_nm`. Both give the same bits:
+    `np.add.at` onto zeros is 0.0 + f per dof, which the slice path adds as well.
+    """
+
+    def __init__(self, model: mujoco.MjModel, dof: np.ndarray) -> None:
+        self._model = model
+        self._dof = np.asarray(dof)
+        n = self._dof.size
+        start = int(self._dof[0]) if n else 0
+        self._dof_slice = slice(start, start + n)
+        friction_dofs = np.nonzero(model.dof_frictionloss > 0.0)[0]
+        tendon_friction = bool(model.ntendon) and bool(np.any(model.tendon_frictionloss > 0.0))
+        contiguous = n > 0 and np.array_equal(self._dof, np.arange(start, start + n))
+        self._rows = int(friction_dofs.size)
+        self._fast = contiguous and not tendon_friction and np.array_equal(friction_dofs, self._dof)
+        self._armature = np.array(model.dof_armature[self._dof_slice]) if contiguous else None
+        self._out = np.zeros(n)
+        self._tmp = np.zeros(n)
+
+    def __call__(self, data: mujoco.MjData) -> np.ndarray:
+        """The motor-side torque of the last step (a buffer, overwritten by the next call)."""
+        if not self._fast:
+            return motor_side_torque_nm(self._model, data, self._dof)
+        ne, nf = int(data.ne), int(data.nf)
+        if nf != self._rows:
+            return motor_side_torque_nm(self._model, data, self._dof)
+        out, tmp, dofs = self._out, self._tmp, self._dof_slice
+        np.multiply(self._armature, data.qacc[dofs], out=tmp)
+        np.subtract(data.qfrc_damper[dofs], tmp, out=out)
+        if nf:
+            np.add(data.efc_force[ne : ne + nf], 0.0, out=tmp)  # total[dof] of the add.at
+            out += tmp
+        return out

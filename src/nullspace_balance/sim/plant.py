@@ -25,8 +25,11 @@ from nullspace_balance.model.build import (
 from nullspace_balance.pendulum.tilt import rod_axis, tilt_from_axis
 from nullspace_balance.robot import JointCommand, RobotDescription, SensorFrame
 from nullspace_balance.sim.joint_controller import ComputedTorqueController, JointGains
-from nullspace_balance.sim.model_error import apply_imperfections, motor_side_torque_nm
-from nullspace_balance.sim.sensors import SensorNoise, TiltSensor, noisy
+from nullspace_balance.sim.model_error import (
+    MotorSideTorque,
+    apply_imperfections,
+)
+from nullspace_balance.sim.sensors import SensorNoise, TiltSensor, noisy, noisy_into
 
 
 @dataclass(frozen=True, eq=False)
@@ -105,6 +108,21 @@ class SimulatedRobot:
         self._tau_sum_nm = np.zeros(n)  # link-side torque, summed over the period
         self._tau_cmd_sum_nm = np.zeros(n)  # motor torque command, summed over the period
         self._tau_steps = 0
+        # the 1 kHz loop's buffers and views, allocated once (CONTRIBUTING.md, the hot path)
+        d = self.data
+        self._diff = np.zeros(n)  # target_end - target_start of the current period
+        self._qd_d = np.zeros(n)  # its constant velocity (zero past the period)
+        self._q_d = np.zeros(n)
+        self._q_meas = np.zeros(n)
+        self._qd_meas = np.zeros(n)
+        self._link_nm = np.zeros(n)
+        self._sensordata = d.sensordata
+        self._encoder = _view(d.sensordata, self._ix.encoder_adr)
+        self._velocity = _view(d.sensordata, self._ix.velocity_adr)
+        self._hinge_qpos = _view(d.qpos, self._ix.pendulum_qpos)
+        self._ctrl = d.ctrl
+        self._xfrc = d.xfrc_applied
+        self._motor_side = MotorSideTorque(self.model, self._ix.arm_dof)
         self.reset()
 
     # --- RobotInterface -------------------------------------------------------------------
@@ -142,6 +160,7 @@ class SimulatedRobot:
         self._target_start = self._target_end
         self._target_end = q.copy()
         self._cycle_step = 0
+        self._period_changed()
 
     def wait_for_next_cycle(self) -> None:
         """Advance the physics by one control period."""
@@ -173,6 +192,7 @@ class SimulatedRobot:
         self._target_start = d.qpos[self._ix.arm_qpos].copy()
         self._target_end = self._target_start.copy()
         self._cycle_step = 0
+        self._period_changed()
         self._joint_controller.reset()
         self._last_tau_nm = self._hold_torque()
         self._tau_sum_nm[:] = 0.0
@@ -206,6 +226,7 @@ class SimulatedRobot:
         self._target_start = np.array(q_d_rad, dtype=float)
         self._target_end = self._target_start.copy()
         self._cycle_step = self._steps_per_cycle
+        self._period_changed()
 
     def apply_force(
         self, key: str, body: str, force_world_n: np.ndarray, point_body_m: np.ndarray | None = None
@@ -268,35 +289,44 @@ class SimulatedRobot:
         zero = np.zeros(self._n)
         return self._joint_controller.torque(q, zero, q, zero)
 
+    def _period_changed(self) -> None:
+        """The interpolation of the period from `_target_start` to `_target_end` (eq. of
+        `_setpoint`): its difference and constant velocity, computed once per period."""
+        np.subtract(self._target_end, self._target_start, out=self._diff)
+        np.divide(self._diff, self._steps_per_cycle * self._dt, out=self._qd_d)
+
     def _setpoint(self) -> tuple[np.ndarray, np.ndarray]:
+        """q_d = start + s (end - start), s = min(step, N) / N, and qd_d = (end - start) / (N dt)
+        (zero past the period), written into preallocated arrays."""
         s = min(self._cycle_step, self._steps_per_cycle) / self._steps_per_cycle
-        q_d = self._target_start + s * (self._target_end - self._target_start)
-        qd_d = (self._target_end - self._target_start) / (self._steps_per_cycle * self._dt)
+        q_d = np.multiply(self._diff, s, out=self._q_d)
+        np.add(self._target_start, q_d, out=q_d)
         if self._cycle_step > self._steps_per_cycle:  # past the period: hold the target
-            qd_d = np.zeros(self._n)
-        return q_d, qd_d
+            self._qd_d[:] = 0.0
+        return q_d, self._qd_d
 
     def _physics_step(self) -> None:
-        m, d, ix = self.model, self.data, self._ix
+        m, d = self.model, self.data
         if not self._stage1_current:
             mujoco.mj_step1(m, d)
         self._stage1_current = False
-        q_meas = noisy(d.sensordata[ix.encoder_adr], self._noise.encoder_std_rad, self._rng)
-        qd_meas = noisy(d.sensordata[ix.velocity_adr], self._noise.velocity_std_rad_s, self._rng)
+        noise, rng = self._noise, self._rng
+        q_meas = noisy_into(self._q_meas, self._encoder, noise.encoder_std_rad, rng)
+        qd_meas = noisy_into(self._qd_meas, self._velocity, noise.velocity_std_rad_s, rng)
         self._cycle_step += 1
         q_d, qd_d = self._setpoint()
-        tau = self._joint_controller.torque(q_meas, qd_meas, q_d, qd_d)
-        d.ctrl[:] = tau
-        self._last_tau_nm = tau
+        tau = self._joint_controller.torque(q_meas, qd_meas, q_d, qd_d, out=self._last_tau_nm)
+        self._ctrl[:] = tau
         self._tau_cmd_sum_nm += tau
         self._tau_steps += 1
         self._apply_external_forces()
         mujoco.mj_step2(m, d)
         if self._realistic:  # the link-side sensor sits after the gearbox and the motor
-            self._tau_sum_nm += tau + motor_side_torque_nm(m, d, ix.arm_dof)
+            link = np.add(tau, self._motor_side(d), out=self._link_nm)
+            self._tau_sum_nm += link
         else:
             self._tau_sum_nm += tau
-        self._tilt_sensor.record(d.qpos[ix.pendulum_qpos])
+        self._tilt_sensor.record(self._hinge_qpos)
 
     def _total_wrenches(self) -> np.ndarray:
         """(nbody, 6) body wrenches at the COMs: what came from outside (a viewer's mouse push)
@@ -311,12 +341,17 @@ class SimulatedRobot:
         return total
 
     def _apply_external_forces(self) -> None:
-        self.data.xfrc_applied[:] = self._total_wrenches()
+        if self._forces:
+            self._xfrc[:] = self._total_wrenches()
+        else:  # = _total_wrenches() without scripted forces, without its copy
+            self._xfrc[:] = self._outside_xfrc
 
     def _external_joint_torque(self) -> np.ndarray:
         """J^T of every applied wrench (mj_applyFT at each body's COM), on the arm's joints."""
         d = self.data
         qfrc = np.zeros(self.model.nv)
+        if not self._forces and not self._outside_xfrc.any():
+            return qfrc[self._ix.arm_dof]  # no wrench: what the loop below would return
         wrenches = self._total_wrenches()
         for body in np.nonzero(np.any(wrenches != 0.0, axis=1))[0]:
             b = int(body)
@@ -334,6 +369,15 @@ class SimulatedRobot:
                 f"(non-finite: {bad}, MuJoCo warnings: {names_}); the physics step or the joint "
                 "gains are likely too large (sim.timestep_s, joint_control.bandwidth_hz)"
             )
+
+
+def _view(array: np.ndarray, index: np.ndarray) -> np.ndarray:
+    """`array[index]` as a view when `index` is a contiguous ascending run (the usual case), so
+    that reading it needs no gather; else the gather (a copy, taken once: not kept current)."""
+    start = int(index[0]) if index.size else 0
+    if index.size and np.array_equal(index, np.arange(start, start + index.size)):
+        return array[start : start + index.size]
+    raise SimulationError(f"plant model: addresses {index.tolist()} are not one contiguous run")
 
 
 def tilt_growth_rate_1_s(length_m: float, mass_kg: float, gravity_m_s2: float) -> float:

@@ -61,3 +61,17 @@ def noisy(values: np.ndarray, std: float, rng: np.random.Generator) -> np.ndarra
     if std == 0.0:
         return np.array(values, dtype=float)
     return values + std * rng.standard_normal(values.shape)
+
+
+def noisy_into(
+    out: np.ndarray, values: np.ndarray, std: float, rng: np.random.Generator
+) -> np.ndarray:
+    """`noisy(values, std, rng)` written into `out` (same shape): the same draws and the same
+    operations (values + std * z), without allocating. Returns `out`."""
+    if std == 0.0:
+        np.copyto(out, values)
+        return out
+    rng.standard_normal(out=out)
+    np.multiply(out, std, out=out)
+    np.add(values, out, out=out)
+    return out
