@@ -141,6 +141,13 @@ class CartesianCompensator:
         return self._settings
 
     def _vector(self, value: np.ndarray | float) -> np.ndarray:
+        if (
+            type(value) is np.ndarray
+            and value.dtype == np.float64
+            and value.shape == (self._n,)
+            and math.isfinite(np.vdot(value, value))
+        ):
+            return value  # what the conversion and checks below would give (it is only read)
         v = np.asarray(value, dtype=float).reshape(-1)
         if v.shape == (1,) and self._n > 1:
             v = np.full(self._n, v[0])

@@ -56,12 +56,11 @@ class ExternalTorqueEstimator(Protocol):
 
 
 def _finite_frame(frame: SensorFrame) -> bool:
-    return bool(
-        np.all(np.isfinite(frame.q_rad))
-        and np.all(np.isfinite(frame.qd_rad_s))
-        and np.all(np.isfinite(frame.tau_sensed_nm))
-        and math.isfinite(frame.t_s)
-    )
+    # x.x is finite iff every entry of x is (an overflowing sum falls back to the entry-wise test)
+    for x in (frame.q_rad, frame.qd_rad_s, frame.tau_sensed_nm):
+        if not (math.isfinite(np.vdot(x, x)) or np.all(np.isfinite(x))):
+            return False
+    return math.isfinite(frame.t_s)
 
 
 class _NominalDynamics:

@@ -113,7 +113,8 @@ class ComputedTorqueController:
             integral = self._integral
             np.multiply(error, self._dt, out=tmp)
             np.add(integral, tmp, out=integral)
-            np.clip(integral, -limit, limit, out=integral)
+            np.maximum(integral, -limit, out=integral)  # = np.clip(integral, -limit, limit)
+            np.minimum(integral, limit, out=integral)
             np.multiply(integral, g.ki_1_s3, out=tmp)
             np.add(acc, tmp, out=acc)
         if qdd_d_rad_s2 is not None and g.velocity_feedforward:
@@ -127,7 +128,8 @@ class ComputedTorqueController:
         tau = self._qfrc_inverse[self._dof_slice]
         if out is None:
             out = np.empty(self._index.n_joints)
-        np.clip(tau, self._neg_tau_max, self._tau_max, out=out)
+        np.maximum(tau, self._neg_tau_max, out=out)  # = np.clip (NaN propagates alike)
+        np.minimum(out, self._tau_max, out=out)
         return out
 
 

@@ -110,6 +110,9 @@ class MotorSideTorque:
         self._armature = np.array(model.dof_armature[self._dof_slice]) if contiguous else None
         self._out = np.zeros(n)
         self._tmp = np.zeros(n)
+        self._data: mujoco.MjData | None = None
+        self._qacc = self._out
+        self._damper = self._out
 
     def __call__(self, data: mujoco.MjData) -> np.ndarray:
         """The motor-side torque of the last step (a buffer, overwritten by the next call)."""
@@ -119,8 +122,12 @@ class MotorSideTorque:
         if nf != self._rows:
             return motor_side_torque_nm(self._model, data, self._dof)
         out, tmp, dofs = self._out, self._tmp, self._dof_slice
-        np.multiply(self._armature, data.qacc[dofs], out=tmp)
-        np.subtract(data.qfrc_damper[dofs], tmp, out=out)
+        if data is not self._data:  # views of the fixed-size arrays, taken once per MjData
+            self._data = data
+            self._qacc = data.qacc[dofs]
+            self._damper = data.qfrc_damper[dofs]
+        np.multiply(self._armature, self._qacc, out=tmp)
+        np.subtract(self._damper, tmp, out=out)
         if nf:
             np.add(data.efc_force[ne : ne + nf], 0.0, out=tmp)  # total[dof] of the add.at
             out += tmp
