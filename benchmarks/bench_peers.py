@@ -1,6 +1,9 @@
 """Our IK step and whole control step next to mink's and pink's `solve_ik` on the same arm, in one run.
 
-    pip install -e ".[bench]" && python benchmarks/bench_peers.py [n_steps]
+    pip install -e ".[bench]" && python benchmarks/bench_peers.py [n_steps] [--cpu]
+
+`--cpu` times with the thread's CPU clock instead of the wall clock (on a loaded machine the wall
+clock also counts the time other processes hold the core).
 
 Every path follows the same horizontal circle of the flange (radius 2 cm, 1 Hz) from `home` at the
 6 ms control period, keeping the flange orientation:
@@ -12,6 +15,12 @@ Every path follows the same horizontal circle of the flange (radius 2 cm, 1 Hz) 
   circle is not zero;
 - ours, whole control step: Kalman + LQR + IK + supervisor (`NullspaceBalanceController.step`) on a
   frame whose tilt is zero, so the balance controller is exercised but the circle is commanded;
+- ours, whole control step, every subtask: the step on frames recorded from a balancing closed loop,
+  replayed into a controller with every subtask active (minimum norm, height hold, joint-limit
+  gradient, avoidance of a tracked obstacle 12 cm from the elbow with its distance query, a teach
+  device jogging the elbow, touch on the external-torque estimate; the stack of
+  tests/controller/test_step_reference.py): observer, LQR, compensation, tau_ext, distances, IK,
+  supervisor;
 - mink 1.3 `solve_ik`: the flange FrameTask as a hard constraint (6 rows: mink cannot free world z),
   a posture task in the cost, configuration and velocity limits, daqp; plus `integrate_inplace`;
 - pink 4.4 `solve_ik`: the same on Pinocchio (which reads our MJCF), configuration and velocity
@@ -20,7 +29,9 @@ Every path follows the same horizontal circle of the flange (radius 2 cm, 1 Hz) 
   Jacobian into preallocated arrays, the 5 main-task rows, constant minimum-norm cost and velocity
   bounds, daqp called directly; no checks, no fallback, no subtask objects).
 Medians and p99 in microseconds, each path's median as a ratio to mink's (< 1: faster) and mink's
-median over the path's ("x faster"). The machine is noisy: run it more than once.
+median over the path's ("x faster"). Then the closed-loop real-time factor of `stabilize` and
+`interact` (1 kHz physics, 6 ms control, truth and log per step; no rendering, the figures are drawn
+after the timed loop), as the scenarios report it. The machine is noisy: run it more than once.
 """
 
 from __future__ import annotations
@@ -54,6 +65,9 @@ def _circle(p0: np.ndarray, k: int) -> np.ndarray:
     return p0[:2] + RADIUS_M * np.array([math.cos(phase) - 1.0, math.sin(phase)])
 
 
+CLOCK_NS = time.perf_counter_ns  # main() switches to the thread's CPU clock with --cpu
+
+
 def _stats(samples_us: list[float]) -> tuple[float, float]:
     v = np.array(samples_us)
     return float(np.median(v)), float(np.percentile(v, 99))
@@ -76,7 +90,7 @@ def ours_ik_step(n: int) -> tuple[list[float], float]:
     p0 = ik.flange_position(ik.q_cmd_rad)
     x_d = p0[:2].copy()
     times = []
-    clock = time.perf_counter_ns
+    clock = CLOCK_NS
     for k in range(1, n + 1):
         x_next = _circle(p0, k)
         xd_dot = (x_next - x_d) / T_S
@@ -120,7 +134,7 @@ def lean_reference(n: int) -> tuple[list[float], float]:
     gain = config.ik.main_task_gain
     x_d = p0[:2].copy()
     times = []
-    clock = time.perf_counter_ns
+    clock = CLOCK_NS
     for k in range(1, n + 1):
         x_next = _circle(p0, k)
         vx, vy = ((x_next - x_d) / T_S).tolist()
@@ -156,10 +170,10 @@ def ours_ik(n: int) -> tuple[list[float], float]:
     p0 = ik.flange_position(ik.q_cmd_rad)
     times = []
     for k in range(1, n + 1):
-        t0 = time.perf_counter_ns()
+        t0 = CLOCK_NS()
         step, _ = controller.follow(frame, _circle(p0, k))
         ik.q_cmd_rad = ik.q_cmd_rad + step.dq_rad
-        times.append((time.perf_counter_ns() - t0) / 1e3)
+        times.append((CLOCK_NS() - t0) / 1e3)
     error = np.linalg.norm(ik.flange_position(ik.q_cmd_rad)[:2] - _circle(p0, n))
     return times, float(error)
 
@@ -175,11 +189,70 @@ def ours_whole_step(n: int) -> list[float]:
     q = frame.q_rad
     for k in range(n):
         f = SensorFrame(k * T_S, q, np.zeros(7), frame.tau_sensed_nm, np.zeros(2), True)
-        t0 = time.perf_counter_ns()
+        t0 = CLOCK_NS()
         step = controller.step(f)
-        times.append((time.perf_counter_ns() - t0) / 1e3)
+        times.append((CLOCK_NS() - t0) / 1e3)
         q = step.command.q_target_rad
     return times
+
+
+def _full_stack_controller(robot: SimulatedRobot, frame: SensorFrame) -> NullspaceBalanceController:
+    """A controller reset at `frame` with every subtask of the stack factory active."""
+    from nullspace_balance.devices.base import ScriptedDevice
+
+    config = load_config(overrides=["interaction.joint_limit_weight=0.05"])
+    controller = NullspaceBalanceController(config, robot.description)
+    controller.reset(frame)
+    kin = controller.kinematics
+    kin.update(controller.q_cmd_rad)
+    obstacle = kin.data.site_xpos[kin.index.elbow_site] + np.array([0.0, 0.12, 0.0])
+    tracker = ScriptedDevice("tracker", lambda t: obstacle[None, :].copy(), period_s=0.012)
+    teach = ScriptedDevice(
+        "teach", lambda t: np.array([0.0, 0.02 * math.sin(2.0 * t), 0.0, 0.0, 0.0, 0.0])
+    )
+    controller.install(StackRequest(teach_device=teach, touch=True, tracker=tracker))
+    return controller
+
+
+def ours_full_step(n: int) -> tuple[list[float], int]:
+    """The whole step with every subtask, on `n` frames recorded from a balancing closed loop
+    (pushed sideways at the flange in its second half), replayed into a fresh controller."""
+    config = load_config()
+    robot = SimulatedRobot(config, seed=0)
+    frame = robot.read()
+    recorder = _full_stack_controller(robot, frame)
+    frames = [frame]
+    for k in range(n):
+        if k == n // 2:
+            spec = robot.spec
+            robot.apply_force("push", spec.push_body, np.array([0.0, 15.0, 0.0]), spec.push_point_m)
+        f = robot.read()
+        frames.append(f)
+        robot.write(recorder.step(f).command)
+        robot.wait_for_next_cycle()
+    controller = _full_stack_controller(robot, frames[0])
+    times = []
+    for f in frames[1:]:
+        t0 = CLOCK_NS()
+        controller.step(f)
+        times.append((CLOCK_NS() - t0) / 1e3)
+    return times, len(controller.subtasks)
+
+
+def closed_loop_rtf(name: str) -> dict[str, float]:
+    """The scenario's own figures: real-time factor of its timed loop, median step in the loop."""
+    from nullspace_balance.scenarios.base import RunRequest
+    from nullspace_balance.scenarios.catalogue import get_scenario
+
+    scenario = get_scenario(name)
+    config = load_config(None, (), extra=scenario.config_defaults)
+    result = scenario.run(RunRequest(config, 0, scenario.default_duration_s))
+    m = result.metrics
+    return {
+        "duration_s": float(m["simulated_time_s"]),
+        "rtf": float(m["real_time_factor"]),
+        "step_us": float(m["control_step_us_median"]),
+    }
 
 
 def mink_ik(n: int) -> tuple[list[float], float] | None:
@@ -201,12 +274,12 @@ def mink_ik(n: int) -> tuple[list[float], float] | None:
         target = p0.copy()
         target[:2] = _circle(p0, k)
         frame_task.set_target(mink.SE3.from_rotation_and_translation(start.rotation(), target))
-        t0 = time.perf_counter_ns()
+        t0 = CLOCK_NS()
         v = mink.solve_ik(
             configuration, [posture], T_S, "daqp", limits=limits, constraints=[frame_task]
         )
         configuration.integrate_inplace(v, T_S)
-        times.append((time.perf_counter_ns() - t0) / 1e3)
+        times.append((CLOCK_NS() - t0) / 1e3)
     reached = configuration.get_transform_frame_to_world(FLANGE_SITE, "site").translation()
     return times, float(np.linalg.norm(reached[:2] - _circle(p0, n)))
 
@@ -244,12 +317,12 @@ def pink_ik(n: int) -> tuple[list[float], float] | None:
         target = start.copy()
         target.translation[:2] = _circle(p0, k)
         frame_task.set_target(target)
-        t0 = time.perf_counter_ns()
+        t0 = CLOCK_NS()
         v = pink.solve_ik(
             configuration, [posture], T_S, solver="daqp", constraints=[frame_task], limits=limits
         )
         configuration.integrate_inplace(v, T_S)
-        times.append((time.perf_counter_ns() - t0) / 1e3)
+        times.append((CLOCK_NS() - t0) / 1e3)
     reached = configuration.get_transform_frame_to_world(FLANGE_SITE).translation
     return times, float(np.linalg.norm(reached[:2] - _circle(p0, n)))
 
@@ -262,7 +335,10 @@ def main(n: int) -> None:
         ("ours: IK step (follow)", ik_times, ik_error),
         ("ours: whole control step", ours_whole_step(n), float("nan")),
     ]
-    print(f"{n} steps of a 2 cm / 1 Hz flange circle at Ta = 6 ms")
+    full_times, n_subtasks = ours_full_step(n)
+    rows.append((f"ours: whole step, {n_subtasks} subtasks", full_times, float("nan")))
+    clock = "thread CPU" if CLOCK_NS is time.thread_time_ns else "wall"
+    print(f"{n} steps of a 2 cm / 1 Hz flange circle at Ta = 6 ms ({clock} clock)")
     peer = mink_ik(n)
     if peer is not None:
         rows.append(("mink 1.3 solve_ik + integrate", peer[0], peer[1]))
@@ -284,7 +360,15 @@ def main(n: int) -> None:
             f"{name:34s} {med:10.1f} {p99:10.1f} {med / base:8.2f} {base / med:9.2f} "
             f"{1e3 * error:13.3f}"
         )
+    print("closed loop (wall clock; no rendering):")
+    print(f"{'scenario':12s} {'sim_s':>6s} {'real_time_factor':>17s} {'step_median_us':>15s}")
+    for name in ("stabilize", "interact"):
+        r = closed_loop_rtf(name)
+        print(f"{name:12s} {r['duration_s']:6.1f} {r['rtf']:17.1f} {r['step_us']:15.1f}")
 
 
 if __name__ == "__main__":
-    main(int(sys.argv[1]) if len(sys.argv) > 1 else 1000)
+    args = [a for a in sys.argv[1:] if a != "--cpu"]
+    if "--cpu" in sys.argv[1:]:
+        CLOCK_NS = time.thread_time_ns
+    main(int(args[0]) if args else 1000)
