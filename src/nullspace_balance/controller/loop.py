@@ -215,7 +215,19 @@ class NullspaceBalanceController:
         stale, or bit-identical to the previous one (a hung sensor repeating its last value; a
         live, noisy sensor never does)."""
         tilt = frame.tilt_rad
-        repeated = self._last_tilt is not None and bool(np.array_equal(tilt, self._last_tilt))
+        last = self._last_tilt
+        if (
+            type(tilt) is np.ndarray
+            and tilt.dtype == np.float64
+            and tilt.shape == (2,)
+            and last is not None
+            and last.shape == (2,)
+        ):  # np.array_equal on the two floats (== as there: NaN never equals, -0.0 == 0.0)
+            a, b = tilt.tolist()
+            a0, b0 = last.tolist()
+            repeated = a == a0 and b == b0
+        else:
+            repeated = last is not None and bool(np.array_equal(tilt, last))
         self._last_tilt = np.array(tilt, dtype=float)
         if frame.tilt_fresh and not repeated:
             return tilt

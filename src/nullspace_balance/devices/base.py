@@ -8,6 +8,7 @@ Backends: scripted (scenarios, tests); keyboard, space mouse or a web panel impl
 
 from __future__ import annotations
 
+import math
 from collections.abc import Callable
 from dataclasses import dataclass
 from typing import Protocol
@@ -39,9 +40,13 @@ class Device(Protocol):
 def fresh_value(device: Device, t_s: float, timeout_s: float) -> np.ndarray | None:
     """The device's latest value if it is at most `timeout_s` old and finite, else None (stale)."""
     sample = device.latest(t_s)
-    if sample is None or t_s - sample.t_s > timeout_s or not np.all(np.isfinite(sample.value)):
+    if sample is None or t_s - sample.t_s > timeout_s:
         return None
-    return sample.value
+    value = sample.value
+    # v.v is finite iff every entry is (an overflowing sum falls back to the entry-wise test)
+    if not (math.isfinite(np.vdot(value, value)) or np.all(np.isfinite(value))):
+        return None
+    return value
 
 
 @dataclass(frozen=True, eq=False)

@@ -16,6 +16,7 @@ obstacle and ~58 us for three (Python loop over the pairs dominates).
 
 from __future__ import annotations
 
+import math
 from collections.abc import Sequence
 from dataclasses import dataclass
 
@@ -66,7 +67,7 @@ def nearest_obstacle_distance(
             f"{len(ix.obstacle_mocaps)}"
         )
     positions = [np.asarray(p, dtype=float).reshape(3) for p in obstacle_positions_world_m]
-    valid = [bool(np.all(np.isfinite(p))) for p in positions]
+    valid = [math.isfinite(np.vdot(p, p)) or bool(np.all(np.isfinite(p))) for p in positions]
     for i, (p, ok) in enumerate(zip(positions, valid, strict=True)):
         if ok:
             d.mocap_pos[ix.obstacle_mocaps[i]] = p
@@ -103,12 +104,12 @@ def nearest_obstacle_distance(
         p_robot = best_fromto[:3].copy()
         p_obstacle = best_fromto[3:].copy()
         separation = p_robot - p_obstacle
-        norm = float(np.linalg.norm(separation))
+        norm = math.sqrt(separation.dot(separation))  # = np.linalg.norm (sqrt of x.x)
         if norm > _MIN_WITNESS_SEPARATION_M:
             n = np.sign(best_d) * separation / norm
         else:  # touching: fall back to the direction from the sphere center
             away = p_robot - d.geom_xpos[obstacle_geom]
-            n = away / max(float(np.linalg.norm(away)), _MIN_WITNESS_SEPARATION_M)
+            n = away / max(math.sqrt(away.dot(away)), _MIN_WITNESS_SEPARATION_M)
         body = int(m.geom_bodyid[best_geom])
         mujoco.mj_jac(m, d, jac_p, None, p_robot, body)
         results.append(

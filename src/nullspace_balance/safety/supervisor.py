@@ -85,7 +85,7 @@ class Supervisor:
         d = self._description
         if self.reason is StopReason.NONE:
             # NaN propagates through max (and then compares False), as with np.max
-            if float(np.abs(tilt_estimate_rad).max()) > self._settings.fall_threshold_rad:
+            if _abs_max(tilt_estimate_rad) > self._settings.fall_threshold_rad:
                 self.reason = StopReason.PENDULUM_FALLEN
             elif predict_only_cycles > self._settings.max_predict_only_cycles:
                 self.reason = StopReason.TILT_SENSOR_STALE
@@ -97,7 +97,9 @@ class Supervisor:
                 self.reason = StopReason.EXCESSIVE_FORCE
         if self.reason is not StopReason.NONE:
             return SupervisedCommand(JointCommand(self._last_good.copy()), True, self.reason, False)
-        q = np.asarray(q_proposed_rad, dtype=float)
+        q = q_proposed_rad
+        if type(q) is not np.ndarray or q.dtype != np.float64:
+            q = np.asarray(q_proposed_rad, dtype=float)
         # q.q is finite iff every entry is (an overflowing sum falls back to the entry-wise test)
         if not (math.isfinite(np.vdot(q, q)) or np.isfinite(q).all()):
             self._non_finite += 1
@@ -112,3 +114,14 @@ class Supervisor:
         clipped = bool((q_clipped != q).any())
         self._last_good = q_clipped
         return SupervisedCommand(JointCommand(q_clipped.copy()), False, self.reason, clipped)
+
+
+def _abs_max(values: np.ndarray) -> float:
+    """float(np.abs(values).max()): NaN if any entry is NaN. On Python floats for a pair (the
+    tilt estimate), where numpy's per-call cost dominates."""
+    if type(values) is np.ndarray and values.shape == (2,) and values.dtype == np.float64:
+        a, b = values.tolist()
+        if a != a or b != b:
+            return math.nan
+        return max(abs(a), abs(b))
+    return float(np.abs(values).max())

@@ -113,12 +113,26 @@ class SimulatedRobot:
         self._diff = np.zeros(n)  # target_end - target_start of the current period
         self._qd_d = np.zeros(n)  # its constant velocity (zero past the period)
         self._q_d = np.zeros(n)
-        self._q_meas = np.zeros(n)
-        self._qd_meas = np.zeros(n)
+        # encoders and velocities: one noise draw of 2n when their sensors are adjacent (the same
+        # draws as two of n: the generator's normals are sequential) and both noises are on
+        enc, vel = self._ix.encoder_adr, self._ix.velocity_adr
+        self._joint_noise_fused = (
+            self._noise.encoder_std_rad != 0.0
+            and self._noise.velocity_std_rad_s != 0.0
+            and np.array_equal(vel, np.asarray(enc) + n)
+        )
+        self._qqd_meas = np.zeros(2 * n)
+        self._q_meas = self._qqd_meas[:n]
+        self._qd_meas = self._qqd_meas[n:]
+        self._qqd_std = np.concatenate(
+            [np.full(n, self._noise.encoder_std_rad), np.full(n, self._noise.velocity_std_rad_s)]
+        )
         self._link_nm = np.zeros(n)
         self._sensordata = d.sensordata
         self._encoder = _view(d.sensordata, self._ix.encoder_adr)
         self._velocity = _view(d.sensordata, self._ix.velocity_adr)
+        if self._joint_noise_fused:
+            self._joints = _view(d.sensordata, np.concatenate([enc, vel]))
         self._hinge_qpos = _view(d.qpos, self._ix.pendulum_qpos)
         self._ctrl = d.ctrl
         self._xfrc = d.xfrc_applied
@@ -311,8 +325,14 @@ class SimulatedRobot:
             mujoco.mj_step1(m, d)
         self._stage1_current = False
         noise, rng = self._noise, self._rng
-        q_meas = noisy_into(self._q_meas, self._encoder, noise.encoder_std_rad, rng)
-        qd_meas = noisy_into(self._qd_meas, self._velocity, noise.velocity_std_rad_s, rng)
+        q_meas, qd_meas = self._q_meas, self._qd_meas
+        if self._joint_noise_fused:  # = the two noisy_into below, in one draw
+            z = rng.standard_normal(out=self._qqd_meas)
+            np.multiply(z, self._qqd_std, out=z)
+            np.add(self._joints, z, out=z)
+        else:
+            noisy_into(q_meas, self._encoder, noise.encoder_std_rad, rng)
+            noisy_into(qd_meas, self._velocity, noise.velocity_std_rad_s, rng)
         self._cycle_step += 1
         q_d, qd_d = self._setpoint()
         tau = self._joint_controller.torque(q_meas, qd_meas, q_d, qd_d, out=self._last_tau_nm)
