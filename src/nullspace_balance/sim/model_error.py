@@ -107,7 +107,9 @@ class MotorSideTorque:
         contiguous = n > 0 and np.array_equal(self._dof, np.arange(start, start + n))
         self._rows = int(friction_dofs.size)
         self._fast = contiguous and not tendon_friction and np.array_equal(friction_dofs, self._dof)
-        self._armature = np.array(model.dof_armature[self._dof_slice]) if contiguous else None
+        self._armature = (
+            np.array(model.dof_armature[self._dof_slice]) if contiguous else np.zeros(n)
+        )
         self._out = np.zeros(n)
         self._tmp = np.zeros(n)
         self._data: mujoco.MjData | None = None
