@@ -137,6 +137,7 @@ class SimulatedRobot:
         self._ctrl = d.ctrl
         self._xfrc = d.xfrc_applied
         self._motor_side = MotorSideTorque(self.model, self._ix.arm_dof)
+        self._xfrc_dirty = True  # whether xfrc_applied may differ from _outside_xfrc
         self.reset()
 
     # --- RobotInterface -------------------------------------------------------------------
@@ -182,6 +183,7 @@ class SimulatedRobot:
         self._tau_cmd_sum_nm[:] = 0.0
         self._tau_steps = 0
         self._outside_xfrc[:] = self.data.xfrc_applied  # e.g. a viewer's mouse push, kept as is
+        self._xfrc_dirty = False  # xfrc_applied = _outside_xfrc now
         self._cycle_start_s = float(self.data.time)
         for _ in range(self._steps_per_cycle):
             self._physics_step()
@@ -229,6 +231,7 @@ class SimulatedRobot:
 
     def advance_physics(self, steps: int) -> None:
         """Advance `steps` physics steps holding the current interpolation (test instrumentation)."""
+        self._xfrc_dirty = True  # xfrc_applied may differ from _outside_xfrc: write it
         for _ in range(steps):
             self._physics_step()
         mujoco.mj_step1(self.model, self.data)
@@ -361,10 +364,15 @@ class SimulatedRobot:
         return total
 
     def _apply_external_forces(self) -> None:
+        """xfrc_applied = `_total_wrenches()`. Without scripted forces that is the outside
+        wrench, which xfrc_applied already holds unless a scripted force was written since it was
+        last set (`_xfrc_dirty`): MuJoCo never writes xfrc_applied itself."""
         if self._forces:
             self._xfrc[:] = self._total_wrenches()
-        else:  # = _total_wrenches() without scripted forces, without its copy
+            self._xfrc_dirty = True
+        elif self._xfrc_dirty:
             self._xfrc[:] = self._outside_xfrc
+            self._xfrc_dirty = False
 
     def _external_joint_torque(self) -> np.ndarray:
         """J^T of every applied wrench (mj_applyFT at each body's COM), on the arm's joints."""
@@ -380,7 +388,7 @@ class SimulatedRobot:
 
     def _check_state(self) -> None:
         d = self.data
-        bad = [w for w in ("qpos", "qvel", "qacc") if not np.all(np.isfinite(getattr(d, w)))]
+        bad = [w for w in ("qpos", "qvel", "qacc") if not _all_finite(getattr(d, w))]
         warnings = [i for i, w in enumerate(self._warnings) if w.number > 0]
         if bad or warnings:
             names_ = [mujoco.mjtWarning(i).name for i in warnings]
@@ -389,6 +397,12 @@ class SimulatedRobot:
                 f"(non-finite: {bad}, MuJoCo warnings: {names_}); the physics step or the joint "
                 "gains are likely too large (sim.timestep_s, joint_control.bandwidth_hz)"
             )
+
+
+def _all_finite(x: np.ndarray) -> bool:
+    """np.all(np.isfinite(x)): x.x is finite iff every entry is (an overflowing sum falls back to
+    the entry-wise test)."""
+    return math.isfinite(np.vdot(x, x)) or bool(np.all(np.isfinite(x)))
 
 
 def _view(array: np.ndarray, index: np.ndarray) -> np.ndarray:
