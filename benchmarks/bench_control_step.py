@@ -2,7 +2,7 @@
 
     python benchmarks/bench_control_step.py [n_steps]
 
-Prints median and p90 [us] of the whole step and of each stage, measured by replaying the recorded
+Prints median and p99 [us] of the whole step and of each stage, measured by replaying the recorded
 sensor frames into a fresh controller (the same inputs for every variant). The machine is noisy:
 compare medians and ratios, not single numbers.
 """
@@ -104,10 +104,10 @@ def main(n_steps: int) -> None:
         stages["supervisor"].append((time.perf_counter_ns() - t0) / 1e3)
         c.ik.q_cmd_rad = np.array(verdict.command.q_target_rad)
     print(f"control step of the default `stabilize` stack, {len(rest)} recorded frames")
-    print(f"{'stage':32s} {'median us':>10s} {'p90 us':>10s}")
+    print(f"{'stage':32s} {'median us':>10s} {'p99 us':>10s}")
     for name, values in [("whole step", whole), *stages.items()]:
         v = np.array(values)
-        print(f"{name:32s} {np.median(v):10.1f} {np.percentile(v, 90):10.1f}")
+        print(f"{name:32s} {np.median(v):10.1f} {np.percentile(v, 99):10.1f}")
 
 
 if __name__ == "__main__":

@@ -40,10 +40,10 @@ from nullspace_balance.ik.main_task import MainTask
 from nullspace_balance.ik.problem import IkProblem, build_ik_problem
 from nullspace_balance.ik.solve import IkSolverSettings
 from nullspace_balance.ik.subtasks import SubtaskContext
-from nullspace_balance.model.build import build_model, build_nominal_model
+from nullspace_balance.model.build import build_model
 from nullspace_balance.pendulum.compensation import compensator_coefficients
 from nullspace_balance.robot import SensorFrame
-from nullspace_balance.sensing.external_torque import make_external_torque_estimator
+from nullspace_balance.sensing.external_torque import external_torque_estimator_from_config
 
 # (scenario, seconds recorded): long enough to include its first scripted event
 SCENARIOS = (
@@ -164,12 +164,8 @@ class ReferenceStep:
 
         comp = compensator_settings_from_config(config)
         self.comp = None if comp is None else compensator_coefficients(comp)[2:]
-        c = config.interaction
-        self.tau_ext = make_external_torque_estimator(
-            c.touch_estimator, build_nominal_model(config), self.T,
-            momentum_gain_1_s=c.momentum_observer_gain_1_s,
-            acceleration_filter_hz=c.acceleration_filter_hz,
-        )  # fmt: skip
+        # a second instance, as the controller builds it (estimator, offsets, rest offset)
+        self.tau_ext = external_torque_estimator_from_config(config)
         self.ik_settings = ik_solver_settings_from_config(config)
         d = controller.supervisor.description
         self.description = d
