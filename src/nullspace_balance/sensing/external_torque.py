@@ -19,7 +19,7 @@ counted in `rejected_frames`.
 from __future__ import annotations
 
 import math
-from typing import Protocol
+from typing import Any, Protocol
 
 import mujoco
 import numpy as np
@@ -72,14 +72,19 @@ class _NominalDynamics:
         self.data.eq_active[:] = 0  # the rod is a pivot load, never a constraint here
         self.index = ModelIndex.of(nominal_model)
         self._full_m = np.zeros((nominal_model.nv, nominal_model.nv))
-        self._dof_grid = np.ix_(self.index.arm_dof, self.index.arm_dof)
+        self._dof_grid: Any = np.ix_(self.index.arm_dof, self.index.arm_dof)
+        # contiguous addresses (the usual case) as slices: views instead of gathers
+        self._qpos_index = _as_slice(self.index.arm_qpos)
+        self._dof_index = _as_slice(self.index.arm_dof)
+        if isinstance(self._dof_index, slice):
+            self._dof_grid = (self._dof_index, self._dof_index)
 
     def set_state(self, q_rad: np.ndarray, qd_rad_s: np.ndarray) -> None:
-        d, ix = self.data, self.index
+        d = self.data
         d.qpos[:] = 0.0
         d.qvel[:] = 0.0
-        d.qpos[ix.arm_qpos] = q_rad
-        d.qvel[ix.arm_dof] = qd_rad_s
+        d.qpos[self._qpos_index] = q_rad
+        d.qvel[self._dof_index] = qd_rad_s
 
     def mass_and_bias(self) -> tuple[np.ndarray, np.ndarray]:
         """M(q) (n, n) and qfrc_bias - qfrc_passive (n,) of the arm at the state set last."""
@@ -87,7 +92,7 @@ class _NominalDynamics:
         mujoco.mj_fwdPosition(m, d)
         mujoco.mj_fwdVelocity(m, d)
         mujoco.mj_fullM(m, d, self._full_m)
-        dof = self.index.arm_dof
+        dof = self._dof_index
         return self._full_m[self._dof_grid].copy(), d.qfrc_bias[dof] - d.qfrc_passive[dof]
 
     def inverse(self, qdd_rad_s2: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -410,3 +415,11 @@ def external_torque_estimator_from_config(
             estimator, rest_offset_settings_from_config(config), config.control.sample_time_s
         )
     return estimator
+
+
+def _as_slice(index: np.ndarray) -> slice | np.ndarray:
+    """`index` as an equal slice if it is a contiguous ascending run, else unchanged."""
+    start = int(index[0]) if index.size else 0
+    if index.size and np.array_equal(index, np.arange(start, start + index.size)):
+        return slice(start, start + index.size)
+    return index

@@ -142,7 +142,7 @@ class RestOffsetEstimator:
 
     def _still(self, frame: SensorFrame) -> bool:
         qd = np.asarray(frame.qd_rad_s, dtype=float)
-        return bool(np.all(np.isfinite(qd)) and np.max(np.abs(qd)) < self.settings.speed_rad_s)
+        return bool(_all_finite(qd) and np.max(np.abs(qd)) < self.settings.speed_rad_s)
 
     def _learn(self, offset_nm: np.ndarray, q_rad: np.ndarray) -> None:
         self.offset_nm = np.array(offset_nm, dtype=float)
@@ -165,7 +165,7 @@ class RestOffsetEstimator:
         self._estimate = self._startup(self.inner.estimate_nm, frame)
 
     def _startup(self, raw: np.ndarray, frame: SensorFrame) -> np.ndarray:
-        if np.all(np.isfinite(frame.q_rad)) and np.all(np.isfinite(raw)):
+        if _all_finite(frame.q_rad) and _all_finite(raw):
             if self._startup_count == 0:
                 self.offset_nm = np.array(raw, dtype=float)
             else:
@@ -185,7 +185,7 @@ class RestOffsetEstimator:
         if self.starting_up:
             self._estimate = self._startup(raw, frame)
             return self._estimate.copy()
-        if self._still(frame) and np.all(np.isfinite(frame.q_rad)):
+        if self._still(frame) and _all_finite(frame.q_rad):
             self._window.append(raw)
         else:
             self._window.clear()
@@ -200,3 +200,9 @@ class RestOffsetEstimator:
                 self._provisional = False
         self._estimate = raw - self.offset_nm
         return self._estimate.copy()
+
+
+def _all_finite(x: np.ndarray) -> bool:
+    """np.all(np.isfinite(x)): x.x is finite iff every entry is (an overflowing sum falls back to
+    the entry-wise test)."""
+    return math.isfinite(np.vdot(x, x)) or bool(np.all(np.isfinite(x)))
