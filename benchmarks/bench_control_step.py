@@ -3,12 +3,16 @@
     python benchmarks/bench_control_step.py [n_steps]
 
 Prints median and p99 [us] of the whole step and of each stage, measured by replaying the recorded
-sensor frames into a fresh controller (the same inputs for every variant). The machine is noisy:
-compare medians and ratios, not single numbers.
+sensor frames into a fresh controller (the same inputs for every variant); then the plant's control
+period (`SimulatedRobot.wait_for_next_cycle`: 6 physics steps with the joint controller, sensor
+models and interpolation) next to MuJoCo's own calls in it (mj_step1 + mj_step2 of the plant and
+mj_inverse of the joint controller, 6 times), whose difference is the Python of the 1 kHz loop.
+The machine is noisy: compare medians and ratios, not single numbers.
 """
 
 from __future__ import annotations
 
+import math
 import sys
 import time
 from collections.abc import Callable
@@ -19,7 +23,7 @@ from nullspace_balance.config import load_config
 from nullspace_balance.controller.loop import NullspaceBalanceController
 from nullspace_balance.controller.stack import StackRequest
 from nullspace_balance.ik.subtasks import SubtaskContext
-from nullspace_balance.robot import SensorFrame
+from nullspace_balance.robot import JointCommand, SensorFrame
 from nullspace_balance.sim.plant import SimulatedRobot
 
 
@@ -110,5 +114,35 @@ def main(n_steps: int) -> None:
         print(f"{name:32s} {np.median(v):10.1f} {np.percentile(v, 99):10.1f}")
 
 
+def plant_period(robot: SimulatedRobot, n_periods: int) -> None:
+    """Median and p99 [us] of one control period of the plant, and of MuJoCo's calls in it."""
+    import mujoco
+
+    m, d = robot.model, robot.data
+    jc = robot._joint_controller  # its nominal model and data (the benchmark's view inside)
+    jm, jd = jc._model, jc._data
+    steps = robot.config.physics_steps_per_control_step
+    q = robot.truth().q_rad
+    period, floor = [], []
+    for k in range(n_periods):
+        robot.write(JointCommand(q + 0.01 * math.sin(0.05 * k)))
+        t0 = time.perf_counter_ns()
+        robot.wait_for_next_cycle()
+        period.append((time.perf_counter_ns() - t0) / 1e3)
+    for _ in range(n_periods):
+        t0 = time.perf_counter_ns()
+        for _ in range(steps):
+            mujoco.mj_step1(m, d)
+            mujoco.mj_inverse(jm, jd)
+            mujoco.mj_step2(m, d)
+        floor.append((time.perf_counter_ns() - t0) / 1e3)
+    print(f"plant, one control period ({steps} physics steps)")
+    for name, values in (("wait_for_next_cycle", period), ("MuJoCo calls alone", floor)):
+        v = np.array(values)
+        print(f"{name:32s} {np.median(v):10.1f} {np.percentile(v, 99):10.1f}")
+
+
 if __name__ == "__main__":
-    main(int(sys.argv[1]) if len(sys.argv) > 1 else 1000)
+    n = int(sys.argv[1]) if len(sys.argv) > 1 else 1000
+    main(n)
+    plant_period(SimulatedRobot(load_config(), seed=0), n)
