@@ -115,7 +115,8 @@ def main(n_steps: int) -> None:
 
 
 def plant_period(robot: SimulatedRobot, n_periods: int) -> None:
-    """Median and p99 [us] of one control period of the plant, and of MuJoCo's calls in it."""
+    """Median and p99 [us] of one control period of the plant (rod locked: nobody balances it
+    here), and of MuJoCo's calls in it."""
     import mujoco
 
     m, d = robot.model, robot.data
@@ -145,4 +146,4 @@ def plant_period(robot: SimulatedRobot, n_periods: int) -> None:
 if __name__ == "__main__":
     n = int(sys.argv[1]) if len(sys.argv) > 1 else 1000
     main(n)
-    plant_period(SimulatedRobot(load_config(), seed=0), n)
+    plant_period(SimulatedRobot(load_config(overrides=["pendulum.locked=true"]), seed=0), n)
