@@ -95,6 +95,19 @@ class IkConfig(BaseModel):
     soft_main_task_weight: Annotated[float, Field(gt=0.0, le=1e8)]
     position_margin_rad: Annotated[float, Field(ge=0.0, le=0.5)]
     velocity_scale: Annotated[float, Field(gt=0.0, le=1.0)]
+    method: Literal["qp", "pseudoinverse"]
+    pseudoinverse_damping: Annotated[float, Field(ge=0.0, le=1.0)]
+    priorities: Literal["weighted", "strict"]
+
+    @model_validator(mode="after")
+    def _strict_needs_qp(self) -> IkConfig:
+        if self.priorities == "strict" and self.method != "qp":
+            raise ValueError(
+                "ik.priorities = 'strict' needs ik.method = 'qp' (the pseudo-inverse baseline of "
+                "eq. 11 has one weighted nullspace step); accepted: method 'qp' with 'strict', "
+                "or priorities 'weighted'"
+            )
+        return self
 
 
 class CompensationConfig(BaseModel):

@@ -16,9 +16,11 @@ from nullspace_balance.devices.base import Device, fresh_value
 from nullspace_balance.errors import IkInputError, NotResetError
 from nullspace_balance.ik.bounds import JointStepBounds, joint_step_bounds
 from nullspace_balance.ik.distance import ObstacleDistance, nearest_obstacle_distance
+from nullspace_balance.ik.hierarchy import StrictHierarchySolver, StrictIkStepper
 from nullspace_balance.ik.kinematics import ArmKinematics
 from nullspace_balance.ik.linear import IkMode, IkStep
 from nullspace_balance.ik.main_task import MainTask
+from nullspace_balance.ik.pseudoinverse import PseudoInverseSolver
 from nullspace_balance.ik.solve import IkSolver, IkSolverSettings
 from nullspace_balance.ik.stepper import IkStepper
 from nullspace_balance.ik.subtasks import Subtask
@@ -48,7 +50,16 @@ class RedundantIk:
         self.subtasks: list[Subtask] = list(subtasks)
         # eq. 26-28's obstacles: measured once per step for every subtask (SubtaskContext.obstacles)
         self.tracker: Device | None = None
-        self._solver = IkSolver(description.n_joints, 5, ik_solver_settings_from_config(config))
+        settings = ik_solver_settings_from_config(config)
+        n = description.n_joints
+        # ik.method / ik.priorities: the QP (eq. 14-20), the eq. 11 baseline, strict levels
+        self._solver: IkSolver | PseudoInverseSolver | StrictHierarchySolver
+        if config.ik.method == "pseudoinverse":
+            self._solver = PseudoInverseSolver(n, 5, settings, config.ik.pseudoinverse_damping)
+        elif config.ik.priorities == "strict":
+            self._solver = StrictHierarchySolver(n, 5, settings)
+        else:
+            self._solver = IkSolver(n, 5, settings)
         self._main_task: MainTask | None = None
         self.q_cmd_rad = np.zeros(description.n_joints)
         self.mode_counts = {m.name.lower(): 0 for m in IkMode}
@@ -67,9 +78,18 @@ class RedundantIk:
             )
         except IkInputError:
             self._bounds = None
-        self._stepper = IkStepper(
-            self.kinematics, self._solver, self._bounds or self._checked_bounds, self._T
-        )
+        bounds = self._bounds or self._checked_bounds
+        self._stepper: IkStepper
+        if isinstance(self._solver, StrictHierarchySolver):
+            self._stepper = StrictIkStepper(self.kinematics, self._solver, bounds, self._T)
+        else:
+            self._stepper = IkStepper(self.kinematics, self._solver, bounds, self._T)  # type: ignore[arg-type]
+
+    @property
+    def clipped_steps(self) -> int:
+        """Steps the eq. 11 baseline clipped to the eq. 18 bounds after the fact (0 for the QP,
+        whose steps satisfy the bounds by construction)."""
+        return getattr(self._solver, "clipped_steps", 0)
 
     def _checked_bounds(self, q_rad: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """Eq. 18 from the description and config (raises their `IkInputError` every step)."""
