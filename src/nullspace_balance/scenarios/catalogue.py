@@ -6,6 +6,7 @@ from collections.abc import Mapping
 
 from nullspace_balance.errors import ConfigError
 from nullspace_balance.scenarios.base import Scenario
+from nullspace_balance.scenarios.baseline import BASELINE
 from nullspace_balance.scenarios.compensation import COMPENSATION
 from nullspace_balance.scenarios.faults import FAULTS
 from nullspace_balance.scenarios.hold import HOLD
@@ -27,6 +28,7 @@ def scenarios() -> Mapping[str, Scenario]:
             HOLD,
             COMPENSATION,
             FAULTS,
+            BASELINE,
         )
     }
 
