@@ -18,10 +18,13 @@ J_main is ill-conditioned or that QP fails, the main task's own bounded least sq
 whose QP fails is left out (its step is zero), the levels above stay as they were.
 
 Levels of the stack (`priority_level`), highest first:
-    0  collision avoidance (eq. 26-28): safety before anything the user asks for;
-    1  height hold: the coordinate eq. 21 frees (z), so that no subtask moves the flange height;
+    0  height hold: the coordinate eq. 21 frees (z); it completes the main task (the rod is
+       balanced at a fixed height), so no subtask may move the flange height;
+    1  collision avoidance (eq. 26-28): safety before anything the user asks for;
     2  the user's subtasks (command eq. 23-24, touch eq. 25, any other subtask), weighted together;
     3  regularisation: minimum norm (eq. 19 remark) and the joint-limit gradient (eq. 19).
+(With the avoidance above the height hold, `avoid` measured a 66 mm height drift: the avoidance
+took the height as its second degree of freedom.)
 """
 
 from __future__ import annotations
@@ -61,8 +64,8 @@ __all__ = [
     "priority_level",
 ]
 
-LEVEL_AVOIDANCE = 0
-LEVEL_FREE_COORDINATE = 1
+LEVEL_FREE_COORDINATE = 0
+LEVEL_AVOIDANCE = 1
 LEVEL_USER = 2
 LEVEL_REGULARISATION = 3
 RANK_TOLERANCE = 1e-9
