@@ -5,6 +5,10 @@ Paths, all solving the same problem (eq. 14-20) from the same `LinearCondition` 
   - IkSolver, quadprog
   - build_ik_problem + ik.backends.solve (the inspectable problem, plain; HARD only)
   - qpsolvers.solve_ls(..., solver="daqp"): the generic peer path, stacking R, s with numpy
+  - ik.method = "pseudoinverse": eq. 11 (damped J^+ + nullspace projection, clipped; not the same
+    problem: its dq differs wherever the cost is not isotropic or a bound is active)
+  - ik.priorities = "strict": the three subtasks as three levels (hierarchical least squares, one
+    daqp QP per level; not the same problem either)
 
 Run:  python benchmarks/bench_ik_solve.py [--problems 2000] [--seed 0]
 Prints the median and p99 time in microseconds per call (time.perf_counter_ns, after a warm-up)
@@ -22,8 +26,10 @@ from dataclasses import dataclass
 import numpy as np
 
 from nullspace_balance.ik import backends
+from nullspace_balance.ik.hierarchy import StrictHierarchySolver
 from nullspace_balance.ik.linear import IkMode, LinearCondition
 from nullspace_balance.ik.problem import QpSolution, build_ik_problem
+from nullspace_balance.ik.pseudoinverse import PseudoInverseSolver
 from nullspace_balance.ik.solve import IkSolver, IkSolverSettings, available_solvers
 
 N, M, N_SUBTASKS = 7, 5, 3
@@ -59,6 +65,25 @@ def ik_solver_path(settings: IkSolverSettings) -> Callable[[Problem], np.ndarray
 
     def run(p: Problem) -> np.ndarray:
         return solver.solve(p.J, p.dx, p.conditions, p.lo, p.hi).dq_rad
+
+    return run
+
+
+def pseudoinverse_path(settings: IkSolverSettings) -> Callable[[Problem], np.ndarray]:
+    solver = PseudoInverseSolver(N, M, settings)
+
+    def run(p: Problem) -> np.ndarray:
+        return solver.solve(p.J, p.dx, p.conditions, p.lo, p.hi).dq_rad
+
+    return run
+
+
+def strict_path(settings: IkSolverSettings) -> Callable[[Problem], np.ndarray]:
+    solver = StrictHierarchySolver(N, M, settings)
+
+    def run(p: Problem) -> np.ndarray:
+        levels = [[c] for c in p.conditions]
+        return solver.solve_levels(p.J, p.dx, levels, p.lo, p.hi).step.dq_rad
 
     return run
 
@@ -131,6 +156,9 @@ def main() -> None:
             paths["qpsolvers.solve_ls daqp (peer)"] = qpsolvers_path(settings.damping)
     except ImportError:
         pass
+
+    paths["eq. 11 pinv (other problem)"] = pseudoinverse_path(settings)
+    paths["strict 3 levels (other problem)"] = strict_path(settings)
 
     reference_solver = IkSolver(N, M, settings)
     modes = [reference_solver.solve(p.J, p.dx, p.conditions, p.lo, p.hi).mode for p in problems]
