@@ -210,14 +210,19 @@ class StrictHierarchySolver:
         # --- level 0: the main task (HARD -> SOFT -> HOLD) ---
         mode = IkMode.HARD
         status = "strict"
-        sv = np.linalg.svd(J, compute_uv=False)
+        U, sv, Vt = np.linalg.svd(J, full_matrices=True)
         sigma_min = float(sv[-1])
         x = None
         if sigma_min >= s.singular_value_threshold:
-            x, st, _it = self._main.solve_hard(
-                float(s.damping) * np.eye(n), np.zeros(n), J.copy(), dx.copy(), lo.copy(), hi.copy()
-            )
-            reason = f"hard failed: {st}"
+            # without bounds the level-0 QP's optimum is J^+ dx (minimum norm); daqp only if a
+            # bound is active
+            x = Vt[:m].T @ ((U.T @ dx) / sv)
+            if not ((x >= lo).all() and (x <= hi).all()):
+                x, st, _it = self._main.solve_hard(
+                    float(s.damping) * np.eye(n), np.zeros(n), J.copy(), dx.copy(), lo.copy(),
+                    hi.copy(),
+                )  # fmt: skip
+                reason = f"hard failed: {st}"
             if x is not None and np.isfinite(x).all():
                 r = float(np.abs(J @ x - dx).max())
                 if r > s.equality_tolerance:
@@ -232,7 +237,8 @@ class StrictHierarchySolver:
                 return HierarchyStep(self._hold(f"{reason}; soft failed: {st}", lo, hi), (), ())
             status = f"{reason}; strict soft"
         dq = np.minimum(np.maximum(np.asarray(x, dtype=np.float64), lo), hi)
-        Z = _nullspace(J)
+        rank = int(np.count_nonzero(sv > RANK_TOLERANCE * max(1.0, float(sv[0]))))
+        Z = Vt[rank:].T  # the nullspace of J_main (the same SVD)
 
         # --- levels 1..: each in the freedom the higher ones left ---
         residuals: list[float] = []
@@ -246,7 +252,10 @@ class StrictHierarchySolver:
                 e = a - A @ dq
                 Hz = AZ.T @ AZ + damping * np.eye(r)
                 gz = -(AZ.T @ e)
-                z = self._level_qp(Hz, gz, Z, lo - dq, hi - dq)
+                z = np.linalg.solve(Hz, -gz)  # the level's optimum without bounds ...
+                step = Z @ z
+                if not ((step >= lo - dq).all() and (step <= hi - dq).all()):
+                    z = self._level_qp(Hz, gz, Z, lo - dq, hi - dq)  # ... or with them (daqp)
                 if z is not None:
                     dq = np.minimum(np.maximum(dq + Z @ z, lo), hi)
                     Z = Z @ _nullspace(AZ)
