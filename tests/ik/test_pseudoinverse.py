@@ -187,3 +187,14 @@ def test_bad_inputs_hold_and_bad_settings_are_refused() -> None:
     np.testing.assert_array_equal(step.dq_rad, np.zeros(N))
     with pytest.raises(IkInputError, match="pinv_damping"):
         PseudoInverseSolver(N, M, pinv_damping=-1.0)
+
+
+def test_config_selects_the_method_and_refuses_strict_with_the_pseudoinverse() -> None:
+    from nullspace_balance.config import load_config
+    from nullspace_balance.errors import ConfigError
+
+    assert load_config().ik.method == "qp" and load_config().ik.priorities == "weighted"
+    with pytest.raises(ConfigError, match=r"ik.*strict.*needs ik.method = 'qp'"):
+        load_config(overrides=("ik.method=pseudoinverse", "ik.priorities=strict"))
+    with pytest.raises(ConfigError, match=r"ik.method.*'qp' or 'pseudoinverse'"):
+        load_config(overrides=("ik.method=pinv",))

@@ -188,8 +188,8 @@ class StrictHierarchySolver:
                 f"{hi.shape}; expected ({m}, {n}), ({m},), ({n},), ({n},)"
             )
             return HierarchyStep(self._hold(reason, lo, hi), (), ())
-        for name, x in (("J_main", J), ("dx_main", dx)):
-            if not np.isfinite(x).all():
+        for name, arr in (("J_main", J), ("dx_main", dx)):
+            if not np.isfinite(arr).all():
                 return HierarchyStep(self._hold(f"{name} contains NaN or inf", lo, hi), (), ())
         if np.isnan(lo).any() or np.isnan(hi).any() or (lo > hi).any():
             reason = "dq bounds contain NaN or dq_min_rad > dq_max_rad"
@@ -212,7 +212,7 @@ class StrictHierarchySolver:
         status = "strict"
         U, sv, Vt = np.linalg.svd(J, full_matrices=True)
         sigma_min = float(sv[-1])
-        x = None
+        x: np.ndarray | None = None
         if sigma_min >= s.singular_value_threshold:
             # without bounds the level-0 QP's optimum is J^+ dx (minimum norm); daqp only if a
             # bound is active
@@ -252,8 +252,8 @@ class StrictHierarchySolver:
                 e = a - A @ dq
                 Hz = AZ.T @ AZ + damping * np.eye(r)
                 gz = -(AZ.T @ e)
-                z = np.linalg.solve(Hz, -gz)  # the level's optimum without bounds ...
-                step = Z @ z
+                z: np.ndarray | None = np.linalg.solve(Hz, -gz)  # the optimum without bounds ...
+                step = Z @ np.asarray(z)
                 if not ((step >= lo - dq).all() and (step <= hi - dq).all()):
                     z = self._level_qp(Hz, gz, Z, lo - dq, hi - dq)  # ... or with them (daqp)
                 if z is not None:
