@@ -165,9 +165,7 @@ def method_metrics(result: ClosedLoopResult, config: Config) -> dict[str, Any]:
         "clipped_steps": int(np.sum(log["ik_clipped"])),
         "first_clip_s": _first_time_s(log["t_s"], log["ik_clipped"] > 0.0),
         "clipped_steps_at_joint_limit": int(np.sum(log["ik_clipped_at_limit"])),
-        "first_clip_at_joint_limit_s": _first_time_s(
-            log["t_s"], log["ik_clipped_at_limit"] > 0.0
-        ),
+        "first_clip_at_joint_limit_s": _first_time_s(log["t_s"], log["ik_clipped_at_limit"] > 0.0),
         "steps_before_stop": len(q),
         "commanded_steps_beyond_soft_limit": int(np.sum(beyond_soft.any(axis=1))),
         "commanded_steps_at_soft_limit": int(np.sum(at_soft.any(axis=1))),
