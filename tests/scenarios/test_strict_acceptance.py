@@ -5,11 +5,18 @@ from __future__ import annotations
 
 from typing import Any
 
+import numpy as np
 import pytest
 
 from nullspace_balance.config import load_config
 from nullspace_balance.scenarios.base import RunRequest, Scenario
-from nullspace_balance.scenarios.interaction import AVOID, COMMAND, TOUCH
+from nullspace_balance.scenarios.interaction import (
+    AVOID,
+    COMMAND,
+    TOUCH,
+    InteractionPlan,
+    run_plan,
+)
 
 pytestmark = pytest.mark.acceptance  # closed-loop runs in the simulator
 
@@ -55,3 +62,20 @@ def test_strict_avoidance_keeps_the_obstacle_out() -> None:
     _common(m)
     assert m["min_obstacle_distance_without_subtask_m"] <= 0.0  # it would cut into the arm
     assert m["min_obstacle_distance_m"] >= 0.8 * m["influence_distance_m"]
+
+
+def test_a_heavy_minimum_norm_row_degrades_the_avoidance_only_when_weighted() -> None:
+    """interaction.minimum_norm_weight = 30 (default 0.1): in the weighted stack (eq. 20) the
+    regularisation fights the avoidance and the sphere cuts into the arm; with strict levels the
+    avoidance (level 1) keeps its optimum and the clearance of the default weight."""
+    clearance = {}
+    for priorities in ("weighted", "strict"):
+        config = load_config(
+            overrides=(f"ik.priorities={priorities}", "interaction.minimum_norm_weight=30.0")
+        )
+        request = RunRequest(config=config, seed=0, duration_s=7.5)
+        run = run_plan(request, InteractionPlan(avoid_obstacle_moves=True, avoid_subtask=True))
+        clearance[priorities] = float(np.min(run.log["obstacle_distance_m"]))
+    d0 = load_config().interaction.avoidance_influence_m
+    assert clearance["weighted"] <= 0.0  # measured -0.048 m: no better than without the subtask
+    assert clearance["strict"] >= 0.8 * d0  # measured 0.137 m, as with the default weight
