@@ -38,7 +38,9 @@ def ik_solver_settings_from_config(config: Config) -> IkSolverSettings:
 
 
 class RedundantIk:
-    """Main task as a hard equality, subtasks in the cost, joint-step bounds (eq. 14-22)."""
+    """Main task as a hard equality, subtasks in the cost, joint-step bounds (eq. 14-22); with
+    `ik.method = "pseudoinverse"` the eq. 11 baseline, with `ik.priorities = "strict"` the
+    subtask levels of `ik.hierarchy` in sequence."""
 
     def __init__(
         self, config: Config, description: RobotDescription, subtasks: Sequence[Subtask] = ()
@@ -84,12 +86,6 @@ class RedundantIk:
             self._stepper = StrictIkStepper(self.kinematics, self._solver, bounds, self._T)
         else:
             self._stepper = IkStepper(self.kinematics, self._solver, bounds, self._T)  # type: ignore[arg-type]
-
-    @property
-    def clipped_steps(self) -> int:
-        """Steps the eq. 11 baseline clipped to the eq. 18 bounds after the fact (0 for the QP,
-        whose steps satisfy the bounds by construction)."""
-        return getattr(self._solver, "clipped_steps", 0)
 
     def _checked_bounds(self, q_rad: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """Eq. 18 from the description and config (raises their `IkInputError` every step)."""

@@ -9,4 +9,6 @@ problem     the QP of one step as data: `IkProblem`, `build_ik_problem` (eq. 14-
 backends    one QP solver a module (daqp, quadprog, via_qpsolvers)
 solve       the HARD -> SOFT -> HOLD policy (`IkSolver`)
 stepper     one step from a configuration, preallocated per stack shape (`IkStepper`)
+pseudoinverse  the eq. 11 baseline: damped J^+ + nullspace projection, clipped (`ik.method`)
+hierarchy   strict priorities: levels solved in sequence (`ik.priorities = "strict"`)
 """
