@@ -55,3 +55,13 @@ def test_the_pseudoinverse_clips_and_loses_the_main_task(study: dict[str, Any]) 
     assert pinv["ik_main_task_residual_max"] >= 1e-3  # [m or rad] per step, after the clip
     assert pinv["main_task_position_error_max_mm"] >= 2.0 * qp["main_task_position_error_max_mm"]
     assert pinv["steps_beyond_hard_limit"] == 0  # the clip keeps the command inside the limits
+
+
+def test_the_qp_holds_what_the_pseudoinverse_loses(study: dict[str, Any]) -> None:
+    """The free flange height: the QP's nullspace step is optimal for the height hold, eq. 11's
+    projected step is not (the mechanism of its failure here, also without the turn)."""
+    qp, pinv = study["qp"], study["pseudoinverse"]
+    control = study["pseudoinverse_without_turn"]
+    assert qp["flange_height_drift_max_m"] <= 0.01
+    assert pinv["flange_height_drift_max_m"] >= 3.0 * qp["flange_height_drift_max_m"]
+    assert control["clipped_steps"] >= 20  # the device still: eq. 11 clips all the same

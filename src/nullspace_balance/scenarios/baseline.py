@@ -8,15 +8,24 @@ large tilt (`pendulum.initial_alpha_deg`, 12 deg here: the main task is fast for
 and the arm starts with its elbow swivelled about 75 deg from `home` (joint 3 about 0.6 rad from its
 limit). From `TURN_START_S` a teach device (eq. 23-24) keeps turning the elbow about the
 shoulder-wrist axis in the same sense, at `TURN_SPEED_M_S`, which runs joint 3 into its limit while
-the rod is still being caught. The QP stops the turn at the soft limit and keeps the main task;
-eq. 11 follows the device and the clip takes the step's joint-3 part away, main task included.
+the rod is still being caught. The QP stops the turn at the soft limit and keeps the main task.
+
+What eq. 11 does here (measured, seed 0; README): its nullspace step is the projection of the
+subtasks' combined least-squares step, which is computed without the main task, so it is not the
+best nullspace step: at this pose it does not hold the free flange height against the elbow rows
+(the height hold's request grows every step), the step runs into joint 3's velocity bound (about
+0.43 s), is clipped, the main task is lost, joint 3 reaches its position limit (about 0.97 s) and
+the rod falls (about 1.16 s). The control `pseudoinverse_without_turn` (the same start, the device
+still) fails the same way: at this pose the turn is not needed to break eq. 11; from `home` (the
+nominal `command`, `stabilize`) it balances.
 
 Metrics per method (`qp`, `pseudoinverse`), up to a supervisor stop (after it the arm is brought
 to rest and the main task is over): whether the rod fell, clipped steps (eq. 11 only; the
 QP's steps satisfy the bounds by construction), steps with a joint beyond its soft or hard limit
 (commanded / measured), the smallest distance to a hard limit, the main-task error (largest flange xy error
 to the target, IK residual, orientation error over the whole run) and the elbow's turn.
-The top-level `fell` is the QP's (the study's own criterion: the paper's method balances).
+`pseudoinverse_without_turn` is the control: eq. 11 from the same start and tilt, the device
+still. The top-level `fell` is the QP's (the study's own criterion: the paper's method balances).
 This start pose is the iiwa's (DESIGN.md section 5); another robot needs its own.
 """
 
@@ -71,7 +80,9 @@ def _with_method(config: Config, method: str) -> Config:
     return config.model_copy(update={"ik": ik})
 
 
-def run_method(request: RunRequest, method: str) -> ClosedLoopResult:
+def run_method(
+    request: RunRequest, method: str, turn_speed_m_s: float = TURN_SPEED_M_S
+) -> ClosedLoopResult:
     """One closed loop with `ik.method = method` (the log has `ik_clipped` per step)."""
     config = _with_method(request.config, method)
     q0 = np.array(config.robot.initial_q_rad or robot_spec(config).home_q_rad, dtype=float)
@@ -85,7 +96,7 @@ def run_method(request: RunRequest, method: str) -> ClosedLoopResult:
             tangent = np.cross(axis, radial)
             norm = float(np.linalg.norm(tangent))
             if norm > 1e-9:
-                out[:3] = TURN_SENSE * TURN_SPEED_M_S * tangent / norm
+                out[:3] = TURN_SENSE * turn_speed_m_s * tangent / norm
         return out
 
     model = build_model(config)
@@ -171,6 +182,7 @@ def method_metrics(result: ClosedLoopResult, config: Config) -> dict[str, Any]:
         "commanded_steps_at_soft_limit": int(np.sum(at_soft.any(axis=1))),
         "steps_beyond_hard_limit": int(np.sum(beyond_hard.any(axis=1))),
         "hard_limit_margin_min_rad": float(np.min(np.minimum(q - q_min, q_max - q))),
+        "flange_height_drift_max_m": float(np.max(np.abs(log["height_change_m"]))),
         "main_task_position_error_max_mm": 1e3 * float(np.max(pos_err)),
         "main_task_position_error_rms_mm": 1e3 * float(np.sqrt(np.mean(pos_err**2))),
         "main_task_orientation_error_max_deg": float(np.max(log["orientation_error_deg"])),
@@ -194,6 +206,9 @@ def run_baseline(request: RunRequest) -> ScenarioResult:
         metrics[method] = method_metrics(result, request.config)
         logs[method] = result.log
         figures[f"tilt_{method}"] = tilt_figure(result.log, f"Tilt, ik.method = {method}")
+    # the control: eq. 11 from the same start without the turn (the large tilt alone)
+    control = run_method(request, "pseudoinverse", turn_speed_m_s=0.0)
+    metrics["pseudoinverse_without_turn"] = method_metrics(control, request.config)
     metrics["fell"] = metrics["qp"]["fell"]
     metrics["start_tilt_deg"] = request.config.pendulum.initial_alpha_deg
     return ScenarioResult(metrics=metrics, log=logs["pseudoinverse"], figures=figures)
