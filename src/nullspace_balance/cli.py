@@ -233,7 +233,14 @@ def _run(
         folder.write_text("config.toml", config_toml)
         try:
             result = chosen.run(
-                RunRequest(config=cfg, seed=seed, duration_s=duration_s, recorder=folder)
+                RunRequest(
+                    config=cfg,
+                    seed=seed,
+                    duration_s=duration_s,
+                    recorder=folder,
+                    out_dir=out,
+                    progress=True,
+                )
             )
         except RunInterrupted as exc:
             with folder.writing():

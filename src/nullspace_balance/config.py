@@ -207,7 +207,9 @@ class RobotConfig(BaseModel):
 
 class PlantConfig(BaseModel):
     """How the simulated robot differs from the controller's model (the simulator only; DESIGN.md
-    sec. 13). `profile = "ideal"` ignores every imperfection below: the plant equals its model."""
+    sec. 13). `profile = "ideal"` ignores the robot's imperfections (link parameters, friction,
+    sensor offsets): the arm equals its model. The rod errors are the experiment's, applied in both
+    profiles (a rod that is not the one the controller was designed for; 0 by default)."""
 
     model_config = _FROZEN
     profile: Literal["realistic", "ideal"]
@@ -216,11 +218,32 @@ class PlantConfig(BaseModel):
     joint_friction_viscous_nm_s_rad: Annotated[float, Field(ge=0.0, le=50.0)]
     joint_friction_coulomb_nm: Annotated[float, Field(ge=0.0, le=50.0)]
     torque_sensor_offset_nm: Annotated[float, Field(ge=0.0, le=20.0)]
+    rod_length_error_percent: Annotated[float, Field(ge=-50.0, le=50.0)]
+    rod_mass_error_percent: Annotated[float, Field(ge=-50.0, le=50.0)]
 
     @property
     def realistic(self) -> bool:
         """True when the imperfections apply."""
         return self.profile == "realistic"
+
+    def rod_length_m(self, design_length_m: float) -> float:
+        """The simulated rod's length for a design length `pendulum.length_m`."""
+        return design_length_m * (1.0 + self.rod_length_error_percent / 100.0)
+
+    def rod_mass_kg(self, design_mass_kg: float) -> float:
+        """The simulated rod's mass for a design mass `pendulum.mass_kg`."""
+        return design_mass_kg * (1.0 + self.rod_mass_error_percent / 100.0)
+
+
+class FaultsConfig(BaseModel):
+    """The fault campaign (`run faults`): which classes, how many seeds, how it runs."""
+
+    model_config = _FROZEN
+    classes: Annotated[list[str], Field(max_length=100)]
+    seeds: Annotated[int, Field(ge=1, le=100)]
+    workers: Annotated[int, Field(ge=0, le=1024)]
+    case_timeout_s: Annotated[float, Field(gt=0.0, le=86400.0)]
+    bisection_rounds: Annotated[int, Field(ge=0, le=20)]
 
 
 Vector3 = Annotated[list[float], Field(min_length=3, max_length=3)]
@@ -256,6 +279,7 @@ class Config(BaseModel):
     compensation: CompensationConfig
     identify: IdentifyConfig
     interaction: InteractionConfig
+    faults: FaultsConfig
 
     @model_validator(mode="after")
     def _control_period_is_whole_physics_steps(self) -> Config:

@@ -54,12 +54,13 @@ def _numbers(values: np.ndarray) -> str:
     return " ".join(repr(float(v)) for v in values)
 
 
-def scene_xml(config: Config, *, obstacle_radius_m: float = 0.05) -> str:
-    """The MJCF text of the scene for `config`."""
+def scene_xml(config: Config, *, obstacle_radius_m: float = 0.05, plant_rod: bool = False) -> str:
+    """The MJCF text of the scene for `config`; `plant_rod`: the rod as simulated (`[plant]`'s rod
+    errors applied to the design `[pendulum]`), not as designed."""
     spec = robot_spec(config)
     rod = config.pendulum
-    mass = rod.mass_kg
-    length = rod.length_m
+    mass = config.plant.rod_mass_kg(rod.mass_kg) if plant_rod else rod.mass_kg
+    length = config.plant.rod_length_m(rod.length_m) if plant_rod else rod.length_m
     pendulum = _PENDULUM.substitute(
         half_length_m=repr(length / 2.0),
         rod_mass_kg=repr(mass),
@@ -102,7 +103,11 @@ def scene_xml(config: Config, *, obstacle_radius_m: float = 0.05) -> str:
 
 
 def build_model(
-    config: Config, *, mass_scale: float = 1.0, rod_as_pivot_load: bool = False
+    config: Config,
+    *,
+    mass_scale: float = 1.0,
+    rod_as_pivot_load: bool = False,
+    plant_rod: bool = False,
 ) -> mujoco.MjModel:
     """Compile the scene with the arm's published parameters.
 
@@ -110,8 +115,9 @@ def build_model(
     rod's mass to the pivot with no inertia: the load a free two-hinge joint actually passes to the
     flange (a force, never a moment). A nominal model for inverse dynamics must use it; a rigid rod
     would feed forward moments of m a h on the wrist that the hinges never transmit.
+    `plant_rod`: the simulated rod (the plant's model), see `scene_xml`.
     """
-    model = mujoco.MjModel.from_xml_string(scene_xml(config))
+    model = mujoco.MjModel.from_xml_string(scene_xml(config, plant_rod=plant_rod))
     if rod_as_pivot_load:
         rod = model.body(names.PENDULUM_BODY).id
         model.body_ipos[rod] = 0.0

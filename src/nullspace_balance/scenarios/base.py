@@ -4,6 +4,7 @@ from __future__ import annotations
 
 from collections.abc import Callable, Mapping
 from dataclasses import dataclass, field
+from pathlib import Path
 from typing import Any, Protocol
 
 from matplotlib.figure import Figure
@@ -22,13 +23,17 @@ class RunRecorder(Protocol):
 
 @dataclass(frozen=True, eq=False)
 class RunRequest:
-    """What the user asked for: validated configuration, seed, duration; and, from the command
-    line, the recorder the run's logs stream to (None: in memory only)."""
+    """What the user asked for: validated configuration, seed, duration; from the command line,
+    the recorder the run's logs stream to (None: in memory only); where a scenario that writes
+    more than metrics, log and figures puts its files (`out_dir`, e.g. the fault campaign's case
+    logs; None: nowhere), and whether a long scenario shows a progress bar."""
 
     config: Config
     seed: int
     duration_s: float
     recorder: RunRecorder | None = None
+    out_dir: Path | None = None
+    progress: bool = False
 
     def new_log(self) -> TimeSeriesLog:
         """The log of one closed-loop run: streamed to disk when there is a recorder."""

@@ -61,7 +61,7 @@ class SimulatedRobot:
     def __init__(self, config: Config, seed: int = 0) -> None:
         self._config = config
         self.spec = robot_spec(config)
-        self.model = build_model(config)
+        self.model = build_model(config, plant_rod=True)  # the rod as it is, not as designed
         self._ix = ModelIndex.of(self.model)
         self.imperfections = apply_imperfections(
             self.model, self._ix, config.plant, self.spec.armature_kg_m2
@@ -275,6 +275,11 @@ class SimulatedRobot:
             tau_ext_true_nm=self._external_joint_torque(),
             tau_applied_nm=self._last_tau_nm.copy(),
         )
+
+    @property
+    def rod_length_m(self) -> float:
+        """The simulated rod's length (the design's, unless `[plant]` says otherwise)."""
+        return self._config.plant.rod_length_m(self._config.pendulum.length_m)
 
     @property
     def config(self) -> Config:
