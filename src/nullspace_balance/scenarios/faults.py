@@ -50,8 +50,8 @@ KNOCK_DURATION_S = 0.15
 ROD_IMPULSE_PERIODS = 3  # a rod impulse acts over 3 control periods (18 ms at 6 ms)
 PUSH_DURATION_S = 0.2  # an arm push lasts round(0.2 s / Ta) control periods (33: 0.198 s)
 # obstacles (arm-plane frame offsets from the start pose's elbow, as in `avoid`): a sphere that
-# jumps to where its surface is a few cm from the elbow link, inside the influence distance d0
-OBSTACLE_JUMP_OFFSET_M = np.array([0.05, 0.16, 0.05])
+# jumps to where its surface is about 2 cm from the elbow link, deep inside the influence distance
+OBSTACLE_JUMP_OFFSET_M = np.array([0.05, 0.13, 0.05])  # about 2 cm from the elbow link
 OBSTACLE_JUMP_AT_S = {"jump": FAULT_AT_S, "stale": 1.0}  # stale: seen at 1 s, tracker lost at 2 s
 TEACH_BEYOND_LIMITS_M_S = 0.5  # the teach device asks the elbow for 0.5 m/s along the normal ...
 TEACH_MID_MOTION_M_S = 0.1  # ... or moves it at 0.1 m/s and falls silent after LOST_AFTER_S
@@ -185,7 +185,7 @@ CLASSES: tuple[FaultClass, ...] = (
     ),
     FaultClass(
         "obstacle_jumps_at_arm",
-        "the tracked sphere jumps to a few cm from the elbow link",
+        "the tracked sphere jumps to about 2 cm from the elbow link",
         obstacle="jump",
     ),
     FaultClass(
@@ -195,7 +195,7 @@ CLASSES: tuple[FaultClass, ...] = (
     ),
     FaultClass(
         "teach_beyond_limits",
-        "the teach device drives the elbow at 0.5 m/s until the joint limits",
+        "the teach device asks 0.5 m/s of the elbow (beyond the joint speed limits) for 2 s",
         teach="beyond_limits",
     ),
     FaultClass(
@@ -205,8 +205,8 @@ CLASSES: tuple[FaultClass, ...] = (
     ),
     FaultClass(
         "rod_impulse_small",
-        "a 0.05 N s impulse on the rod's tip",
-        rod_impulse_n_s=0.05,
+        "a 0.02 N s impulse on the rod's tip (over 18 ms)",
+        rod_impulse_n_s=0.02,
     ),
     FaultClass(
         "rod_knocked_over",
@@ -469,7 +469,7 @@ def find_limits(
         Bracket("rod_impulse_n_s", "rod_impulse_small", 0.0, None, ()),
         Bracket("push_n", "large_push_0_2s", 0.0, None, ()),
     ]
-    start = {"rod_impulse_n_s": 0.2, "push_n": 80.0}  # first guesses of a failing magnitude
+    start = {"rod_impulse_n_s": 0.04, "push_n": 40.0}  # first guesses of a failing magnitude
     points = max(2, workers)
     grown = {s.key: 0 for s in searches}  # magnitudes tried while growing (x2 each)
     refined = {s.key: 0 for s in searches}
