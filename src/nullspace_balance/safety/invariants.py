@@ -8,6 +8,7 @@ truth), and the log lost no sample (one per control period, none missing at the 
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 
 import numpy as np
@@ -81,8 +82,10 @@ def check_invariants(
         bad["position"] = cmd_out | true_out
         too_fast = np.any(np.abs(qd) > d.qd_max_rad_s, axis=1) | ~np.all(np.isfinite(qd), axis=1)
         step = np.zeros(k, dtype=bool)
-        if k > 1:
-            step[1:] = np.any(np.abs(np.diff(q_cmd, axis=0)) > d.qd_max_rad_s * ta * (1 + 1e-9), 1)
+        if k > 1:  # a command step over the periods it spans (more than one across a lost sample)
+            spans = np.maximum(np.round(np.diff(t) / ta), 1.0)[:, None]
+            limit = d.qd_max_rad_s * ta * spans * (1 + 1e-9)
+            step[1:] = np.any(np.abs(np.diff(q_cmd, axis=0)) > limit, axis=1)
         bad["velocity"] = too_fast | step
         if obstacle_distance_m is None:
             bad["collision"] = np.zeros(k, dtype=bool)
@@ -99,8 +102,9 @@ def check_invariants(
         lost = ~finite | (periods != 1.0)
         lost_count = int(np.sum(np.where(finite & (periods > 1.0), periods - 1.0, 0.0)))
         lost_count += int(np.sum(~finite | (finite & (periods < 1.0))))
-    if expected_samples is not None and k < expected_samples:
-        lost_count += expected_samples - k
+    if expected_samples is not None:  # the periods after the last sample (or all of them)
+        last = round(float(t[-1]) / ta) if k and math.isfinite(float(t[-1])) else k
+        lost_count += max(0, expected_samples - last)
     any_bad = lost.copy()
     for mask in bad.values():
         any_bad |= mask
