@@ -4,8 +4,13 @@ task order, and a task's result depends only on the task (issue 12 item 6, issue
 from __future__ import annotations
 
 import os
+import signal
+import subprocess
+import sys
+import textwrap
 import time
 from collections.abc import Mapping
+from pathlib import Path
 from typing import Any
 
 import pytest
@@ -63,3 +68,38 @@ def test_bad_arguments_are_refused() -> None:
     with pytest.raises(ConfigError, match="timeout_s"):
         run_tasks([Task("t")], arithmetic, timeout_s=0.0)
     assert run_tasks([], arithmetic) == []
+
+
+def test_ctrl_c_stops_the_workers_and_keeps_what_finished(tmp_path: Path) -> None:
+    script = tmp_path / "campaign.py"
+    script.write_text(
+        textwrap.dedent(
+            f"""
+            import sys
+            sys.path.insert(0, {str(Path(__file__).parent)!r})
+            from test_executor import arithmetic
+            from nullspace_balance.executor import Task, run_tasks
+
+            if __name__ == "__main__":
+                tasks = [Task("t", seed=k, params=(("sleep_s", 0.0 if k < 2 else 60.0),))
+                         for k in range(5)]
+                results = run_tasks(tasks, arithmetic, workers=2, progress=False,
+                                    on_result=lambda r: print("done", r.task.seed, flush=True))
+                print("statuses", " ".join(r.status for r in results), flush=True)
+            """
+        )
+    )
+    env = {**os.environ, "PYTHONPATH": os.pathsep.join(sys.path)}
+    proc = subprocess.Popen(
+        [sys.executable, str(script)], stdout=subprocess.PIPE, text=True, env=env
+    )
+    assert proc.stdout is not None
+    seen = [proc.stdout.readline().strip() for _ in range(2)]
+    assert sorted(seen) == ["done 0", "done 1"]
+    time.sleep(0.5)  # the two 60 s tasks are running now
+    t0 = time.perf_counter()
+    proc.send_signal(signal.SIGINT)
+    out, _ = proc.communicate(timeout=30)
+    assert time.perf_counter() - t0 < 20.0
+    assert "statuses ok ok cancelled cancelled cancelled" in out
+    assert proc.returncode == 0

@@ -755,7 +755,7 @@ def run_faults(request: RunRequest) -> ScenarioResult:
         (out / "faults.json").parent.mkdir(parents=True, exist_ok=True)
         (out / "faults.json").write_text(json.dumps(document, indent=2, sort_keys=False) + "\n")
         (out / "faults.md").write_text(faults_markdown(entries, summary))
-        first_seed = {}
+        first_seed: dict[str, dict[str, Any]] = {}
         for e in entries:
             first_seed.setdefault(e["class"], e)
         logs = {
