@@ -444,7 +444,7 @@ class Bracket:
     fault_class: str
     survived: float
     failed: float | None  # None: no failing magnitude found yet
-    probes: tuple[tuple[float, str], ...] = ()  # (magnitude, outcome) in the order run
+    probes: tuple[tuple[float, str, str], ...] = ()  # (magnitude, outcome, stop reason) as run
 
 
 def _survived(result: TaskResult) -> bool:
@@ -528,7 +528,10 @@ def find_limits(
                 (m for m, r in mine if _survived(r) and (failed is None or m < failed)),
                 default=s.survived,
             )
-            probes = s.probes + tuple((m, str(r.metrics.get("outcome", r.status))) for m, r in mine)
+            probes = s.probes + tuple(
+                (m, str(r.metrics.get("outcome", r.status)), str(r.metrics.get("stop_reason", "")))
+                for m, r in mine
+            )
             searches[i] = Bracket(s.key, s.fault_class, max(survived, s.survived), failed, probes)
     return searches
 
