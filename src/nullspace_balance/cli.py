@@ -217,6 +217,10 @@ def _run(
     except NullspaceBalanceError as exc:
         _refuse(str(exc))
     cfg = _load(config, set_, chosen.config_defaults)
+    try:  # what only the scenario knows, e.g. the fault campaign's class names
+        chosen.check(cfg)
+    except NullspaceBalanceError as exc:
+        _refuse(str(exc))
     if seed < 0:
         _refuse(f"--seed {seed}: must be a non-negative integer")
     duration_s = chosen.default_duration_s if duration is None else duration

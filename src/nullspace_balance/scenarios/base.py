@@ -59,3 +59,5 @@ class Scenario:
     run: Callable[[RunRequest], ScenarioResult]
     config_defaults: Mapping[str, Mapping[str, Any]] = field(default_factory=dict)
     min_duration_s: float = 0.0  # shorter runs would end before the scenario's scripted events
+    # refuses (ConfigError) a configuration this scenario cannot run, before anything runs
+    check: Callable[[Config], None] = lambda config: None

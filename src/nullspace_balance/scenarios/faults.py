@@ -551,6 +551,11 @@ def _selected(config: Config) -> list[FaultClass]:
     return [table[n] for n in names]
 
 
+def check_faults_config(config: Config) -> None:
+    """Refuse unknown `faults.classes` before anything runs (ConfigError naming the field)."""
+    _selected(config)
+
+
 def campaign_tasks(config: Config, seed: int, duration_s: float, cases_dir: Path) -> list[Task]:
     """One task per selected class x seed (seeds `seed`, `seed` + 1, ...)."""
     base = config.to_dict()
@@ -798,4 +803,5 @@ FAULTS = Scenario(
     default_duration_s=CASE_DURATION_S,
     run=run_faults,
     min_duration_s=FAULT_AT_S + 1.5,
+    check=check_faults_config,
 )
