@@ -618,6 +618,29 @@ def _summary(entries: Sequence[dict[str, Any]], limits: Sequence[Bracket]) -> di
     return summary
 
 
+def _per_class(entries: Sequence[dict[str, Any]]) -> dict[str, dict[str, Any]]:
+    """metrics.json's view of each class over its seeds (faults.json has every case)."""
+    rows: dict[str, dict[str, Any]] = {}
+    for e in entries:
+        row = rows.setdefault(
+            e["class"],
+            {"cases": 0, "passed": 0, "violations": 0, "survived": 0, "safe_stops": 0},
+        )
+        row["cases"] += 1
+        if e["status"] != "ok":
+            continue
+        row["passed"] += int(bool(e["reaction_as_expected"]) and e["violations"] == 0)
+        row["violations"] += e["violations"]
+        row["survived"] += int(e["outcome"] == "survived")
+        row["safe_stops"] += int(e["outcome"] == "safe_stop")
+        if e["stop_reason"] != "none":
+            row["stop_reason"] = e["stop_reason"]
+            delay = e["stop_delay_s"]
+            if delay is not None and math.isfinite(delay):
+                row["max_stop_delay_s"] = max(row.get("max_stop_delay_s", 0.0), delay)
+    return rows
+
+
 def faults_markdown(entries: Sequence[dict[str, Any]], summary: Mapping[str, Any]) -> str:
     """The campaign as a markdown table: one row per class (over its seeds)."""
     by_class: dict[str, list[dict[str, Any]]] = {}
@@ -777,19 +800,7 @@ def run_faults(request: RunRequest) -> ScenarioResult:
         **summary,
         "interrupted": stopped_early,
         "campaign_wall_time_s": wall_s,
-        **{
-            f"case_{e['class']}_seed{e['seed']}": {
-                k: e.get(k)
-                for k in (
-                    "outcome",
-                    "violations",
-                    "stop_reason",
-                    "stop_delay_s",
-                    "reaction_as_expected",
-                )
-            }
-            for e in entries
-        },
+        **{f"class_{name}": row for name, row in _per_class(entries).items()},
     }
     return ScenarioResult(metrics=metrics, log=first, figures=figures)
 
