@@ -12,7 +12,13 @@ import pytest
 from nullspace_balance.config import load_config
 from nullspace_balance.executor import Task, run_tasks
 from nullspace_balance.scenarios.base import RunRequest
-from nullspace_balance.scenarios.faults import CLASSES, FAULTS, run_fault_task
+from nullspace_balance.scenarios.faults import (
+    CLASSES,
+    FAULTS,
+    fault_classes,
+    run_fault_case,
+    run_fault_task,
+)
 
 pytestmark = pytest.mark.acceptance  # closed-loop runs in the simulator
 
@@ -76,3 +82,13 @@ def test_a_case_is_reproducible_from_its_task() -> None:
     assert first.ok and second.ok
     assert first.metrics == second.metrics  # in two processes: nothing but the task decides
     assert first.metrics["injected_frames"] > 0
+
+
+def test_a_knocked_rod_on_the_panda_rests_on_its_stops_without_diverging() -> None:
+    """Without the hinge stops the falling rod reached 90 deg about one hinge (gimbal lock, only
+    the rod's axial inertia on the other): MuJoCo diverged 0.38 s after the fall, 105 samples lost."""
+    config = load_config(overrides=("robot.name=panda",))
+    metrics = run_fault_case(config, fault_classes()["rod_knocked_over"], 0, 4.0)
+    assert metrics["simulation_error"] is None
+    assert metrics["stop_reason"] == "pendulum_fallen" and metrics["arm_held_after_stop"]
+    assert metrics["violations"] == 0, metrics["invariants"]

@@ -25,12 +25,17 @@ OBSTACLE_PARK_POSITION_M = (5.0, 5.0, 0.5)
 START_UPRIGHT_TOLERANCE_DEG = (
     10.0  # robot.initial_q_rad: the flange's z axis within this of world z
 )
+# Mechanical stops of the rod's two hinges: a fallen rod rests against them. Without them the rod
+# can fall through 90 deg about one hinge, where the other hinge's axis lies along the rod and sees
+# only the rod's axial inertia (m r^2 / 2, ~1e-6 kg m^2): a gimbal lock that diverges the physics
+# (found by the fault campaign on the Panda). Far beyond the fall threshold: inactive while balancing.
+PENDULUM_HINGE_STOP_DEG = 80.0
 START_LIMIT_MARGIN_RAD = 0.2  # robot.initial_q_rad: at least this far inside every joint range
 
 _PENDULUM = string.Template(
     """
-                      <joint name="pendulum_alpha" axis="1 0 0"/>
-                      <joint name="pendulum_beta" axis="0 1 0"/>
+                      <joint name="pendulum_alpha" axis="1 0 0" range="-${hinge_stop_rad} ${hinge_stop_rad}"/>
+                      <joint name="pendulum_beta" axis="0 1 0" range="-${hinge_stop_rad} ${hinge_stop_rad}"/>
                       <inertial pos="0 0 ${half_length_m}" mass="${rod_mass_kg}"
                                 diaginertia="${rod_transverse_inertia_kg_m2} ${rod_transverse_inertia_kg_m2} ${rod_axial_inertia_kg_m2}"/>
                       <geom name="pendulum_geom" type="cylinder" fromto="0 0 0 0 0 ${rod_length_m}" size="${rod_radius_m}"
@@ -68,6 +73,7 @@ def scene_xml(config: Config, *, obstacle_radius_m: float = 0.05, plant_rod: boo
         rod_axial_inertia_kg_m2=repr(mass * rod.radius_m**2 / 2.0),
         rod_length_m=repr(length),
         rod_radius_m=repr(rod.radius_m),
+        hinge_stop_rad=repr(math.radians(PENDULUM_HINGE_STOP_DEG)),
     )
     arm = string.Template(spec.arm_xml).substitute(pendulum=pendulum)
     actuators = "\n".join(

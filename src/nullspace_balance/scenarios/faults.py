@@ -347,7 +347,9 @@ def run_fault_case(
     if log_dir is not None:
         log_dir.mkdir(parents=True, exist_ok=True)
         log.write_csv(log_dir / "timeseries.csv")
-    return case_metrics(config, fault, log, result.stop_reason, duration_s, wrappers[0])
+    metrics = case_metrics(config, fault, log, result.stop_reason, duration_s, wrappers[0])
+    metrics["simulation_error"] = result.simulation_error  # the physics diverged: the run ended
+    return metrics
 
 
 def case_metrics(
