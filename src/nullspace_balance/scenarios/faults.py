@@ -349,6 +349,8 @@ def run_fault_case(
         log.write_csv(log_dir / "timeseries.csv")
     metrics = case_metrics(config, fault, log, result.stop_reason, duration_s, wrappers[0])
     metrics["simulation_error"] = result.simulation_error  # the physics diverged: the run ended
+    if result.simulation_error is not None:
+        metrics["outcome"] = "simulation_diverged"
     return metrics
 
 
