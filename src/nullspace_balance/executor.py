@@ -11,9 +11,11 @@ reference) that does the run. `run_tasks` executes a list of tasks and returns o
   that dies is replaced;
 - a task running longer than `timeout_s` is ended (its worker is terminated and replaced) and
   recorded as `timeout`;
-- Ctrl-C (KeyboardInterrupt in the caller) terminates the workers and returns what finished; the
-  tasks that did not are `cancelled` (`interrupted(results)` says so). Workers ignore SIGINT, so
-  the terminal's Ctrl-C reaches only the parent;
+- Ctrl-C (a KeyboardInterrupt in the caller, e.g. the CLI's RunInterrupted on SIGINT/SIGTERM)
+  terminates the workers; by default `run_tasks` then returns what finished and the tasks that did
+  not are `cancelled` (`interrupted(results)` says so); with `reraise_interrupt=True` it re-raises
+  the interrupt (what finished went to `on_result`), so the caller's exit status says how it
+  ended. Workers ignore SIGINT, so the terminal's Ctrl-C reaches only the parent;
 - a rich progress bar with the ETA on stderr (`progress=False`: silent).
 
 Deterministic: a result depends only on its task (the runner must seed everything from it, and
@@ -109,6 +111,7 @@ def run_tasks(
     backend: str = "local",
     description: str = "runs",
     on_result: Callable[[TaskResult], None] | None = None,
+    reraise_interrupt: bool = False,
 ) -> list[TaskResult]:
     """Run every task with `runner`; one result per task, in order (see the module docstring).
 
@@ -138,7 +141,9 @@ def run_tasks(
         try:
             _BACKENDS[backend](tasks, runner, n_workers, limit_s, finished)
         except KeyboardInterrupt:
-            bar.note("interrupted: the finished runs are kept")
+            bar.note(f"interrupted: {len(done)} of {len(tasks)} runs finished and are kept")
+            if reraise_interrupt:
+                raise
     return [
         done.get(i, TaskResult(task, "cancelled", error="interrupted before it ran"))
         for i, task in enumerate(tasks)

@@ -45,8 +45,14 @@ PACKAGE_FILES = (
     "compensation.toml",
     "identified.toml",
     "traceback.txt",
+    "faults.json",  # the fault campaign's table (scenarios/faults.py) ...
+    "faults.md",
 )
-PACKAGE_PATTERNS = ("timeseries*.csv", "figures/*.png")
+PACKAGE_PATTERNS = (
+    "timeseries*.csv",
+    "figures/*.png",
+    "cases/*/timeseries.csv",
+)  # ... its case logs
 LOG_FLUSH_INTERVAL_S = 0.5
 
 # exit codes of the command line (README "Exit codes")

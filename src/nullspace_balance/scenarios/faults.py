@@ -511,6 +511,7 @@ def find_limits(
             progress=progress,
             timeout_s=timeout_s,
             description=f"largest survived impulse and push, round {round_ + 1}",
+            reraise_interrupt=True,
         )
         if interrupted(results):
             break
@@ -736,6 +737,40 @@ def faults_figure(logs: Mapping[str, TimeSeries]) -> Figure:
     return fig
 
 
+def _write_campaign(
+    out: Path,
+    results: Sequence[TaskResult],
+    limits: Sequence[Bracket],
+    duration_s: float,
+    *,
+    interrupted_: bool,
+) -> tuple[list[dict[str, Any]], dict[str, Any]]:
+    """faults.json and faults.md in `out`; the case entries and the summary."""
+    entries = [_case_entry(r) for r in results]
+    summary = _summary(entries, limits)
+    document = {
+        **clean_metrics(summary),
+        "interrupted": interrupted_,
+        "fault_at_s": FAULT_AT_S,
+        "case_duration_s": duration_s,
+        "limit_searches": [
+            {
+                "key": b.key,
+                "class": b.fault_class,
+                "largest_survived": b.survived,
+                "smallest_failed": b.failed,
+                "probes": [list(p) for p in b.probes],
+            }
+            for b in limits
+        ],
+        "cases": [clean_metrics(e) for e in entries],
+    }
+    out.mkdir(parents=True, exist_ok=True)
+    (out / "faults.json").write_text(json.dumps(document, indent=2) + "\n")
+    (out / "faults.md").write_text(faults_markdown(entries, summary))
+    return entries, summary
+
+
 def run_faults(request: RunRequest) -> ScenarioResult:
     """Every selected class x seed through the executor, then the limit searches; writes
     faults.json, faults.md and cases/ to `request.out_dir` (a temporary folder when None)."""
@@ -747,49 +782,47 @@ def run_faults(request: RunRequest) -> ScenarioResult:
         cases_dir = out / "cases"
         tasks = campaign_tasks(config, request.seed, request.duration_s, cases_dir)
         workers = fc.workers or None
-        results = run_tasks(
-            tasks,
-            run_fault_task,
-            workers=workers,
-            progress=request.progress,
-            timeout_s=fc.case_timeout_s,
-            description="fault cases",
-        )
+        finished: list[TaskResult] = []
+        try:
+            results = run_tasks(
+                tasks,
+                run_fault_task,
+                workers=workers,
+                progress=request.progress,
+                timeout_s=fc.case_timeout_s,
+                description="fault cases",
+                on_result=finished.append,
+                reraise_interrupt=True,
+            )
+        except KeyboardInterrupt:  # SIGINT/SIGTERM: write what finished, then end as interrupted
+            done = {r.task.name for r in finished}
+            results = finished + [
+                TaskResult(t, "cancelled", error="interrupted before it ran")
+                for t in tasks
+                if t.name not in done
+            ]
+            _write_campaign(out, results, [], request.duration_s, interrupted_=True)
+            raise
         stopped_early = interrupted(results)
         limits: list[Bracket] = []
         if fc.bisection_rounds > 0 and not stopped_early:
-            limits = find_limits(
-                config,
-                request.seed,
-                request.duration_s,
-                fc.bisection_rounds,
-                workers or 0,
-                fc.case_timeout_s,
-                request.progress,
-            )
-        entries = [_case_entry(r) for r in results]
-        summary = _summary(entries, limits)
+            try:
+                limits = find_limits(
+                    config,
+                    request.seed,
+                    request.duration_s,
+                    fc.bisection_rounds,
+                    workers or 0,
+                    fc.case_timeout_s,
+                    request.progress,
+                )
+            except KeyboardInterrupt:  # the cases are complete: keep them, end as interrupted
+                _write_campaign(out, results, [], request.duration_s, interrupted_=True)
+                raise
+        entries, summary = _write_campaign(
+            out, results, limits, request.duration_s, interrupted_=stopped_early
+        )
         wall_s = time.perf_counter() - wall0
-        document = {
-            **clean_metrics(summary),
-            "interrupted": stopped_early,
-            "fault_at_s": FAULT_AT_S,
-            "case_duration_s": request.duration_s,
-            "limit_searches": [
-                {
-                    "key": b.key,
-                    "class": b.fault_class,
-                    "largest_survived": b.survived,
-                    "smallest_failed": b.failed,
-                    "probes": [list(p) for p in b.probes],
-                }
-                for b in limits
-            ],
-            "cases": [clean_metrics(e) for e in entries],
-        }
-        (out / "faults.json").parent.mkdir(parents=True, exist_ok=True)
-        (out / "faults.json").write_text(json.dumps(document, indent=2, sort_keys=False) + "\n")
-        (out / "faults.md").write_text(faults_markdown(entries, summary))
         first_seed: dict[str, dict[str, Any]] = {}
         for e in entries:
             first_seed.setdefault(e["class"], e)
