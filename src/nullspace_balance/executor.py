@@ -42,6 +42,7 @@ from typing import Any, Literal
 from nullspace_balance.errors import ConfigError
 
 TaskStatus = Literal["ok", "failed", "timeout", "cancelled"]
+STARTUP_ALLOWANCE_S = 120.0  # a new worker's imports do not count against a task's timeout
 
 
 @dataclass(frozen=True)
@@ -180,7 +181,8 @@ def _worker_main(
             return
         if item is None:
             return
-        index, runner, task = item
+        index, runner, task = item  # unpickling imported the runner's module
+        conn.send(("started", index))  # the task's timeout runs from here, not from the spawn
         status, metrics, error, wall_s = _execute(runner, task)
         try:
             conn.send((index, status, metrics, error, wall_s))
@@ -193,7 +195,8 @@ class _Worker:
     process: Any
     conn: multiprocessing.connection.Connection
     index: int | None = None  # the task it runs
-    started_s: float = 0.0
+    started_s: float = 0.0  # when it was sent; when the worker began it, once `started`
+    started: bool = False
 
 
 def _run_local(
@@ -244,13 +247,18 @@ def _run_local(
                     index = pending.pop()
                     worker.conn.send((index, runner, tasks[index]))
                     worker.index, worker.started_s = index, time.perf_counter()
+                    worker.started = False
             by_conn = {w.conn: wid for wid, w in workers.items() if w.index is not None}
             for conn in multiprocessing.connection.wait(list(by_conn), timeout=0.2):
                 worker = workers[by_conn[conn]]  # type: ignore[index]
                 try:
-                    index, status, metrics, error, wall_s = worker.conn.recv()
+                    message = worker.conn.recv()
                 except (EOFError, OSError):
                     continue  # it died: found below
+                if message[0] == "started":
+                    worker.started, worker.started_s = True, time.perf_counter()
+                    continue
+                index, status, metrics, error, wall_s = message
                 worker.index = None
                 record(index, TaskResult(tasks[index], status, metrics, error, wall_s))
             now = time.perf_counter()
@@ -258,7 +266,9 @@ def _run_local(
                 if worker.index is None:
                     continue
                 index = worker.index
-                if now - worker.started_s > timeout_s:
+                # before the worker began the task (it may still be importing): a startup allowance
+                allowed_s = timeout_s if worker.started else timeout_s + STARTUP_ALLOWANCE_S
+                if now - worker.started_s > allowed_s:
                     message = f"ended after the timeout of {timeout_s:g} s"
                     status_: TaskStatus = "timeout"
                 elif not worker.process.is_alive():
