@@ -64,6 +64,7 @@ def test_a_sample_with_other_signals_is_refused(tmp_path: Path) -> None:
 @pytest.mark.parametrize(("sig", "code"), [(signal.SIGINT, 130), (signal.SIGTERM, 143)])
 def test_a_signal_waits_for_the_end_of_a_deferred_block(sig: signal.Signals, code: int) -> None:
     done: list[str] = []
+    before = signal.getsignal(signal.SIGINT)  # SIG_IGN when the suite runs as a background job
     with SignalGuard() as guard:
         with pytest.raises(RunInterrupted) as caught:
             with guard.deferred():
@@ -75,7 +76,7 @@ def test_a_signal_waits_for_the_end_of_a_deferred_block(sig: signal.Signals, cod
         assert caught.value.exit_code == code and caught.value.signal_name == sig.name
         os.kill(os.getpid(), sig)  # a later signal is only recorded (outputs being written)
     assert done == ["block finished"]
-    assert signal.getsignal(signal.SIGINT) is signal.default_int_handler  # restored
+    assert signal.getsignal(signal.SIGINT) is before  # restored
 
 
 def test_outside_a_deferred_block_the_signal_raises_at_once() -> None:
