@@ -185,10 +185,17 @@ def run(
     set_: SetOption = None,
     seed: SeedOption = 0,
     duration: Annotated[float | None, typer.Option("--duration", help="simulated time [s]")] = None,
+    video: Annotated[
+        bool,
+        typer.Option(
+            "--video", help="also film the run: --out/SCENARIO.mp4 ([video] section, headless)"
+        ),
+    ] = False,
 ) -> None:
     """Run SCENARIO headless; write run.json, metrics.json, timing.json, config.toml,
-    timeseries.csv (streamed as it runs) and figures/*.png to --out."""
-    _guarded(lambda session: _run(session, scenario, out, config, set_, seed, duration))
+    timeseries.csv (streamed as it runs) and figures/*.png to --out (and SCENARIO.mp4 with
+    --video)."""
+    _guarded(lambda session: _run(session, scenario, out, config, set_, seed, duration, video))
 
 
 def _run(
@@ -199,7 +206,10 @@ def _run(
     set_: list[str] | None,
     seed: int,
     duration: float | None,
+    video: bool = False,
 ) -> int:
+    if video:  # MuJoCo picks its GL backend when first imported: offscreen, no display needed
+        os.environ.setdefault("MUJOCO_GL", "egl")
 
     from nullspace_balance.runs import (
         EXIT_CRITERION_FAILED,
@@ -232,20 +242,35 @@ def _run(
             f"(its scripted events end then); accepted: [{chosen.min_duration_s:g}, 3600]"
         )
     config_toml, info = _manifest("run", chosen.name, seed, duration_s, cfg)
+    recorder = None
+    if video:
+        from nullspace_balance.scenarios.video import VideoRecorder, check_video_available
+
+        try:
+            check_video_available()
+        except NullspaceBalanceError as exc:
+            _refuse(str(exc))
     with SignalGuard() as guard:
         folder = _prepare(out, info, guard, session, config)
         folder.write_text("config.toml", config_toml)
+        if video:
+            recorder = VideoRecorder(folder.record(f"{chosen.name}.mp4"), cfg)
         try:
-            result = chosen.run(
-                RunRequest(
-                    config=cfg,
-                    seed=seed,
-                    duration_s=duration_s,
-                    recorder=folder,
-                    out_dir=out,
-                    progress=True,
+            try:
+                result = chosen.run(
+                    RunRequest(
+                        config=cfg,
+                        seed=seed,
+                        duration_s=duration_s,
+                        recorder=folder,
+                        out_dir=out,
+                        progress=True,
+                        video=recorder,
+                    )
                 )
-            )
+            finally:
+                if recorder is not None:
+                    recorder.close()
         except RunInterrupted as exc:
             with folder.writing():
                 metrics, figures = interrupted_outputs(folder, cfg.control.fall_threshold_deg, exc)
@@ -291,6 +316,14 @@ def _run(
             )
         folder.finish(status, code, message)
     _summary(chosen.name, result.metrics, out)
+    if recorder is not None:
+        if recorder.frames_written:
+            _say(
+                f"video: {recorder.path} ({recorder.frames_written} frames, "
+                f"{cfg.video.fps} fps, {cfg.video.width_px}x{cfg.video.height_px})"
+            )
+        else:
+            _say(f"video: none ({chosen.name} has no closed-loop run to film)")
     if message:
         _tell(message)
     return code

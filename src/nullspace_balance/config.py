@@ -189,6 +189,28 @@ class InteractionConfig(BaseModel):
     device_timeout_s: Annotated[float, Field(gt=0.0, le=10.0)]
 
 
+class VideoConfig(BaseModel):
+    """`run SCENARIO --video`: MuJoCo's offscreen renderer, one frame per 1/fps of simulated time."""
+
+    model_config = _FROZEN
+    fps: Annotated[int, Field(ge=1, le=120)]
+    width_px: Annotated[int, Field(ge=64, le=3840, multiple_of=16)]
+    height_px: Annotated[int, Field(ge=64, le=2160, multiple_of=16)]
+    camera_distance_m: Annotated[float, Field(gt=0.1, le=20.0)]
+    camera_azimuth_deg: Annotated[float, Field(ge=-360.0, le=360.0)]
+    camera_elevation_deg: Annotated[float, Field(ge=-90.0, le=90.0)]
+
+
+class LabConfig(BaseModel):
+    """`nullspace-balance lab`: the browser scene (viser) of the real-time loop."""
+
+    model_config = _FROZEN
+    scene_rate_hz: Annotated[float, Field(gt=0.0, le=120.0)]
+    push_force_max_n: Annotated[float, Field(gt=0.0, le=500.0)]
+    teach_gain_1_s: Annotated[float, Field(gt=0.0, le=50.0)]
+    teach_speed_max_m_s: Annotated[float, Field(gt=0.0, le=2.0)]
+
+
 class RobotConfig(BaseModel):
     """Which arm (a spec under model/robots/) and where it starts."""
 
@@ -280,6 +302,8 @@ class Config(BaseModel):
     identify: IdentifyConfig
     interaction: InteractionConfig
     faults: FaultsConfig
+    video: VideoConfig
+    lab: LabConfig
 
     @model_validator(mode="after")
     def _control_period_is_whole_physics_steps(self) -> Config:

@@ -5,12 +5,15 @@ from __future__ import annotations
 from collections.abc import Callable, Mapping
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any, Protocol
+from typing import TYPE_CHECKING, Any, Protocol
 
 from matplotlib.figure import Figure
 
 from nullspace_balance.config import Config
 from nullspace_balance.log import TimeSeries, TimeSeriesLog
+
+if TYPE_CHECKING:
+    from nullspace_balance.sim.plant import PlantTruth, SimulatedRobot
 
 
 class RunRecorder(Protocol):
@@ -19,6 +22,19 @@ class RunRecorder(Protocol):
     def new_log(self) -> TimeSeriesLog:
         """A log that streams to the next log file of the run."""
         ...
+
+
+class FrameRecorder(Protocol):
+    """What films a run (`scenarios.video.VideoRecorder`): told when a closed-loop run begins, after
+    each control step, and when it ends."""
+
+    def begin(self, robot: SimulatedRobot) -> None: ...
+
+    def observe(
+        self, robot: SimulatedRobot, truth: PlantTruth, control_period_s: float
+    ) -> None: ...
+
+    def end(self, robot: SimulatedRobot) -> None: ...
 
 
 @dataclass(frozen=True, eq=False)
@@ -34,6 +50,7 @@ class RunRequest:
     recorder: RunRecorder | None = None
     out_dir: Path | None = None
     progress: bool = False
+    video: FrameRecorder | None = None  # `run --video`: films the first closed-loop run
 
     def new_log(self) -> TimeSeriesLog:
         """The log of one closed-loop run: streamed to disk when there is a recorder."""

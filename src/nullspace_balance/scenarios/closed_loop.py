@@ -81,49 +81,59 @@ def run_closed_loop(
     fallen_at: int | None = None
     wall0 = time.perf_counter()
     simulation_error: str | None = None
-    for k in range(n_cycles):
-        if events is not None:
-            events(k * config.control.sample_time_s, robot, controller)
-        frame = io.read()
-        step = controller.step(frame)
-        io.write(step.command)
-        try:
-            io.wait_for_next_cycle()
-        except SimulationError as exc:  # keep what was logged, say why it ended
-            simulation_error = str(exc)
-            break
-        truth = robot.truth()
-        rot_err = R0 @ truth.R_world_flange.T
-        angle = math.acos(max(-1.0, min(1.0, (np.trace(rot_err) - 1.0) / 2.0)))
-        signals = dict(
-            t_s=truth.t_s,
-            tilt_true_deg=np.degrees(truth.tilt_rad),
-            tilt_measured_deg=np.degrees(frame.tilt_rad),
-            tilt_estimated_deg=np.degrees(
-                [step.balance.state_alpha[0], step.balance.state_beta[0]]
-            ),
-            p_world_flange_m=truth.p_world_flange_m,
-            x_d_xy_m=step.x_d_xy_m,
-            x_d_uncompensated_xy_m=step.balance.x_d_xy_m,
-            r0_xy_m=controller.balance.r0_xy_m,
-            u_xy_m_s2=step.balance.u_xy_m_s2,
-            orientation_error_deg=math.degrees(angle),
-            height_change_m=truth.p_world_flange_m[2] - p0[2],
-            q_rad=truth.q_rad,
-            q_cmd_rad=step.command.q_target_rad,
-            ik_mode=_MODE_CODE[step.ik.mode.name.lower()],
-            step_time_us=step.step_time_us,
-            p_world_elbow_m=truth.p_world_elbow_m,
-            tau_ext_true_nm=truth.tau_ext_true_nm,
-            stopped=float(step.stopped),
-        )
-        if extra_log is not None:
-            signals.update(extra_log(robot, controller, frame, step))
-        log.append(**signals)
-        if fallen_at is None and float(np.max(np.abs(truth.tilt_rad))) > fall_rad:
-            fallen_at = k
-        if fallen_at is not None and k - fallen_at > stop_after_fall:
-            break
+    video = request.video  # None: no cost in the loop but this check
+    if video is not None:
+        video.begin(robot)
+    T = config.control.sample_time_s
+    try:
+        for k in range(n_cycles):
+            if events is not None:
+                events(k * T, robot, controller)
+            frame = io.read()
+            step = controller.step(frame)
+            io.write(step.command)
+            try:
+                io.wait_for_next_cycle()
+            except SimulationError as exc:  # keep what was logged, say why it ended
+                simulation_error = str(exc)
+                break
+            truth = robot.truth()
+            rot_err = R0 @ truth.R_world_flange.T
+            angle = math.acos(max(-1.0, min(1.0, (np.trace(rot_err) - 1.0) / 2.0)))
+            signals = dict(
+                t_s=truth.t_s,
+                tilt_true_deg=np.degrees(truth.tilt_rad),
+                tilt_measured_deg=np.degrees(frame.tilt_rad),
+                tilt_estimated_deg=np.degrees(
+                    [step.balance.state_alpha[0], step.balance.state_beta[0]]
+                ),
+                p_world_flange_m=truth.p_world_flange_m,
+                x_d_xy_m=step.x_d_xy_m,
+                x_d_uncompensated_xy_m=step.balance.x_d_xy_m,
+                r0_xy_m=controller.balance.r0_xy_m,
+                u_xy_m_s2=step.balance.u_xy_m_s2,
+                orientation_error_deg=math.degrees(angle),
+                height_change_m=truth.p_world_flange_m[2] - p0[2],
+                q_rad=truth.q_rad,
+                q_cmd_rad=step.command.q_target_rad,
+                ik_mode=_MODE_CODE[step.ik.mode.name.lower()],
+                step_time_us=step.step_time_us,
+                p_world_elbow_m=truth.p_world_elbow_m,
+                tau_ext_true_nm=truth.tau_ext_true_nm,
+                stopped=float(step.stopped),
+            )
+            if extra_log is not None:
+                signals.update(extra_log(robot, controller, frame, step))
+            log.append(**signals)
+            if video is not None:
+                video.observe(robot, truth, T)
+            if fallen_at is None and float(np.max(np.abs(truth.tilt_rad))) > fall_rad:
+                fallen_at = k
+            if fallen_at is not None and k - fallen_at > stop_after_fall:
+                break
+    finally:
+        if video is not None:
+            video.end(robot)
     wall = time.perf_counter() - wall0
     if simulation_error is not None and len(log) == 0:
         raise SimulationError(simulation_error)  # nothing was logged that could be kept
