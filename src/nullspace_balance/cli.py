@@ -503,6 +503,71 @@ def _live(
     return EXIT_OK
 
 
+@app.command()
+def lab(
+    config: ConfigOption = None,
+    set_: SetOption = None,
+    seed: SeedOption = 0,
+    duration: Annotated[
+        float | None, typer.Option("--duration", help="simulated time [s]; default: until Ctrl+C")
+    ] = None,
+    port: Annotated[int, typer.Option("--port", help="port on 127.0.0.1 (0: a free one)")] = 8080,
+) -> None:
+    """Balance in real time with a 3D scene in the browser (viser, loopback only): drag the elbow
+    gizmo (the teach device) and the sphere's gizmo (the tracked obstacle), push a link, tune the
+    subtask weights and the touch gain, pause / reset. Open the printed URL. Ctrl+C ends the
+    session (summary printed, exit 130)."""
+    _guarded(lambda session: _lab(session, config, set_, seed, duration, port))
+
+
+def _lab(
+    session: _Session,
+    config: Path | None,
+    set_: list[str] | None,
+    seed: int,
+    duration: float | None,
+    port: int,
+) -> int:
+    from nullspace_balance.runs import EXIT_CRITERION_FAILED, EXIT_OK, SignalGuard
+
+    cfg = _load(config, set_)
+    if duration is not None and not (math.isfinite(duration) and duration > 0.0):
+        _refuse(f"--duration {duration}: must be a positive finite number of seconds")
+    if not 0 <= port <= 65535:
+        _refuse(f"--port {port}: must be in [0, 65535] (0 picks a free port)")
+    try:
+        import viser  # noqa: F401
+    except ImportError:
+        _refuse("lab needs viser: pip install 'nullspace_balance[lab]'")
+    from nullspace_balance.live.lab import LabApp
+
+    def stopped(reason: str) -> None:
+        _say(f"supervisor stop: {reason} (the arm is held; Reset restarts)")
+
+    try:
+        app_ = LabApp(cfg, seed=seed, port=port)
+    except OSError as exc:
+        _refuse(f"--port {port}: cannot serve the lab there ({exc})")
+    with app_, SignalGuard():
+        _say(f"lab: {app_.url}  (loopback only; Ctrl+C ends the session)")
+        try:
+            summary = app_.run(duration, on_stop=stopped)
+        except NullspaceBalanceError as exc:
+            _tell(f"lab failed: {exc}")
+            return 1
+    table = _table("lab session", "value")
+    for key, value in vars(summary).items():
+        table.add_row(Text(key), Text(_format_value(value)))
+    _console.print(table)
+    if summary.interrupted_by:
+        _tell(f"interrupted by {summary.interrupted_by} (session summary above)")
+        return 128 + int(signal.Signals[summary.interrupted_by])
+    if summary.stop_reason != "none":
+        _tell(f"supervisor stop: {summary.stop_reason}")
+        return EXIT_CRITERION_FAILED
+    return EXIT_OK
+
+
 def _format_value(value: object) -> str:
     if isinstance(value, float):
         return f"{value:.4g}"

@@ -10,45 +10,24 @@ it with a stand-in.
 from __future__ import annotations
 
 import contextlib
-import math
-import time
 from collections.abc import Callable
 from contextlib import AbstractContextManager
-from dataclasses import dataclass
 from typing import Any
 
 import mujoco
 import numpy as np
 
 from nullspace_balance.config import Config
-from nullspace_balance.controller.loop import NullspaceBalanceController
 from nullspace_balance.controller.stack import StackRequest
 from nullspace_balance.devices.base import Device
+from nullspace_balance.live.loop import OBSTACLE_START_OFFSET_M, LiveSummary, RealTimeSession
 from nullspace_balance.live.panel import ControlPanel
 from nullspace_balance.sim.devices import SimulatedTracker
 from nullspace_balance.sim.plant import SimulatedRobot, true_obstacle_distance_m
 
-# where the draggable obstacle waits at start: beside the elbow, outside the influence distance
-OBSTACLE_START_OFFSET_M = np.array([0.05, 0.40, 0.05])
-
+__all__ = ["OBSTACLE_START_OFFSET_M", "LiveSummary", "NullViewer", "live_stack", "run_live"]
 
 ViewerFactory = Callable[[mujoco.MjModel, mujoco.MjData], AbstractContextManager[Any]]
-
-
-@dataclass(frozen=True, eq=False)
-class LiveSummary:
-    """How a live session went."""
-
-    control_steps: int
-    simulated_time_s: float
-    wall_time_s: float
-    overruns: int  # control periods whose computation + physics took longer than Ta
-    stop_reason: str
-    tilt_max_deg: float
-    elbow_displacement_max_m: float
-    min_obstacle_distance_m: float  # ground truth, arm links to the sphere
-    real_time_factor: float  # simulated time / wall time
-    interrupted_by: str = ""  # "SIGINT" / "SIGTERM" when a signal ended the session
 
 
 def live_stack(robot: SimulatedRobot, teach_device: Device | None = None) -> StackRequest:
@@ -122,80 +101,42 @@ def run_live(
         viewer_factory = functools.partial(
             mujoco.viewer.launch_passive, show_left_ui=False, show_right_ui=False
         )
-    robot = SimulatedRobot(config, seed=seed)
-    controller = NullspaceBalanceController(config, robot.description)
-    controller.reset(robot.read())
-    elbow0 = robot.truth().p_world_elbow_m
-    obstacle0 = elbow0 + OBSTACLE_START_OFFSET_M
-    robot.set_obstacle_position(obstacle0)
     teach = panel.teach_device if panel is not None else None
-    controller.install(live_stack(robot, teach))
-    T = config.control.sample_time_s
-    steps = overruns = 0
-    tilt_max = elbow_max = 0.0
-    min_distance = math.inf
+    session = RealTimeSession(
+        config, lambda robot: live_stack(robot, teach), seed=seed, real_time=real_time
+    )
+    robot = session.robot
     reported = False
     interrupted_by = ""
-    wall0 = schedule0 = time.perf_counter()
     with viewer_factory(robot.model, robot.data) as viewer:
         _frame_the_scene(viewer)
         try:
             while viewer.is_running() and (duration_s is None or robot.data.time < duration_s):
-                t0 = time.perf_counter()
                 with viewer.lock():
                     if panel is not None:
-                        _apply_panel(panel, robot, obstacle0)
-                    frame = robot.read()
-                    step = controller.step(frame)
-                    robot.write(step.command)
-                    robot.wait_for_next_cycle()
-                    truth = robot.truth()
+                        _apply_panel(panel, robot, session.obstacle0_m)
+                    step = session.step()
                 viewer.sync()
-                steps += 1
-                tilt_max = max(tilt_max, float(np.max(np.abs(np.degrees(truth.tilt_rad)))))
-                elbow_max = max(elbow_max, float(np.linalg.norm(truth.p_world_elbow_m - elbow0)))
-                min_distance = min(min_distance, true_obstacle_distance_m(robot))
-                if panel is not None and steps % 10 == 0:
+                truth = session.truth
+                if panel is not None and session.steps % 10 == 0:
                     panel.inputs.publish(
                         {
                             "t_s": round(truth.t_s, 3),
                             "tilt_deg": np.round(np.degrees(truth.tilt_rad), 3).tolist(),
                             "stop_reason": step.stop_reason.value,
-                            "elbow_displacement_m": round(elbow_max, 4),
+                            "elbow_displacement_m": round(session.elbow_max_m, 4),
                             "obstacle_distance_m": round(true_obstacle_distance_m(robot), 4),
                             "ik_mode": step.ik.mode.name,
-                            "control_steps": steps,
-                            "overruns": overruns,
-                            "real_time_factor": round(
-                                truth.t_s / max(time.perf_counter() - wall0, 1e-9), 3
-                            ),
+                            "control_steps": session.steps,
+                            "overruns": session.overruns,
+                            "real_time_factor": round(session.real_time_factor(), 3),
                         }
                     )
                 if step.stopped and not reported:
                     reported = True
                     if on_stop is not None:
                         on_stop(step.stop_reason.value)
-                now = time.perf_counter()
-                if now - t0 > T:
-                    overruns += 1
-                if real_time:  # to a schedule, so late wake-ups do not add up to a slow clock
-                    due = schedule0 + steps * T
-                    if due - now < -0.1:  # too far behind (e.g. a stalled window): start afresh
-                        schedule0 = now - steps * T
-                    elif due > now:
-                        time.sleep(due - now)
+                session.pace()
         except KeyboardInterrupt as exc:  # Ctrl+C, or SIGTERM through the CLI's signal guard
             interrupted_by = getattr(exc, "signal_name", "SIGINT")
-    wall_s = time.perf_counter() - wall0
-    return LiveSummary(
-        control_steps=steps,
-        simulated_time_s=float(robot.data.time),
-        wall_time_s=wall_s,
-        overruns=overruns,
-        stop_reason=controller.supervisor.reason.value,
-        tilt_max_deg=tilt_max,
-        elbow_displacement_max_m=elbow_max,
-        min_obstacle_distance_m=min_distance,
-        real_time_factor=float(robot.data.time) / wall_s if wall_s > 0 else math.nan,
-        interrupted_by=interrupted_by,
-    )
+    return session.summary(interrupted_by)
