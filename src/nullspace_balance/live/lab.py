@@ -319,18 +319,10 @@ class LabApp:
         )
         teach = self.teach
 
-        @self.elbow_gizmo.on_drag_start
-        def _(_: Any) -> None:
-            teach.target_m = np.array(self.elbow_gizmo.position, dtype=float)
-            teach.dragging = True
-
         @self.elbow_gizmo.on_update
-        def _(_: Any) -> None:
+        def _(event: Any) -> None:  # phase "start" (grabbed), "update", "end" (released)
             teach.target_m = np.array(self.elbow_gizmo.position, dtype=float)
-
-        @self.elbow_gizmo.on_drag_end
-        def _(_: Any) -> None:
-            teach.dragging = False
+            teach.dragging = getattr(event, "phase", "update") != "end"
 
         @self.obstacle_gizmo.on_update
         def _(_: Any) -> None:
