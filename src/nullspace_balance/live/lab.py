@@ -305,6 +305,15 @@ class LabApp:
         self.bodies = scene_bodies(model, obstacle_body)
         self.frames = add_model_geoms(server, model, self.bodies)
         truth = robot.truth()
+        # the camera of the videos ([video]): looking at the point between the base and the rod's tip
+        v = self.config.video
+        look_at = 0.5 * (robot.data.xpos[1] + truth.p_world_flange_m)
+        look_at[2] += 0.25 * self.config.pendulum.length_m
+        az, el = math.radians(v.camera_azimuth_deg), math.radians(v.camera_elevation_deg)
+        forward = np.array([math.cos(el) * math.cos(az), math.cos(el) * math.sin(az), math.sin(el)])
+        server.initial_camera.look_at = tuple(look_at)
+        server.initial_camera.position = tuple(look_at - 1.6 * v.camera_distance_m * forward)
+        server.initial_camera.fov = math.radians(50.0)
         self.elbow_gizmo = server.scene.add_transform_controls(
             "/gizmo/elbow",
             scale=0.25,

@@ -1,0 +1,151 @@
+"""End to end in a real headless Chromium (Debian's chromium + chromium-driver, driven by selenium):
+the lab's page loads and connects, the scene follows the plant (the rod's pose changes between two
+screenshots), a weight slider moved in the page reaches the controller, and the page's push is
+felt by the controller only through its torque sensors. Screenshots are kept as artifacts (the
+path is printed)."""
+
+from __future__ import annotations
+
+import io
+import os
+import shutil
+import threading
+import time
+from collections.abc import Callable, Iterator
+
+import numpy as np
+import pytest
+
+pytest.importorskip("viser")
+webdriver = pytest.importorskip("selenium.webdriver")
+
+from selenium.webdriver.common.by import By  # noqa: E402
+from selenium.webdriver.common.keys import Keys  # noqa: E402
+
+from nullspace_balance.config import load_config  # noqa: E402
+from nullspace_balance.ik.subtasks import CommandedFrameMotion  # noqa: E402
+from nullspace_balance.live.lab import LabApp  # noqa: E402
+
+CHROMIUM = shutil.which("chromium") or shutil.which("chromium-browser")
+CHROMEDRIVER = shutil.which("chromedriver")
+pytestmark = pytest.mark.acceptance
+
+
+def _wait(condition: Callable[[], bool], timeout_s: float, what: str) -> None:
+    end = time.monotonic() + timeout_s
+    while time.monotonic() < end:
+        if condition():
+            return
+        time.sleep(0.05)
+    raise AssertionError(f"timed out after {timeout_s} s waiting for {what}")
+
+
+@pytest.fixture(scope="module")
+def browser() -> Iterator[object]:
+    if CHROMIUM is None or CHROMEDRIVER is None:
+        if os.environ.get("CI"):
+            pytest.fail("CI must have chromium and chromedriver (.ci/run installs them)")
+        pytest.skip(
+            "chromium / chromedriver not installed (apt-get install chromium chromium-driver)"
+        )
+    from selenium.webdriver.chrome.service import Service
+
+    options = webdriver.ChromeOptions()
+    options.binary_location = CHROMIUM
+    for arg in (
+        "--headless=new",
+        "--no-sandbox",  # CI runs as root
+        "--disable-dev-shm-usage",
+        "--window-size=1280,800",
+        "--use-angle=swiftshader",  # WebGL without a GPU
+        "--enable-unsafe-swiftshader",
+    ):
+        options.add_argument(arg)
+    driver = webdriver.Chrome(options=options, service=Service(CHROMEDRIVER))
+    yield driver
+    driver.quit()
+
+
+@pytest.fixture(scope="module")
+def lab() -> Iterator[LabApp]:
+    app = LabApp(load_config(), port=0)
+    stop = threading.Event()
+    thread = threading.Thread(target=app.run, kwargs={"stop": stop}, daemon=True)
+    thread.start()
+    yield app
+    stop.set()
+    thread.join(timeout=10)
+    app.close()
+
+
+def _scene_pixels(png: bytes) -> np.ndarray:
+    """The 3D view left of the GUI panel and below the notifications."""
+    from PIL import Image
+
+    image = np.asarray(Image.open(io.BytesIO(png)).convert("RGB")).astype(int)
+    return image[160:, :900]
+
+
+def test_the_lab_in_chromium(
+    browser: object, lab: LabApp, tmp_path_factory: pytest.TempPathFactory
+) -> None:
+    shots = tmp_path_factory.mktemp("lab_screenshots")
+    print(f"\nlab screenshots: {shots}")
+    driver = browser
+    driver.get(lab.url)  # type: ignore[attr-defined]
+    _wait(lambda: bool(lab.server.get_clients()), 30.0, "the page's websocket")
+    _wait(lambda: bool(driver.find_elements(By.TAG_NAME, "canvas")), 30.0, "the 3D canvas")  # type: ignore[attr-defined]
+    sliders = lambda: driver.find_elements(By.CSS_SELECTOR, "[role=slider]")  # type: ignore[attr-defined]  # noqa: E731
+    _wait(lambda: len(sliders()) == 4, 30.0, "the weight sliders")
+
+    # the scene follows the plant: restart (the rod is released at 5 deg again), film it swinging
+    lab._requests.reset = True
+    _wait(
+        lambda: lab.session.simulated_time_s > 0 and lab.session.truth.t_s < 0.5, 10.0, "the reset"
+    )
+    time.sleep(0.3)
+    tilt_a = np.degrees(lab.session.truth.tilt_rad)
+    a = driver.get_screenshot_as_png()  # type: ignore[attr-defined]
+    time.sleep(0.8)
+    tilt_b = np.degrees(lab.session.truth.tilt_rad)
+    b = driver.get_screenshot_as_png()  # type: ignore[attr-defined]
+    (shots / "lab_1.png").write_bytes(a)
+    (shots / "lab_2.png").write_bytes(b)
+    assert np.linalg.norm(tilt_a - tilt_b) > 0.2  # the rod did move in the plant ...
+    changed = np.any(_scene_pixels(a) != _scene_pixels(b), axis=2)
+    assert changed.sum() > 200, f"{changed.sum()} scene pixels changed"  # ... and on the page
+
+    # a weight slider moved in the page reaches the controller (the stack is rebuilt)
+    def command_weight() -> float:
+        for t in lab.session.controller.subtasks:
+            while "inner" in vars(t):
+                t = vars(t)["inner"]
+            if isinstance(t, CommandedFrameMotion):
+                return float(t.weight)
+        return float("nan")
+
+    w0 = command_weight()
+    thumb = sliders()[0]
+    thumb.click()
+    for _ in range(5):
+        thumb.send_keys(Keys.ARROW_RIGHT)
+    _wait(lambda: thumb.get_attribute("aria-valuenow") not in (None, str(w0)), 5.0, "the slider")
+    shown = float(thumb.get_attribute("aria-valuenow"))  # what the page shows now
+    assert abs(shown - w0) >= 0.2
+    _wait(lambda: abs(command_weight() - shown) < 1e-9, 10.0, f"w1 = {shown} in the controller")
+
+    # the push: a force on link 4 in the plant; the controller learns of it from its torque sensors
+    tau_before = float(np.linalg.norm(lab.session.last_step.tau_ext_nm))  # type: ignore[union-attr]
+    boxes = driver.find_elements(By.CSS_SELECTOR, "input.mantine-Checkbox-input")  # type: ignore[attr-defined]
+    checkbox = next(c for c in boxes if c.is_displayed())  # "push" (the rest are hidden settings)
+    checkbox.click()
+    _wait(
+        lambda: float(np.linalg.norm(lab.session.last_step.tau_ext_nm)) > 2.0,  # type: ignore[union-attr]
+        10.0,
+        "the push to show in the external torque estimate",
+    )
+    (shots / "lab_3_push.png").write_bytes(driver.get_screenshot_as_png())  # type: ignore[attr-defined]
+    assert tau_before < 2.0
+    checkbox.click()
+    assert lab.session.controller.supervisor.reason.value == "none"
+    assert float(np.max(np.abs(np.degrees(lab.session.truth.tilt_rad)))) < 5.0  # still up
