@@ -7,11 +7,13 @@ path is printed)."""
 from __future__ import annotations
 
 import io
+import itertools
 import os
 import shutil
 import threading
 import time
 from collections.abc import Callable, Iterator
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -86,6 +88,55 @@ def _scene_pixels(png: bytes) -> np.ndarray:
     return image[160:, :900]
 
 
+def _projector(driver: object, lab: LabApp) -> Callable[[np.ndarray], np.ndarray]:
+    """World point -> page pixel (relative to the canvas's centre) through the lab's camera."""
+    canvas = driver.find_element(By.TAG_NAME, "canvas")  # type: ignore[attr-defined]
+    H = canvas.rect["height"]
+    cam = lab.server.initial_camera
+    position = np.asarray(cam.position, dtype=float)
+    forward = np.asarray(cam.look_at, dtype=float) - position
+    forward /= np.linalg.norm(forward)
+    right = np.cross(forward, [0.0, 0.0, 1.0])
+    right /= np.linalg.norm(right)
+    down = np.cross(forward, right)
+    f = 0.5 * H / np.tan(cam.fov / 2)
+
+    def project(p: np.ndarray) -> np.ndarray:
+        v = np.asarray(p) - position
+        return np.array([f * (v @ right) / (v @ forward), f * (v @ down) / (v @ forward)])
+
+    return project
+
+
+def _drag_elbow_gizmo(driver: object, lab: LabApp, shots: Path) -> None:
+    from selenium.webdriver.common.action_chains import ActionChains
+
+    canvas = driver.find_element(By.TAG_NAME, "canvas")  # type: ignore[attr-defined]
+    project = _projector(driver, lab)
+    time.sleep(0.3)  # the gizmo sits on the elbow (scene rate)
+    elbow0 = lab.session.truth.p_world_elbow_m.copy()
+    y = np.array([0.0, 1.0, 0.0])  # the gizmo's y arrow, 70 % of its length from its centre
+    grab = project(elbow0 + 0.7 * 0.25 * y)
+    to = project(elbow0 + 0.7 * 0.25 * y + 0.15 * y)
+    steps = 10
+    chain = ActionChains(driver, duration=50)
+    path = [np.rint(grab + (to - grab) * k / steps).astype(int) for k in range(steps + 1)]
+    chain.move_to_element_with_offset(canvas, int(path[0][0]), int(path[0][1])).click_and_hold()
+    for a, b in itertools.pairwise(path):
+        chain.move_by_offset(int(b[0] - a[0]), int(b[1] - a[1])).pause(0.1)
+    chain.perform()
+    dragged = lab.teach.dragging
+    time.sleep(1.5)  # held: the elbow follows the gizmo
+    (shots / "lab_4_drag.png").write_bytes(driver.get_screenshot_as_png())  # type: ignore[attr-defined]
+    ActionChains(driver).release().perform()
+    _wait(lambda: not lab.teach.dragging, 5.0, "the gizmo's release")
+    moved = lab.session.truth.p_world_elbow_m - elbow0
+    assert dragged, "the page's drag did not grab the elbow gizmo"
+    assert moved[1] > 0.02, f"the elbow moved {moved} m (dragged toward +y)"
+    assert lab.session.controller.supervisor.reason.value == "none"
+    assert float(np.max(np.abs(np.degrees(lab.session.truth.tilt_rad)))) < 3.0
+
+
 def test_the_lab_in_chromium(
     browser: object, lab: LabApp, tmp_path_factory: pytest.TempPathFactory
 ) -> None:
@@ -133,6 +184,9 @@ def test_the_lab_in_chromium(
     shown = float(thumb.get_attribute("aria-valuenow"))  # what the page shows now
     assert abs(shown - w0) >= 0.2
     _wait(lambda: abs(command_weight() - shown) < 1e-9, 10.0, f"w1 = {shown} in the controller")
+
+    # dragging the elbow gizmo through the page moves the simulated elbow; the rod stays up
+    _drag_elbow_gizmo(driver, lab, shots)
 
     # the push: a force on link 4 in the plant; the controller learns of it from its torque sensors
     tau_before = float(np.linalg.norm(lab.session.last_step.tau_ext_nm))  # type: ignore[union-attr]
