@@ -180,10 +180,14 @@ def test_the_lab_in_chromium(
     thumb.click()
     for _ in range(5):
         thumb.send_keys(Keys.ARROW_RIGHT)
-    _wait(lambda: thumb.get_attribute("aria-valuenow") not in (None, str(w0)), 5.0, "the slider")
-    shown = float(thumb.get_attribute("aria-valuenow"))  # what the page shows now
-    assert abs(shown - w0) >= 0.2
-    _wait(lambda: abs(command_weight() - shown) < 1e-9, 10.0, f"w1 = {shown} in the controller")
+
+    def shown() -> float:  # what the page shows
+        return float(thumb.get_attribute("aria-valuenow") or "nan")
+
+    _wait(lambda: abs(shown() - w0) >= 0.2, 10.0, "the slider to move")
+    time.sleep(0.3)  # the last key press has been processed
+    value = shown()
+    _wait(lambda: abs(command_weight() - value) < 1e-9, 10.0, f"w1 = {value} in the controller")
 
     # dragging the elbow gizmo through the page moves the simulated elbow; the rod stays up
     _drag_elbow_gizmo(driver, lab, shots)
