@@ -312,7 +312,7 @@ class LabApp:
         az, el = math.radians(v.camera_azimuth_deg), math.radians(v.camera_elevation_deg)
         forward = np.array([math.cos(el) * math.cos(az), math.cos(el) * math.sin(az), math.sin(el)])
         server.initial_camera.look_at = tuple(look_at)
-        server.initial_camera.position = tuple(look_at - 1.6 * v.camera_distance_m * forward)
+        server.initial_camera.position = tuple(look_at - 1.35 * v.camera_distance_m * forward)
         server.initial_camera.fov = math.radians(50.0)
         self.elbow_gizmo = server.scene.add_transform_controls(
             "/gizmo/elbow",

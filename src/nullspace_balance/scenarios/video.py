@@ -123,8 +123,12 @@ class VideoRecorder:
     def _render(self, truth: PlantTruth) -> None:
         if self._renderer is None or self._robot is None:
             return
-        self._renderer.update_scene(self._robot.data, camera=self._camera)
-        rgb = self._renderer.render()
+        renderer = self._renderer
+        renderer.update_scene(self._robot.data, camera=self._camera)
+        # software GL (llvmpipe): shadows and floor reflections cost ~100 ms per 640x480 frame
+        renderer.scene.flags[mujoco.mjtRndFlag.mjRND_SHADOW] = False
+        renderer.scene.flags[mujoco.mjtRndFlag.mjRND_REFLECTION] = False
+        rgb = renderer.render()
         tilt_deg = np.degrees(truth.tilt_rad)
         text = (
             f"t {truth.t_s:6.2f} s   tilt {tilt_deg[0]:+6.2f} {tilt_deg[1]:+6.2f} deg   "
