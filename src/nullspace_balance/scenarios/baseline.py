@@ -31,6 +31,7 @@ This start pose is the iiwa's (DESIGN.md section 5); another robot needs its own
 
 from __future__ import annotations
 
+import dataclasses
 import math
 from typing import Any
 
@@ -134,7 +135,7 @@ def run_method(
         }
 
     return run_closed_loop(
-        RunRequest(config, request.seed, request.duration_s, request.recorder),
+        dataclasses.replace(request, config=config),  # with its recorder and video
         stack=stack, events=events, extra_log=extra,
     )  # fmt: skip
 
