@@ -177,17 +177,17 @@ def test_the_lab_in_chromium(
 
     w0 = command_weight()
     thumb = sliders()[0]
-    thumb.click()
-    for _ in range(5):
-        thumb.send_keys(Keys.ARROW_RIGHT)
 
     def shown() -> float:  # what the page shows
         return float(thumb.get_attribute("aria-valuenow") or "nan")
 
-    _wait(lambda: abs(shown() - w0) >= 0.2, 10.0, "the slider to move")
-    time.sleep(0.3)  # the last key press has been processed
-    value = shown()
-    _wait(lambda: abs(command_weight() - value) < 1e-9, 10.0, f"w1 = {value} in the controller")
+    end = time.monotonic() + 60.0  # software WebGL on a loaded machine answers slowly
+    while abs(shown() - w0) < 0.2 and time.monotonic() < end:
+        driver.execute_script("arguments[0].focus();", thumb)  # type: ignore[attr-defined]
+        thumb.send_keys(Keys.ARROW_RIGHT)  # one step (0.1) per key
+        time.sleep(0.2)
+    assert abs(shown() - w0) >= 0.2, f"the slider shows {shown()} (started at {w0})"
+    _wait(lambda: abs(command_weight() - shown()) < 1e-9, 20.0, "the shown w1 in the controller")
 
     # dragging the elbow gizmo through the page moves the simulated elbow; the rod stays up
     _drag_elbow_gizmo(driver, lab, shots)
