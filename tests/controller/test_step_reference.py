@@ -342,6 +342,12 @@ def _record_frames(
     monkeypatch.setattr(SimulatedRobot, "read", record_read)
     chosen = get_scenario(scenario)
     config = load_config(None, (), extra=chosen.config_defaults)
+    if scenario == "faults":  # the campaign runs its cases in worker processes: one case here
+        from nullspace_balance.scenarios.faults import fault_classes, run_fault_case
+
+        run_fault_case(config, fault_classes()["torque_spike_with_touch"], 0, duration_s)
+        monkeypatch.undo()
+        return frames
     # its metrics want the whole script; the frames recorded so far are what we need
     with contextlib.suppress(ScenarioTooShortError):
         chosen.run(RunRequest(config=config, seed=0, duration_s=duration_s))
