@@ -568,6 +568,166 @@ def _lab(
     return EXIT_OK
 
 
+@app.command()
+def sweep(
+    out: Annotated[Path | None, typer.Option("--out", help="sweep directory (resumable)")] = None,
+    param: Annotated[
+        list[str] | None,
+        typer.Option(
+            "--param",
+            help="a swept parameter: section.key=START:STOP:N or section.key=v1,v2,... (repeatable)",
+        ),
+    ] = None,
+    seeds: Annotated[int, typer.Option("--seeds", help="runs per combination")] = 1,
+    scenario: Annotated[
+        str, typer.Option("--scenario", help="scenario of every run")
+    ] = "stabilize",
+    backend: Annotated[str, typer.Option("--backend", help="local | dask")] = "local",
+    scheduler: Annotated[
+        str | None,
+        typer.Option("--scheduler", help="Dask scheduler address (dask; default: a LocalCluster)"),
+    ] = None,
+    workers: Annotated[
+        int, typer.Option("--workers", help="processes (0: one per core; dask: tasks in flight)")
+    ] = 0,
+    timeout: Annotated[
+        float | None, typer.Option("--timeout", help="per-task limit [s] (default: none)")
+    ] = None,
+    duration: Annotated[
+        float | None, typer.Option("--duration", help="simulated time per run [s]")
+    ] = None,
+    config: ConfigOption = None,
+    set_: SetOption = None,
+    seed: Annotated[
+        int, typer.Option("--seed", help="sweep seed (the runs' seeds derive from it)")
+    ] = 0,
+    plot: Annotated[
+        Path | None, typer.Option("--plot", help="only redraw the figures of this sweep directory")
+    ] = None,
+) -> None:
+    """Run SCENARIO over every combination of the --param values x --seeds on a process pool or a
+    Dask cluster; rows stream into DIR/results.parquet, figures into DIR/figures/. Rerun the same
+    command to resume (only the missing tasks run)."""
+    _guarded(
+        lambda session: _sweep(
+            out,
+            param,
+            seeds,
+            scenario,
+            backend,
+            scheduler,
+            workers,
+            timeout,
+            duration,
+            config,
+            set_,
+            seed,
+            plot,
+        )
+    )
+
+
+def _sweep(
+    out: Path | None,
+    param: list[str] | None,
+    seeds: int,
+    scenario: str,
+    backend: str,
+    scheduler: str | None,
+    workers: int,
+    timeout: float | None,
+    duration: float | None,
+    config: Path | None,
+    set_: list[str] | None,
+    seed: int,
+    plot: Path | None,
+) -> int:
+    import importlib.util
+
+    from nullspace_balance.executor import check_scheduler, dask_available
+    from nullspace_balance.runs import EXIT_OK, SignalGuard
+
+    if importlib.util.find_spec("pyarrow") is None:
+        _refuse("sweep: the package 'pyarrow' is missing; install nullspace_balance[sweep]")
+    if plot is not None:
+        from nullspace_balance.sweep.run import plot_sweep
+
+        try:
+            paths = plot_sweep(plot)
+        except NullspaceBalanceError as exc:
+            _refuse(str(exc))
+        for path in paths:
+            _say(f"figure: {path}")
+        return EXIT_OK
+    from nullspace_balance.scenarios.catalogue import get_scenario
+    from nullspace_balance.sweep.run import plan_sweep, run_sweep
+    from nullspace_balance.sweep.spec import SweepSpec, parse_param
+
+    if out is None:
+        _refuse("--out: give the sweep directory (or --plot DIR to redraw one)")
+    try:
+        if backend not in ("local", "dask"):
+            raise NullspaceBalanceError(f"--backend {backend}: accepted: local, dask")
+        if scheduler is not None and backend != "dask":
+            raise NullspaceBalanceError("--scheduler: only with --backend dask")
+        if workers < 0:
+            raise NullspaceBalanceError(f"--workers {workers}: must be >= 0 (0: one per core)")
+        if timeout is not None and not (math.isfinite(timeout) and timeout > 0.0):
+            raise NullspaceBalanceError(
+                f"--timeout {timeout}: must be a positive number of seconds"
+            )
+        chosen = get_scenario(scenario)
+        spec = SweepSpec(
+            scenario=chosen.name,
+            axes=tuple(parse_param(p) for p in param or ()),
+            seeds=seeds,
+            sweep_seed=seed,
+            duration_s=chosen.default_duration_s if duration is None else float(duration),
+            overrides=tuple(set_ or ()),
+            config_file=None if config is None else str(config),
+        )
+        plan = plan_sweep(out, spec)
+        if backend == "dask":
+            if scheduler is not None:
+                check_scheduler(scheduler)
+            elif not dask_available():
+                raise NullspaceBalanceError(
+                    "--backend dask: the package 'distributed' is missing; "
+                    "install nullspace_balance[sweep]"
+                )
+    except NullspaceBalanceError as exc:
+        _refuse(str(exc))
+    done = len(plan.tasks) - len(plan.todo)
+    _say(
+        f"sweep: {len(plan.tasks)} tasks ({len(plan.tasks) // seeds} combinations x {seeds} seeds)"
+        + (f", {done} already done, {len(plan.todo)} to run" if done else "")
+        + f" on {backend}"
+        + (f" at {scheduler}" if scheduler else "")
+    )
+    with SignalGuard() as guard:  # SIGINT / SIGTERM: the finished rows are kept, then exit 130/143
+        outcome = run_sweep(
+            out,
+            plan,
+            backend=backend,
+            scheduler=scheduler,
+            workers=workers or None,
+            timeout_s=timeout,
+            progress=True,
+        )
+    rate = outcome.ran / outcome.wall_time_s if outcome.wall_time_s > 0 else 0.0
+    _say(
+        f"ran {outcome.ran} tasks in {outcome.wall_time_s:.1f} s ({rate:.2f} tasks/s), "
+        f"{outcome.not_ok} not ok; table: {outcome.table}; figures: {out / 'figures'}/"
+    )
+    if outcome.interrupted:
+        _tell(
+            f"interrupted: {outcome.already_done + outcome.ran} of {outcome.total} tasks kept; "
+            "rerun the same command to run the rest"
+        )
+        return guard.received.exit_code if guard.received is not None else 130
+    return EXIT_OK
+
+
 def _format_value(value: object) -> str:
     if isinstance(value, float):
         return f"{value:.4g}"

@@ -21,13 +21,20 @@ reference) that does the run. `run_tasks` executes a list of tasks and returns o
 Deterministic: a result depends only on its task (the runner must seed everything from it, and
 keep wall-clock figures out of its metrics: the executor records the wall time beside them).
 
-Adding a backend (e.g. Dask, issue 12): a function with the signature of `_run_local` registered in
-`_BACKENDS`; `run_tasks(..., backend="dask")` then runs the same tasks and runners unchanged.
+Backends: `local` (above) and `dask`: the same tasks and runners on a Dask `distributed` cluster
+(the optional extra `[sweep]`): the scheduler at `scheduler` (e.g. `tcp://10.0.0.5:8786`; its
+workers need this package installed, the runner is sent by reference), else a `LocalCluster` of
+`workers` single-threaded processes started and stopped here. At most one task per worker thread
+is in flight, so a task's clock starts when it is submitted; a task over `timeout_s` is recorded as
+`timeout` and its worker restarted by its nanny (a worker without a nanny keeps the thread busy
+until the run returns: the slot is given up). Adding a backend: a function with the signature of
+`_run_local` registered in `_BACKENDS`.
 """
 
 from __future__ import annotations
 
 import contextlib
+import functools
 import math
 import multiprocessing
 import multiprocessing.connection
@@ -113,14 +120,18 @@ def run_tasks(
     description: str = "runs",
     on_result: Callable[[TaskResult], None] | None = None,
     reraise_interrupt: bool = False,
+    scheduler: str | None = None,
 ) -> list[TaskResult]:
     """Run every task with `runner`; one result per task, in order (see the module docstring).
 
     `workers`: processes (None or 0: one per core, never more than tasks); `timeout_s`: per task
     (None: no limit); `on_result`: called in this process as each task finishes (e.g. to stream
-    results to a table)."""
+    results to a table); `scheduler`: the Dask scheduler's address (`dask` backend only; None: a
+    LocalCluster of `workers` processes)."""
     if backend not in _BACKENDS:
         raise ConfigError(f"backend '{backend}': unknown; accepted: {', '.join(_BACKENDS)}")
+    if scheduler is not None and backend != "dask":
+        raise ConfigError(f"scheduler '{scheduler}': only the dask backend has one (got {backend})")
     if workers is not None and workers < 0:
         raise ConfigError(f"workers {workers}: must be >= 0 (0 = one per core)")
     if timeout_s is not None and not (math.isfinite(timeout_s) and timeout_s > 0.0):
@@ -140,7 +151,10 @@ def run_tasks(
 
     with bar:
         try:
-            _BACKENDS[backend](tasks, runner, n_workers, limit_s, finished)
+            run: Backend = _BACKENDS[backend]
+            if backend == "dask":
+                run = functools.partial(_run_dask, scheduler=scheduler, in_flight=workers or 0)
+            run(tasks, runner, n_workers, limit_s, finished)
         except KeyboardInterrupt:
             bar.note(f"interrupted: {len(done)} of {len(tasks)} runs finished and are kept")
             if reraise_interrupt:
@@ -174,6 +188,8 @@ def _worker_main(
     back on it (a pipe of its own: terminating one worker cannot corrupt another's channel)."""
     signal.signal(signal.SIGINT, signal.SIG_IGN)  # Ctrl-C is the parent's to handle
     os.environ.setdefault("MPLBACKEND", "Agg")
+    for name in _BLAS_THREADS:  # one task per core: BLAS threads would only oversubscribe it
+        os.environ.setdefault(name, "1")  # (before the runner's import brings numpy in)
     while True:
         try:
             item = conn.recv()
@@ -188,6 +204,10 @@ def _worker_main(
             conn.send((index, status, metrics, error, wall_s))
         except Exception as exc:  # e.g. metrics that cannot be pickled
             conn.send((index, "failed", {}, f"result not transferable: {exc}", wall_s))
+
+
+# what Dask's nanny sets in its workers too (distributed.nanny.pre-spawn-environ)
+_BLAS_THREADS = ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS")
 
 
 @dataclass
@@ -295,7 +315,156 @@ def _run_local(
     return results
 
 
-_BACKENDS: Mapping[str, Backend] = {"local": _run_local}
+# --- the dask backend: a distributed cluster ------------------------------------------------------
+
+
+def dask_available() -> bool:
+    """True when `distributed` can be imported (the optional extra `[sweep]`)."""
+    try:
+        import distributed  # noqa: F401
+    except ImportError:
+        return False
+    return True
+
+
+def check_scheduler(address: str, timeout_s: float = 5.0) -> int:
+    """Connect to the Dask scheduler at `address` and return its worker threads; a ConfigError
+    names the address when it cannot be reached (refused before anything runs)."""
+    if not dask_available():
+        raise ConfigError(
+            "backend dask: the package 'distributed' is missing; install nullspace_balance[sweep]"
+        )
+    from distributed import Client
+
+    try:
+        with Client(address, timeout=f"{timeout_s:g}s", set_as_default=False) as client:
+            return sum(client.nthreads().values())
+    except (OSError, TimeoutError, ValueError) as exc:
+        raise ConfigError(
+            f"scheduler '{address}': no Dask scheduler reachable there within {timeout_s:g} s "
+            f"({type(exc).__name__}); give tcp://HOST:PORT of a running `dask scheduler`"
+        ) from None
+
+
+def _run_dask(
+    tasks: Sequence[Task],
+    runner: Runner,
+    n_workers: int,
+    timeout_s: float,
+    finished: Callable[[int, TaskResult], None],
+    *,
+    scheduler: str | None = None,
+    in_flight: int = 0,
+) -> dict[int, TaskResult]:
+    """The tasks on a Dask cluster (see the module docstring); each runs `_execute` on a worker,
+    so a failure is recorded with the same text as on the local backend. On an existing cluster
+    `in_flight` caps the tasks submitted at once (0: one per worker thread of the cluster)."""
+    if not dask_available():
+        raise ConfigError(
+            "backend dask: the package 'distributed' is missing; install nullspace_balance[sweep]"
+        )
+    from distributed import Client, LocalCluster
+
+    results: dict[int, TaskResult] = {}
+    with contextlib.ExitStack() as stack:
+        if scheduler is None:
+            with _sigint_ignored():  # inherited by the workers: Ctrl-C is the parent's to handle
+                cluster = LocalCluster(
+                    n_workers=n_workers,
+                    threads_per_worker=1,
+                    processes=True,
+                    dashboard_address=None,
+                    silence_logs=40,  # logging.ERROR
+                )
+            stack.enter_context(cluster)
+            client = stack.enter_context(Client(cluster, set_as_default=False))
+        else:
+            client = stack.enter_context(Client(scheduler, timeout="10s", set_as_default=False))
+
+        def capacity() -> int:  # a cluster's workers may come and go
+            if scheduler is None:
+                return n_workers
+            threads = sum(client.nthreads().values())
+            return max(1, min(threads, in_flight) if in_flight else threads)
+
+        slots, lost, counted_s = capacity(), 0, time.perf_counter()
+        pending = list(range(len(tasks)))[::-1]
+        running: dict[Any, tuple[int, float]] = {}  # future -> (index, submitted at)
+        token = os.urandom(4).hex()
+        try:
+            while len(results) < len(tasks):
+                if scheduler is not None and time.perf_counter() - counted_s > 5.0:
+                    slots, counted_s = capacity(), time.perf_counter()
+                while pending and len(running) < slots - lost:
+                    index = pending.pop()
+                    future = client.submit(
+                        _execute, runner, tasks[index], key=f"task-{index}-{token}", pure=False
+                    )
+                    running[future] = (index, time.perf_counter())
+                if not running:
+                    break  # every slot lost to hung tasks: nothing can run any more
+                done = [f for f in running if f.done()]
+                if not done:
+                    time.sleep(0.05)
+                for future in done:
+                    index, started_s = running.pop(future)
+                    try:
+                        status, metrics, error, wall_s = future.result()
+                    except Exception as exc:  # the worker died or the result did not arrive
+                        status, metrics, error = "failed", {}, f"dask: {type(exc).__name__}: {exc}"
+                        wall_s = time.perf_counter() - started_s
+                    results[index] = TaskResult(tasks[index], status, metrics, error, wall_s)
+                    finished(index, results[index])
+                now = time.perf_counter()
+                for future, (index, started_s) in list(running.items()):
+                    if now - started_s <= timeout_s:
+                        continue
+                    running.pop(future)
+                    if not _restart_worker_of(client, future):
+                        lost += 1  # its thread stays busy until the task returns
+                    future.cancel()
+                    results[index] = TaskResult(
+                        tasks[index],
+                        "timeout",
+                        {},
+                        f"ended after the timeout of {timeout_s:g} s",
+                        now - started_s,
+                    )
+                    finished(index, results[index])
+        finally:
+            if running:
+                client.cancel(list(running), force=True)
+    return results
+
+
+@contextlib.contextmanager
+def _sigint_ignored() -> Any:
+    """SIGINT ignored while processes are started (in the main thread; elsewhere unchanged)."""
+    try:
+        previous = signal.signal(signal.SIGINT, signal.SIG_IGN)
+    except ValueError:  # not the main thread
+        yield
+        return
+    try:
+        yield
+    finally:
+        signal.signal(signal.SIGINT, previous)
+
+
+def _restart_worker_of(client: Any, future: Any) -> bool:
+    """Restart (through its nanny) the worker that processes `future`; False when none could be."""
+    try:
+        processing = client.processing()
+        owners = [w for w, keys in processing.items() if future.key in keys]
+        if not owners:
+            return False
+        client.restart_workers(owners, timeout=30)
+    except Exception:  # no nanny (threads-only cluster) or the worker is gone already
+        return False
+    return True
+
+
+_BACKENDS: Mapping[str, Backend] = {"local": _run_local, "dask": _run_dask}
 
 
 # --- progress -------------------------------------------------------------------------------------

@@ -63,8 +63,8 @@ def test_a_worker_that_dies_fails_its_task_only() -> None:
 
 
 def test_bad_arguments_are_refused() -> None:
-    with pytest.raises(ConfigError, match="backend 'dask'"):
-        run_tasks([Task("t")], arithmetic, backend="dask")
+    with pytest.raises(ConfigError, match="backend 'spark'"):
+        run_tasks([Task("t")], arithmetic, backend="spark")
     with pytest.raises(ConfigError, match="timeout_s"):
         run_tasks([Task("t")], arithmetic, timeout_s=0.0)
     assert run_tasks([], arithmetic) == []
