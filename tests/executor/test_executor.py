@@ -75,7 +75,10 @@ def test_ctrl_c_stops_the_workers_and_keeps_what_finished(tmp_path: Path) -> Non
     script.write_text(
         textwrap.dedent(
             f"""
+            import signal
             import sys
+            # a job started in the background inherits SIGINT ignored: Ctrl-C as at a terminal
+            signal.signal(signal.SIGINT, signal.default_int_handler)
             sys.path.insert(0, {str(Path(__file__).parent)!r})
             from test_executor import arithmetic
             from nullspace_balance.executor import Task, run_tasks
