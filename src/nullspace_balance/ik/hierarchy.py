@@ -29,7 +29,6 @@ took the height as its second degree of freedom.)
 
 from __future__ import annotations
 
-import math
 from collections.abc import Sequence
 from ctypes import c_int
 from dataclasses import dataclass
@@ -40,7 +39,7 @@ from nullspace_balance.errors import IkInputError
 from nullspace_balance.ik.backends import make_workspace
 from nullspace_balance.ik.bounds import JointStepBounds
 from nullspace_balance.ik.kinematics import ArmKinematics
-from nullspace_balance.ik.linear import IkMode, IkStep, LinearCondition
+from nullspace_balance.ik.linear import IkMode, IkStep, LinearCondition, hold_step
 from nullspace_balance.ik.main_task import MainTask
 from nullspace_balance.ik.solve import IkSolverSettings
 from nullspace_balance.ik.stepper import BoundsFunction, IkStepper, ObstaclesFunction
@@ -285,18 +284,7 @@ class StrictHierarchySolver:
         return np.asarray(z, dtype=np.float64)
 
     def _hold(self, reason: str, lo: object, hi: object) -> IkStep:
-        n = self.n_joints
-        dq = np.zeros(n)
-        try:
-            lo_a = np.asarray(lo, dtype=np.float64)
-            hi_a = np.asarray(hi, dtype=np.float64)
-            if lo_a.shape == (n,) and hi_a.shape == (n,):
-                with np.errstate(invalid="ignore"):
-                    ok = lo_a <= hi_a
-                    dq = np.where(ok, np.minimum(np.maximum(dq, lo_a), hi_a), 0.0)
-        except (TypeError, ValueError):
-            pass
-        return IkStep(dq, IkMode.HOLD, math.inf, f"hold: {reason}", None)
+        return hold_step(self.n_joints, reason, lo, hi)
 
 
 class StrictIkStepper(IkStepper):

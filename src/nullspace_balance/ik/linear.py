@@ -167,3 +167,19 @@ class IkStep:
             iterations=iterations,
         )
         return step
+
+
+def hold_step(n_joints: int, reason: str, dq_min_rad: object, dq_max_rad: object) -> IkStep:
+    """The HOLD step: dq = clip(0, dq_min, dq_max), 0 where a bound is NaN, inverted or unusable;
+    its status names `reason`. Never raises (any bound input is accepted)."""
+    dq = np.zeros(n_joints)
+    try:
+        lo = np.asarray(dq_min_rad, dtype=np.float64)
+        hi = np.asarray(dq_max_rad, dtype=np.float64)
+        if lo.shape == (n_joints,) and hi.shape == (n_joints,):
+            with np.errstate(invalid="ignore"):
+                ok = lo <= hi  # False where NaN or inverted
+                dq = np.where(ok, np.minimum(np.maximum(dq, lo), hi), 0.0)
+    except (TypeError, ValueError):
+        pass
+    return IkStep(dq, IkMode.HOLD, math.inf, f"hold: {reason}", None)

@@ -28,7 +28,7 @@ from collections.abc import Sequence
 import numpy as np
 
 from nullspace_balance.errors import IkInputError
-from nullspace_balance.ik.linear import IkMode, IkStep, LinearCondition
+from nullspace_balance.ik.linear import IkMode, IkStep, LinearCondition, hold_step
 from nullspace_balance.ik.problem import ProblemWorkspace
 from nullspace_balance.ik.solve import IkSolverSettings
 
@@ -214,15 +214,4 @@ class PseudoInverseSolver:
         return IkStep(dq, IkMode.HARD, residual, "pseudoinverse: free", None)
 
     def _hold(self, reason: str, lo: object, hi: object) -> IkStep:
-        n = self.n_joints
-        dq = np.zeros(n)
-        try:
-            lo_a = np.asarray(lo, dtype=np.float64)
-            hi_a = np.asarray(hi, dtype=np.float64)
-            if lo_a.shape == (n,) and hi_a.shape == (n,):
-                with np.errstate(invalid="ignore"):
-                    ok = lo_a <= hi_a
-                    dq = np.where(ok, np.minimum(np.maximum(dq, lo_a), hi_a), 0.0)
-        except (TypeError, ValueError):
-            pass
-        return IkStep(dq, IkMode.HOLD, math.inf, f"hold: {reason}", None)
+        return hold_step(self.n_joints, reason, lo, hi)
