@@ -142,10 +142,6 @@ class CartesianIdentification:
         """The distinct circle frequencies, ascending."""
         return np.unique([r.frequency_hz for r in self.responses])
 
-    def pooled_response(self) -> tuple[np.ndarray, np.ndarray]:
-        """(freqs_hz, H) averaged over the amplitudes."""
-        return _pooled(self.responses)
-
     def phase_lag_deg(self, frequency_hz: float, compensated: bool) -> float:
         """Measured lag at `frequency_hz` (mean over amplitudes measured), NaN if not measured."""
         rows = self.compensated if compensated else self.responses
