@@ -80,8 +80,9 @@ class SensorOffsetCorrection:
 
     def __init__(self, inner: _Estimator, torque_offset_nm: np.ndarray) -> None:
         offset = np.asarray(torque_offset_nm, dtype=float)
-        if offset.shape != (7,) or not np.all(np.isfinite(offset)):
-            raise DesignError(f"torque_offset_nm must be 7 finite values, got {offset!r}")
+        n = np.shape(inner.estimate_nm)[0]
+        if offset.shape != (n,) or not np.all(np.isfinite(offset)):
+            raise DesignError(f"torque_offset_nm must be {n} finite values, got {offset!r}")
         self.inner = inner
         self.torque_offset_nm = offset
 
