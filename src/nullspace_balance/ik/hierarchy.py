@@ -35,11 +35,16 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from nullspace_balance.errors import IkInputError
 from nullspace_balance.ik.backends import make_workspace
 from nullspace_balance.ik.bounds import JointStepBounds
 from nullspace_balance.ik.kinematics import ArmKinematics
-from nullspace_balance.ik.linear import IkMode, IkStep, LinearCondition, hold_step
+from nullspace_balance.ik.linear import (
+    IkMode,
+    IkStep,
+    LinearCondition,
+    check_problem_size,
+    hold_step,
+)
 from nullspace_balance.ik.main_task import MainTask
 from nullspace_balance.ik.solve import IkSolverSettings
 from nullspace_balance.ik.stepper import BoundsFunction, IkStepper, ObstaclesFunction
@@ -120,15 +125,7 @@ class StrictHierarchySolver:
     def __init__(
         self, n_joints: int, n_main_rows: int, settings: IkSolverSettings | None = None
     ) -> None:
-        if not isinstance(n_joints, int | np.integer) or n_joints < 1:
-            raise IkInputError(
-                f"StrictHierarchySolver.n_joints: must be an int >= 1, got {n_joints!r}"
-            )
-        if not isinstance(n_main_rows, int | np.integer) or not 1 <= n_main_rows <= n_joints:
-            raise IkInputError(
-                f"StrictHierarchySolver.n_main_rows: must be an int in [1, {n_joints}], "
-                f"got {n_main_rows!r}"
-            )
+        check_problem_size("StrictHierarchySolver", n_joints, n_main_rows)
         self.settings = settings if settings is not None else IkSolverSettings()
         self.n_joints = int(n_joints)
         self.n_main_rows = int(n_main_rows)

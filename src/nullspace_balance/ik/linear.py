@@ -183,3 +183,14 @@ def hold_step(n_joints: int, reason: str, dq_min_rad: object, dq_max_rad: object
     except (TypeError, ValueError):
         pass
     return IkStep(dq, IkMode.HOLD, math.inf, f"hold: {reason}", None)
+
+
+def check_problem_size(owner: str, n_joints: object, n_main_rows: object) -> None:
+    """Refuse a solver size that is not n_joints >= 1 and 1 <= n_main_rows <= n_joints
+    (IkInputError naming `owner`'s argument and what is accepted)."""
+    if not isinstance(n_joints, int | np.integer) or n_joints < 1:
+        raise IkInputError(f"{owner}.n_joints: must be an int >= 1, got {n_joints!r}")
+    if not isinstance(n_main_rows, int | np.integer) or not 1 <= n_main_rows <= n_joints:
+        raise IkInputError(
+            f"{owner}.n_main_rows: must be an int in [1, n_joints={n_joints}], got {n_main_rows!r}"
+        )

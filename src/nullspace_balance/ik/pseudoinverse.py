@@ -28,7 +28,13 @@ from collections.abc import Sequence
 import numpy as np
 
 from nullspace_balance.errors import IkInputError
-from nullspace_balance.ik.linear import IkMode, IkStep, LinearCondition, hold_step
+from nullspace_balance.ik.linear import (
+    IkMode,
+    IkStep,
+    LinearCondition,
+    check_problem_size,
+    hold_step,
+)
 from nullspace_balance.ik.problem import ProblemWorkspace
 from nullspace_balance.ik.solve import IkSolverSettings
 
@@ -106,15 +112,7 @@ class PseudoInverseSolver:
         settings: IkSolverSettings | None = None,
         pinv_damping: float = 1e-6,
     ) -> None:
-        if not isinstance(n_joints, int | np.integer) or n_joints < 1:
-            raise IkInputError(
-                f"PseudoInverseSolver.n_joints: must be an int >= 1, got {n_joints!r}"
-            )
-        if not isinstance(n_main_rows, int | np.integer) or not 1 <= n_main_rows <= n_joints:
-            raise IkInputError(
-                f"PseudoInverseSolver.n_main_rows: must be an int in [1, {n_joints}], "
-                f"got {n_main_rows!r}"
-            )
+        check_problem_size("PseudoInverseSolver", n_joints, n_main_rows)
         pinv_damping = float(pinv_damping)
         if not (math.isfinite(pinv_damping) and pinv_damping >= 0.0):
             raise IkInputError(

@@ -32,7 +32,7 @@ import numpy as np
 
 from nullspace_balance.errors import IkInputError
 from nullspace_balance.ik.backends import SOLVER_NAMES, available_solvers, make_workspace
-from nullspace_balance.ik.linear import IkMode, IkStep, LinearCondition
+from nullspace_balance.ik.linear import IkMode, IkStep, LinearCondition, check_problem_size
 from nullspace_balance.ik.problem import IkProblem, ProblemWorkspace, build_ik_problem
 
 _FLOAT64 = np.dtype(np.float64)
@@ -162,13 +162,7 @@ class IkSolver:
     def __init__(
         self, n_joints: int, n_main_rows: int, settings: IkSolverSettings | None = None
     ) -> None:
-        if not isinstance(n_joints, int | np.integer) or n_joints < 1:
-            raise IkInputError(f"IkSolver.n_joints: must be an int >= 1, got {n_joints!r}")
-        if not isinstance(n_main_rows, int | np.integer) or not 1 <= n_main_rows <= n_joints:
-            raise IkInputError(
-                f"IkSolver.n_main_rows: must be an int in [1, n_joints={n_joints}], "
-                f"got {n_main_rows!r}"
-            )
+        check_problem_size("IkSolver", n_joints, n_main_rows)
         self.settings = settings if settings is not None else IkSolverSettings()
         if not isinstance(self.settings, IkSolverSettings):
             raise IkInputError("IkSolver.settings: must be an IkSolverSettings")
