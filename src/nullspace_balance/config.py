@@ -122,6 +122,7 @@ class CompensationConfig(BaseModel):
         list[Annotated[float, Field(gt=0.0, le=100.0)]], Field(min_length=1, max_length=50)
     ]
     study_settling_limit_s: Annotated[float, Field(gt=0.0, le=3600.0)]
+    study_workers: Annotated[int, Field(ge=0, le=1024)]
 
 
 class IdentifyConfig(BaseModel):

@@ -8,7 +8,9 @@ squared second order can represent, and the fit degenerates to xi_r -> infinity)
 
 For each joint bandwidth of `compensation.study_bandwidths_hz` (descending): identify omega_r, xi_r
 on the plant (circles, rod locked, `identify.*`), measure the phase lag at 1 and 2 Hz with eq. 7 on,
-then run `stabilize` for the requested duration without and with the identified compensator.
+then run `stabilize` for the requested duration without and with the identified compensator. Each
+bandwidth is an independent task of the run executor (`bandwidth_tasks`, `run_bandwidth_task`,
+`study_from_results`: the `report` command puts them into its own batch).
 A run *settles* if the rod never falls and settling_time_s <= `compensation.study_settling_limit_s`.
 """
 
@@ -16,6 +18,7 @@ from __future__ import annotations
 
 import functools
 import math
+from collections.abc import Sequence
 from dataclasses import dataclass
 from typing import Any
 
@@ -23,6 +26,8 @@ import numpy as np
 from matplotlib.figure import Figure
 
 from nullspace_balance.config import Config
+from nullspace_balance.errors import SimulationError
+from nullspace_balance.executor import Task, TaskResult, run_tasks
 from nullspace_balance.identify.experiment import (
     REPORT_FREQUENCIES_HZ,
     CartesianIdentification,
@@ -101,6 +106,98 @@ def _flange_xy_m(robot: SimulatedRobot) -> np.ndarray:
     return np.asarray(robot.truth().p_world_flange_m[:2])
 
 
+def run_bandwidth_point(
+    config: Config, bandwidth_hz: float, *, seed: int, duration_s: float, settling_limit_s: float
+) -> BandwidthRow:
+    """One point of the study: identify eq. 5 on the plant at `bandwidth_hz` (rod locked), then
+    `stabilize` without and, if eq. 7 is buildable from the fit, with the identified compensator."""
+    cfg = config_with(config, joint_control={"bandwidth_hz": bandwidth_hz})
+    locked = config_with(cfg, pendulum={"locked": True})
+    robot = SimulatedRobot(locked, seed=seed)
+    ident = identify_cartesian(
+        robot,
+        locked,
+        check_frequencies_hz=REPORT_FREQUENCIES_HZ,
+        check_even_if_unacceptable=True,
+        truth=functools.partial(_flange_xy_m, robot),
+    )
+    plain = config_with(cfg, compensation={"enabled": False}, pendulum={"locked": False})
+    without = _stabilize(plain, seed, duration_s, settling_limit_s)
+    with_comp: StabilizeOutcome | None = None
+    if ident.compensated:  # eq. 7 was buildable from the fit and checked on the plant
+        p = ident.pooled
+        comp = config_with(
+            plain,
+            compensation={"enabled": True, "omega_r_rad_s": p.omega_r_rad_s, "xi_r": p.xi_r},
+        )
+        with_comp = _stabilize(comp, seed, duration_s, settling_limit_s)
+    return BandwidthRow(bandwidth_hz, ident, without, with_comp)
+
+
+def bandwidth_tasks(
+    config: Config,
+    bandwidths_hz: Sequence[float],
+    *,
+    seed: int = 0,
+    duration_s: float = 10.0,
+    settling_limit_s: float = 5.0,
+    prefix: str = "compensation",
+) -> list[Task]:
+    """One executor task per bandwidth (descending, duplicates dropped); run by
+    `run_bandwidth_task`, assembled by `study_from_results`."""
+    base = config.to_dict()
+    return [
+        Task(
+            "compensation",
+            seed=seed,
+            duration_s=duration_s,
+            params=(
+                ("config", base),
+                ("bandwidth_hz", float(bw)),
+                ("settling_limit_s", float(settling_limit_s)),
+            ),
+            name=f"{prefix}/bw_{bw:g}_hz",
+        )
+        for bw in sorted(set(bandwidths_hz), reverse=True)
+    ]
+
+
+def run_bandwidth_task(task: Task) -> dict[str, Any]:
+    """The executor's runner: one bandwidth point of the task's validated configuration; the
+    `BandwidthRow` under "row" (assembled in the caller's process)."""
+    row = run_bandwidth_point(
+        Config.model_validate(task.param("config")),
+        float(task.param("bandwidth_hz")),
+        seed=task.seed,
+        duration_s=10.0 if task.duration_s is None else float(task.duration_s),
+        settling_limit_s=float(task.param("settling_limit_s")),
+    )
+    return {"row": row}
+
+
+def study_from_results(
+    results: Sequence[TaskResult], settling_limit_s: float, *, stop_when_both_fail: bool = True
+) -> CompensationStudy:
+    """The study from the bandwidth tasks' results. A point that did not run raises a
+    SimulationError naming it. With `stop_when_both_fail` the rows end at the first bandwidth
+    (descending) where neither variant settles, as the study did when it ran them in sequence."""
+    bad = [r for r in results if not r.ok]
+    if bad:
+        r = bad[0]
+        raise SimulationError(
+            f"compensation study: bandwidth {r.task.param('bandwidth_hz'):g} Hz {r.status}: "
+            f"{r.error}" + (f" (and {len(bad) - 1} more)" if len(bad) > 1 else "")
+        )
+    rows = sorted((r.metrics["row"] for r in results), key=lambda row: -row.bandwidth_hz)
+    kept: list[BandwidthRow] = []
+    for row in rows:
+        kept.append(row)
+        wc = row.with_compensation
+        if stop_when_both_fail and not row.without.settled and not (wc and wc.settled):
+            break
+    return CompensationStudy(tuple(kept), settling_limit_s)
+
+
 def run_study(
     config: Config,
     bandwidths_hz: tuple[float, ...],
@@ -109,35 +206,24 @@ def run_study(
     duration_s: float = 10.0,
     settling_limit_s: float = 5.0,
     stop_when_both_fail: bool = True,
+    workers: int | None = None,
+    progress: bool = False,
 ) -> CompensationStudy:
     """The study of the module docstring on `config` (its joint loop is used as given, except the
-    bandwidth). Descends `bandwidths_hz`; stops once neither variant settles any more."""
-    rows: list[BandwidthRow] = []
-    for bw in sorted(bandwidths_hz, reverse=True):
-        cfg = config_with(config, joint_control={"bandwidth_hz": bw})
-        locked = config_with(cfg, pendulum={"locked": True})
-        robot = SimulatedRobot(locked, seed=seed)
-        ident = identify_cartesian(
-            robot,
-            locked,
-            check_frequencies_hz=REPORT_FREQUENCIES_HZ,
-            check_even_if_unacceptable=True,
-            truth=functools.partial(_flange_xy_m, robot),
-        )
-        plain = config_with(cfg, compensation={"enabled": False}, pendulum={"locked": False})
-        without = _stabilize(plain, seed, duration_s, settling_limit_s)
-        with_comp: StabilizeOutcome | None = None
-        if ident.compensated:  # eq. 7 was buildable from the fit and checked on the plant
-            p = ident.pooled
-            comp = config_with(
-                plain,
-                compensation={"enabled": True, "omega_r_rad_s": p.omega_r_rad_s, "xi_r": p.xi_r},
-            )
-            with_comp = _stabilize(comp, seed, duration_s, settling_limit_s)
-        rows.append(BandwidthRow(bw, ident, without, with_comp))
-        if stop_when_both_fail and not without.settled and not (with_comp and with_comp.settled):
-            break
-    return CompensationStudy(tuple(rows), settling_limit_s)
+    bandwidth): every bandwidth an independent task of the run executor (`workers` processes, None:
+    one per core), then the rows in descending bandwidth, ending once neither variant settles."""
+    tasks = bandwidth_tasks(
+        config, bandwidths_hz, seed=seed, duration_s=duration_s, settling_limit_s=settling_limit_s
+    )
+    results = run_tasks(
+        tasks,
+        run_bandwidth_task,
+        workers=workers,
+        progress=progress,
+        description="compensation study",
+        reraise_interrupt=True,
+    )
+    return study_from_results(results, settling_limit_s, stop_when_both_fail=stop_when_both_fail)
 
 
 def study_metrics(study: CompensationStudy) -> dict[str, Any]:
@@ -199,8 +285,20 @@ def _study_log(study: CompensationStudy) -> TimeSeries:
     return TimeSeries({k: np.asarray(v) for k, v in log.arrays().items()})
 
 
+def study_result(study: CompensationStudy, duration_s: float) -> ScenarioResult:
+    """The scenario's result of a finished study: metrics, the per-bandwidth log, the figure."""
+    metrics = study_metrics(study)
+    metrics["stabilize_duration_s"] = duration_s
+    return ScenarioResult(
+        metrics=metrics,
+        log=_study_log(study),
+        figures={"compensation_study": compensation_study_figure(study)},
+    )
+
+
 def run_compensation(request: RunRequest) -> ScenarioResult:
-    """The scenario: `--duration` is the duration of every `stabilize` run of the study."""
+    """The scenario: `--duration` is the duration of every `stabilize` run of the study; the
+    bandwidths run in parallel (`compensation.study_workers`)."""
     c = request.config.compensation
     study = run_study(
         request.config,
@@ -208,14 +306,10 @@ def run_compensation(request: RunRequest) -> ScenarioResult:
         seed=request.seed,
         duration_s=request.duration_s,
         settling_limit_s=c.study_settling_limit_s,
+        workers=c.study_workers or None,
+        progress=request.progress,
     )
-    metrics = study_metrics(study)
-    metrics["stabilize_duration_s"] = request.duration_s
-    return ScenarioResult(
-        metrics=metrics,
-        log=_study_log(study),
-        figures={"compensation_study": compensation_study_figure(study)},
-    )
+    return study_result(study, request.duration_s)
 
 
 COMPENSATION = Scenario(
