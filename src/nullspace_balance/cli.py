@@ -728,6 +728,97 @@ def _sweep(
     return EXIT_OK
 
 
+@app.command()
+def report(
+    out: OutOption,
+    quick: Annotated[
+        bool, typer.Option("--quick", help="reduced durations and grids (about 2 minutes)")
+    ] = False,
+    config: ConfigOption = None,
+    set_: SetOption = None,
+    workers: Annotated[int, typer.Option("--workers", help="processes (0: one per core)")] = 0,
+    timeout: Annotated[
+        float | None, typer.Option("--timeout", help="per-task limit [s] (default: none)")
+    ] = None,
+) -> None:
+    """Rerun the paper's experiments (figs. 3, 5-9, the r0 steps, the compensation study, the
+    eq. 11 baseline) through the run executor; write report.html (self-contained), report.md,
+    figures/ and each experiment's run folder under runs/ to --out. Exit 0 when every claim holds,
+    3 when a verdict does not (run.json says which), 1 when an experiment ended in an error."""
+    _guarded(lambda session: _report(session, out, quick, config, set_, workers, timeout))
+
+
+def _report(
+    session: _Session,
+    out: Path,
+    quick: bool,
+    config: Path | None,
+    set_: list[str] | None,
+    workers: int,
+    timeout: float | None,
+) -> int:
+    from nullspace_balance.config import refuse_repeated_keys
+    from nullspace_balance.report import (
+        check_report_dir,
+        exit_status,
+        plan_report,
+        run_report,
+        write_report,
+    )
+    from nullspace_balance.runs import SignalGuard, command_line
+
+    try:
+        refuse_repeated_keys(set_ or ())
+        if workers < 0:
+            raise NullspaceBalanceError(f"--workers {workers}: must be >= 0 (0: one per core)")
+        if timeout is not None and not (math.isfinite(timeout) and timeout > 0.0):
+            raise NullspaceBalanceError(
+                f"--timeout {timeout}: must be a positive number of seconds"
+            )
+        plan = plan_report(out, quick=quick, config_file=config, overrides=set_ or ())
+        check_report_dir(out)
+    except NullspaceBalanceError as exc:
+        _refuse(str(exc))
+    info = {
+        "command": "report",
+        "scenario": None,
+        "seed": None,
+        "duration_s": None,
+        "quick": quick,
+        "experiments": [p.name for p in plan.planned],
+        "command_line": command_line(sys.argv),
+    }
+    with SignalGuard() as guard:
+        folder = _prepare(out, info, guard, session, config)
+        _say(f"report: {len(plan.planned)} experiments{' (quick)' if quick else ''} into {out}")
+        result = run_report(
+            plan,
+            workers=workers or None,
+            timeout_s=timeout,
+            progress=True,
+            assembling=guard.deferred,
+        )
+        with folder.writing():
+            write_report(folder, result)
+            code, status, message = exit_status(result)
+            if guard.received is not None:
+                code, status = guard.received.exit_code, "interrupted"
+                message = (
+                    f"interrupted by {guard.received.signal_name}: the report shows what finished"
+                )
+            folder.finish(status, code, message)
+    table = _table("experiment", "verdict", "our figure", title="paper report")
+    from nullspace_balance.report.render import headline
+
+    for o in result.outcomes:
+        table.add_row(Text(o.experiment.name), Text(o.verdict), Text(headline(o)))
+    _console.print(table)
+    _say(f"report: {out / 'report.html'}  {out / 'report.md'}  ({result.wall_time_s:.0f} s)")
+    if message:
+        _tell(message)
+    return code
+
+
 def _format_value(value: object) -> str:
     if isinstance(value, float):
         return f"{value:.4g}"
