@@ -23,6 +23,7 @@ from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
+from pydantic import ValidationError
 
 from nullspace_balance.config import Config
 from nullspace_balance.controller.loop import NullspaceBalanceController
@@ -396,7 +397,12 @@ def identify_cartesian(
     if check_compensation and (ok or check_even_if_unacceptable):
         try:
             settings = compensator_settings(pooled, T, config.compensation.omega_ratio)
-        except DesignError:
+            # a degenerate fit (xi_r -> 10 on a very slow joint loop) is outside the
+            # [compensation] keys' ranges: no eq. 7 to check then
+            config_with(
+                config, compensation={"omega_r_rad_s": pooled.omega_r_rad_s, "xi_r": pooled.xi_r}
+            )
+        except (DesignError, ValidationError):
             settings = None
     if settings is not None:
         checks = (

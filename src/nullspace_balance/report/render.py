@@ -8,6 +8,7 @@ from __future__ import annotations
 import base64
 import html
 import math
+import re
 from collections.abc import Callable, Mapping
 from typing import Any
 
@@ -46,7 +47,8 @@ def format_value(value: Any) -> str:
 def headline(outcome: ExperimentOutcome) -> str:
     """Our figure for the summary table: the experiment's headline metrics with their units."""
     if outcome.status != "ok":
-        return outcome.error or outcome.status
+        text = " ".join((outcome.error or outcome.status).split())
+        return text if len(text) <= 160 else text[:157] + "..."
     parts = []
     for label, path, unit in outcome.experiment.headline:
         value = format_value(metric_value(outcome.metrics, path))
@@ -94,8 +96,10 @@ def _shown_metrics(o: ExperimentOutcome) -> list[tuple[str, str]]:
 
 
 def md_cell(text: str) -> str:
-    """Text safe inside a markdown table cell (pipes escaped, one line)."""
-    return " ".join(str(text).split()).replace("|", "\\|")
+    """Text safe in markdown: one line, pipes escaped (a table cell stays one cell), a `<` that
+    could open an HTML tag written as `&lt;` (`x <= 1` stays as it is)."""
+    line = " ".join(str(text).split()).replace("|", "\\|")
+    return re.sub(r"<(?=[A-Za-z/!?])", "&lt;", line)
 
 
 def _md_table(headers: tuple[str, ...], rows: list[tuple[str, ...]]) -> list[str]:
@@ -128,10 +132,10 @@ def render_markdown(result: ReportResult) -> str:
     )
     for o in result.outcomes:
         e = o.experiment
-        lines += ["", f"## {e.name}: {md_cell(e.title)} ({e.paper_ref})", ""]
+        lines += ["", f"## {md_cell(e.name)}: {md_cell(e.title)} ({md_cell(e.paper_ref)})", ""]
         lines += [f"**Verdict: {o.verdict}** ({_checks_summary(o)})", ""]
         for q in e.quotes:
-            lines += [f'> "{md_cell(q.text)}" ({q.where})', ""]
+            lines += [f'> "{md_cell(q.text)}" ({md_cell(q.where)})', ""]
         if e.note:
             lines += [md_cell(e.note), ""]
         if o.status != "ok":
