@@ -14,6 +14,7 @@ from __future__ import annotations
 
 import contextlib
 import datetime as dt
+import json
 import shutil
 import sys
 import time
@@ -73,10 +74,24 @@ class PlannedExperiment:
     duration_s: float | None
     overrides: tuple[str, ...]
     config_sha256: str
+    defaults: tuple[str, ...] = ()  # the scenario's own defaults, as `section.key=value`
 
     @property
     def name(self) -> str:
         return self.experiment.name
+
+    def reproduce(self) -> str:
+        """The command that reruns this experiment alone (the identification: `identify`, which
+        also identifies the link dynamics)."""
+        kind = self.experiment.kind
+        if kind == "identification":
+            head = "nullspace-balance identify --out DIR"
+        else:
+            head = f"nullspace-balance run {self.experiment.scenario} --out DIR"
+        head += f" --seed {self.setting.seed}"
+        if self.duration_s is not None:
+            head += f" --duration {self.duration_s:g}"
+        return head + "".join(f" --set '{o}'" for o in self.overrides)
 
 
 @dataclass(frozen=True, eq=False)
@@ -183,6 +198,11 @@ def plan_report(
                 duration_s,
                 tuple(all_overrides),
                 config_sha256(_config_toml(config)),
+                tuple(
+                    f"{section}.{key}={json.dumps(value)}"
+                    for section, values in extra.items()
+                    for key, value in values.items()
+                ),
             )
         )
     return ReportPlan(
