@@ -9,7 +9,7 @@ import base64
 import html
 import math
 import re
-from collections.abc import Callable, Mapping
+from collections.abc import Callable, Mapping, Sequence
 from typing import Any
 
 from nullspace_balance.report.experiments import CheckOutcome, metric_value
@@ -104,7 +104,7 @@ def md_cell(text: str) -> str:
     return re.sub(r"<(?=[A-Za-z/!?])", "&lt;", line)
 
 
-def _md_table(headers: tuple[str, ...], rows: list[tuple[str, ...]]) -> list[str]:
+def _md_table(headers: tuple[str, ...], rows: Sequence[tuple[str, ...]]) -> list[str]:
     out = ["| " + " | ".join(headers) + " |", "|" + " --- |" * len(headers)]
     out += ["| " + " | ".join(md_cell(c) for c in row) + " |" for row in rows]
     return out
@@ -161,7 +161,7 @@ def render_markdown(result: ReportResult) -> str:
 
 def _header_rows(result: ReportResult) -> list[tuple[str, str]]:
     plan = result.plan
-    verdicts = [o.verdict for o in result.outcomes]
+    verdicts: list[str] = [o.verdict for o in result.outcomes]
     counts = ", ".join(f"{verdicts.count(v)} {v}" for v in VERDICT_COLOURS if verdicts.count(v))
     return [
         ("package version", result.package_version),
@@ -194,7 +194,7 @@ def _esc(text: object) -> str:
 
 
 def _html_table(
-    headers: tuple[str, ...], rows: list[tuple[str, ...]], raw_last: bool = False
+    headers: tuple[str, ...], rows: Sequence[tuple[str, ...]], raw_last: bool = False
 ) -> str:
     head = "".join(f"<th>{_esc(h)}</th>" for h in headers)
     body = []
