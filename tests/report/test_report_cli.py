@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import json
 from pathlib import Path
 
 import pytest
@@ -52,3 +53,21 @@ def test_the_plan_layers_the_users_overrides_over_the_experiments(tmp_path: Path
     full = {p.name: p for p in plan_report(tmp_path).planned}
     assert full["fig6_sensor_offset"].duration_s == 20.0
     assert len(full["compensation_study"].config.compensation.study_bandwidths_hz) > 2
+
+
+def test_an_experiment_that_fails_is_reported_as_an_error_not_a_crash(tmp_path: Path) -> None:
+    """Through the real executor: a task over its timeout is ended; the report says "error" with
+    the reason, its run folder says how it ended, the exit status is 1."""
+    from nullspace_balance.report import exit_status, render_markdown, run_report
+
+    plan = plan_report(tmp_path, quick=True, names=["fig5_stabilize"])
+    result = run_report(plan, workers=1, timeout_s=0.05, progress=False, line=("test",))
+    (outcome,) = result.outcomes
+    assert outcome.status == "error" and outcome.verdict == "error"
+    assert "timeout" in outcome.error
+    assert exit_status(result)[0] == 1
+    assert "Error: `timeout: ended after the timeout" in render_markdown(result)
+    manifest = tmp_path / "runs" / "fig5_stabilize" / "run.json"
+    if manifest.is_file():  # the worker had begun its folder before it was ended
+        run = json.loads(manifest.read_text())
+        assert run["status"] == "error" and "timeout" in run["message"]

@@ -15,6 +15,7 @@ from __future__ import annotations
 import contextlib
 import datetime as dt
 import json
+import os
 import shutil
 import sys
 import time
@@ -434,6 +435,23 @@ def run_report(
     )
 
 
+def _close_orphan(run_dir: Path, status: str, message: str) -> None:
+    """A run folder whose worker was ended (timeout, Ctrl-C) still says "running": say how it
+    ended (its log, streamed up to then, is kept)."""
+    path = run_dir / "run.json"
+    try:
+        info = json.loads(path.read_text())
+    except (OSError, ValueError):
+        return
+    if info.get("status") != "running":
+        return
+    info.update(status=status, exit_code=1 if status == "error" else 130, message=message[:300])
+    info["ended_utc"] = _utc_now()
+    tmp = path.with_name(".run.json.tmp")
+    tmp.write_text(json.dumps(info, indent=2, sort_keys=True) + "\n")
+    os.replace(tmp, path)
+
+
 def _assemble(
     plan: ReportPlan, results: Sequence[TaskResult], line: Sequence[str]
 ) -> list[ExperimentOutcome]:
@@ -458,6 +476,11 @@ def _assemble(
             else:
                 status = "not run" if r.status == "cancelled" else "error"
                 metrics, figures, error = {}, [], f"{r.status}: {r.error}"
+                _close_orphan(
+                    plan.out_dir / RUNS_DIR / p.name,
+                    "interrupted" if status == "not run" else "error",
+                    error,
+                )
         copied: list[str] = []
         for fig in figures:
             src = plan.out_dir / RUNS_DIR / p.name / FIGURES_DIR / f"{fig}.png"
