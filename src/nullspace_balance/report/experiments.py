@@ -232,7 +232,9 @@ EXPERIMENTS: tuple[Experiment, ...] = (
         name="fig3_identification",
         title="Identified Cartesian dynamics and their compensation",
         paper_ref="sec. 2.3, eq. 5-7, fig. 3",
-        claim_short="eq. 5 describes the arm's Cartesian lag; eq. 7 (omega_e = 1.23 omega_r) compensates it",
+        claim_short=(
+            "eq. 5 describes the arm's Cartesian lag; eq. 7 (omega_e = 1.23 omega_r) compensates it"
+        ),
         quotes=(
             Quote(
                 "sec. 2.3",
@@ -270,7 +272,8 @@ EXPERIMENTS: tuple[Experiment, ...] = (
         shown=("verdict", "band_phase_lag_deg", "omega_e_rad_s", "joint_bandwidth_hz"),
         note=(
             "Circles through the IK and the joint loop, rod locked, on the realistic plant "
-            "(`identify`'s Cartesian part); the phase lags are measured with and without eq. 7."
+            "(the Cartesian part of the identify command); the phase lags are measured with "
+            "and without eq. 7."
         ),
         extra_defaults={"pendulum": {"locked": True}},
     ),
@@ -440,7 +443,9 @@ EXPERIMENTS: tuple[Experiment, ...] = (
         name="fig8_touch",
         title="Nullspace motion by touch (joint torque sensors)",
         paper_ref="sec. 3.3, 4.3, fig. 8",
-        claim_short="a push on the arm, sensed by the torque sensors, makes it yield while balancing",
+        claim_short=(
+            "a push on the arm, sensed by the torque sensors, makes it yield while balancing"
+        ),
         quotes=(
             Quote(
                 "sec. 3.3",

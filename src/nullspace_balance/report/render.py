@@ -117,7 +117,7 @@ def _title(result: ReportResult) -> str:
 def render_markdown(result: ReportResult) -> str:
     """report.md: the header, the summary table, one section per experiment."""
     lines = [f"# {_title(result)}", ""]
-    lines += _md_table(("", ""), [(k, v) for k, v in _header_rows(result)])
+    lines += _md_table(("report", ""), [(k, v) for k, v in _header_rows(result)])
     lines += ["", "## Summary", ""]
     lines += _md_table(
         ("experiment", "paper", "claim", "our figure", "verdict"),
@@ -224,7 +224,7 @@ def render_html(result: ReportResult, read_png: Callable[[str], bytes]) -> str:
         '<html lang="en"><head><meta charset="utf-8">',
         f"<title>{_esc(_title(result))}</title><style>{_CSS}</style></head><body>",
         f"<h1>{_esc(_title(result))}</h1>",
-        _html_table(("", ""), _header_rows(result)),
+        _html_table(("report", ""), _header_rows(result)),
         "<h2>Summary</h2>",
         _html_table(
             ("experiment", "paper", "claim", "our figure", "verdict"),
