@@ -732,7 +732,8 @@ def _sweep(
 def report(
     out: OutOption,
     quick: Annotated[
-        bool, typer.Option("--quick", help="reduced durations and grids (about 2 minutes)")
+        bool,
+        typer.Option("--quick", help="reduced durations and grids (under 2 minutes on 2 cores)"),
     ] = False,
     config: ConfigOption = None,
     set_: SetOption = None,

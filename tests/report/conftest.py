@@ -10,9 +10,22 @@ import pytest
 PAPER_CANDIDATES = (os.environ.get("NULLSPACE_BALANCE_PAPER", ""), "/work/shared/paper.txt")
 
 
-@pytest.fixture(scope="session")
-def paper_text() -> str:
+def _paper() -> str | None:
     for candidate in PAPER_CANDIDATES:
         if candidate and Path(candidate).is_file():
             return Path(candidate).read_text(encoding="utf-8")
-    pytest.skip("the paper's text is not here (set NULLSPACE_BALANCE_PAPER to its path)")
+    return None
+
+
+@pytest.fixture(scope="session")
+def paper_text() -> str:
+    text = _paper()
+    if text is None:
+        pytest.skip("the paper's text is not here (set NULLSPACE_BALANCE_PAPER to its path)")
+    return text
+
+
+@pytest.fixture(scope="session")
+def paper_text_if_here() -> str | None:
+    """The paper's text, or None (the test then checks everything else)."""
+    return _paper()

@@ -41,7 +41,7 @@ def _summary_rows(md: str) -> list[list[str]]:
 
 
 @pytest.mark.acceptance
-def test_quick_report(tmp_path: Path, paper_text: str) -> None:
+def test_quick_report(tmp_path: Path, paper_text_if_here: str | None) -> None:
     out = tmp_path / "report"
     proc = _start(["report", "--quick", "--out", str(out)])
     stdout, stderr = proc.communicate(timeout=600)
@@ -74,7 +74,9 @@ def test_quick_report(tmp_path: Path, paper_text: str) -> None:
 
     for e in EXPERIMENTS:  # the quotes as rendered are the paper's
         for q in e.quotes:
-            assert Quote(q.where, tuple(q.text.split(" [...] "))).missing_from(paper_text) == []
+            if paper_text_if_here is not None:
+                rendered = Quote(q.where, tuple(q.text.split(" [...] ")))
+                assert rendered.missing_from(paper_text_if_here) == []
             assert q.text.split(" [...] ")[0] in md.replace("\\|", "|")
         folder = out / "runs" / e.name
         sub = json.loads((folder / "run.json").read_text())
