@@ -1,4 +1,4 @@
-"""The paper's text the report quotes: $NULLSPACE_BALANCE_PAPER, else /work/shared/paper.txt."""
+"""The paper's text the report quotes: $NULLSPACE_BALANCE_PAPER, else shared/paper.txt beside the checkout."""
 
 from __future__ import annotations
 
@@ -7,7 +7,11 @@ from pathlib import Path
 
 import pytest
 
-PAPER_CANDIDATES = (os.environ.get("NULLSPACE_BALANCE_PAPER", ""), "/work/shared/paper.txt")
+PAPER_CANDIDATES = (
+    os.environ.get("NULLSPACE_BALANCE_PAPER", ""),
+    str(Path(__file__).resolve().parents[3] / "shared" / "paper.txt"),  # shared/ beside the checkout
+    "/work/shared/paper.txt",
+)
 
 
 def _paper() -> str | None:
