@@ -210,6 +210,9 @@ class LabConfig(BaseModel):
     push_force_max_n: Annotated[float, Field(gt=0.0, le=500.0)]
     teach_gain_1_s: Annotated[float, Field(gt=0.0, le=50.0)]
     teach_speed_max_m_s: Annotated[float, Field(gt=0.0, le=2.0)]
+    plot_window_s: Annotated[float, Field(gt=0.0, le=600.0)]
+    drop_force_n: Annotated[float, Field(gt=0.0, le=100.0)]
+    drop_duration_s: Annotated[float, Field(gt=0.0, le=5.0)]
 
 
 class RobotConfig(BaseModel):

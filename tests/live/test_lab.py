@@ -8,6 +8,7 @@ import base64
 import http.client
 import os
 import threading
+import time
 from collections.abc import Iterator
 
 import numpy as np
@@ -116,3 +117,101 @@ def test_weights_rebuild_the_stack_and_keep_the_height(lab: LabApp) -> None:
     with pytest.raises(ConfigError, match="command_weight"):
         install_weights(s, {"command_weight": -1.0})
     assert user_subtasks(lab)[0].weight == 7.5  # a refused value leaves the stack as it was
+
+
+def test_the_lqr_weights_are_redesigned_or_refused(lab: LabApp) -> None:
+    """A dearer input (q_u up) gives smaller gains (eq. 4); an invalid set changes nothing."""
+    bal = lab.session.controller.balance
+    q0, qu0 = list(lab.lqr_weights[0]), lab.lqr_weights[1]
+    k0 = bal.lqr_alpha.k.copy()
+    assert lab.apply_lqr_weights(q0, 10.0 * qu0)
+    k1 = bal.lqr_alpha.k.copy()
+    assert np.linalg.norm(k1) < np.linalg.norm(k0)
+    assert bal.lqr_alpha.spectral_radius < 1.0 and bal.lqr_beta.spectral_radius < 1.0
+    for q, qu in (([-1.0, 1.0, 10.0, 1.0], qu0), (q0, 0.0), ([100.0, 1.0, 0.0, 1.0], qu0)):
+        assert not lab.apply_lqr_weights(q, qu)  # negative, q_u = 0, position unweighted
+        assert "refused" in lab.lqr_text.content and "control.lqr_q" in lab.lqr_message
+        np.testing.assert_array_equal(bal.lqr_alpha.k, k1)  # the running design stays
+    assert lab.apply_lqr_weights(q0, qu0)
+    np.testing.assert_allclose(bal.lqr_alpha.k, k0)
+    assert "refused" not in lab.lqr_text.content
+
+
+def _scene_stream(port: int, seconds: float) -> dict[str, set[tuple[float, ...]]]:
+    """A viser client over the websocket (the page's handshake and its first camera message, after
+    which the server counts it as connected): the positions it was sent, by node, in `seconds`."""
+    import msgspec.msgpack
+    import viser
+    import zstandard
+    from websockets.sync.client import connect
+
+    seen: dict[str, set[tuple[float, ...]]] = {}
+    own = f"127.0.0.1:{port}"
+    with connect(
+        f"ws://{own}", origin=f"http://{own}", subprotocols=[f"viser-v{viser.__version__}"]
+    ) as ws:
+        camera = {
+            "type": "ViewerCameraMessage",
+            "wxyz": [1.0, 0.0, 0.0, 0.0],
+            "position": [2.0, 0.0, 1.0],
+            "fov": 1.0,
+            "near": 0.01,
+            "far": 100.0,
+            "image_height": 480,
+            "image_width": 640,
+            "look_at": [0.0, 0.0, 0.8],
+            "up_direction": [0.0, 0.0, 1.0],
+        }
+        ws.send(msgspec.msgpack.encode(camera))
+        end = time.monotonic() + seconds
+        while time.monotonic() < end:
+            try:
+                raw = ws.recv(timeout=max(0.01, end - time.monotonic()))
+            except TimeoutError:
+                break
+            n, m = int.from_bytes(raw[:8], "little"), int.from_bytes(raw[8:16], "little")
+            inner = zstandard.ZstdDecompressor().decompress(raw[16 : 16 + m], max_output_size=n)
+            for message in msgspec.msgpack.decode(inner)["messages"]:
+                if message.get("type") == "SetPositionMessage":
+                    seen.setdefault(message["name"], set()).add(tuple(message["position"]))
+    return seen
+
+
+def test_two_tabs_both_receive_the_moving_scene(lab: LabApp) -> None:
+    """Two clients at once (two browser tabs): both are sent the rod's moving pose."""
+    lab._requests.reset = True  # the rod is released at its start tilt again: it moves
+    port = lab.server.get_port()
+    results: list[dict[str, set[tuple[float, ...]]]] = [{}, {}]
+
+    def watch(i: int) -> None:
+        results[i] = _scene_stream(port, 2.0)
+
+    threads = [threading.Thread(target=watch, args=(i,)) for i in range(2)]
+    for t in threads:
+        t.start()
+    time.sleep(1.0)
+    clients = len(lab.server.get_clients())
+    for t in threads:
+        t.join(timeout=20)
+    assert clients == 2
+    rod = f"/model/b{lab.session.robot.index.pendulum_body}"
+    for seen in results:
+        assert len(seen.get(rod, ())) > 5, f"a tab saw {len(seen.get(rod, ()))} rod positions"
+
+
+@pytest.mark.acceptance
+def test_drop_knocks_the_rod_over_and_restart_releases_it_again() -> None:
+    app = LabApp(load_config(), port=0, real_time=False)
+    with app:
+        s = app.session
+        app.run(duration_s=1.0)
+        assert s.controller.supervisor.reason.value == "none"
+        app._requests.drop = True
+        app.run(duration_s=3.0)
+        assert s.controller.supervisor.reason.value == "pendulum_fallen"
+        assert np.max(np.abs(np.degrees(s.truth.tilt_rad))) > 30.0
+        app._requests.reset = True
+        app.run(duration_s=4.5)
+        assert s.controller.supervisor.reason.value == "none"  # a new controller, balancing
+        assert s.truth.t_s == pytest.approx(1.5, abs=0.01)  # a new plant (its clock from 0)
+        assert np.max(np.abs(np.degrees(s.truth.tilt_rad))) < 6.0

@@ -13,7 +13,7 @@ from __future__ import annotations
 import math
 import time
 from collections.abc import Callable, Sequence
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 import numpy as np
 
@@ -165,6 +165,25 @@ class NullspaceBalanceController:
         self.ik.kinematics.update(self.ik.q_cmd_rad)
         self.ik.subtasks = build_stack(self._config, self.kinematics, self._description, request)
         self.ik.tracker = request.tracker
+
+    def set_balance_weights(self, q_diag: Sequence[float], q_u: float) -> None:
+        """Re-tune the LQR of eq. 4 between two steps: Q_x = diag(q_diag) over [angle, rate,
+        r - r0, r_dot], input weight q_u. The gains of both planes are designed anew (the observer,
+        the trajectory and r0 carry on); a weight set that is invalid or whose design fails is
+        refused with a ConfigError and the running design stays in place."""
+        q = np.asarray(q_diag, dtype=float).reshape(-1)
+        if q.shape != (4,) or not np.all(np.isfinite(q)) or np.any(q < 0.0):
+            raise ConfigError(
+                f"control.lqr_q_diag {list(q_diag)}: four finite numbers >= 0 accepted"
+            )
+        if not (math.isfinite(q_u) and q_u > 0.0):
+            raise ConfigError(f"control.lqr_q_u {q_u}: a finite number > 0 accepted")
+        settings = replace(self.balance.settings, Q_x=np.diag(q), q_u=float(q_u))
+        try:
+            designed = BalanceController(settings)
+        except NullspaceBalanceError as exc:
+            raise ConfigError(f"control.lqr_q_diag / lqr_q_u: {exc}") from None
+        self.balance.lqr_alpha, self.balance.lqr_beta = designed.lqr_alpha, designed.lqr_beta
 
     @property
     def mode_counts(self) -> dict[str, int]:

@@ -12,8 +12,16 @@ What the page has:
   the joint torque sensors (eq. 25);
 - sliders for the subtask weights (w_1, w_2, w_3 of eq. 24, 25, 28) and the touch gain c_i: a
   change rebuilds the stack (`controller.stack.build_stack`) between two control steps;
-- pause / reset, and on screen: time, tilt, |tau_ext|, obstacle distance, IK mode, the supervisor
-  state, the real-time factor and overruns.
+- the LQR weights of eq. 4 (Q_x's diagonal over [angle, rate, r - r0, r_dot] and q_u): "Apply"
+  designs both planes anew between two steps; an invalid set or a failed design is refused with
+  the reason on the page and the running design stays;
+- live plots (the last `lab.plot_window_s` seconds): tilt, obstacle distance, |tau_ext|;
+- pause, "drop" (a horizontal force on the rod's tip for `lab.drop_duration_s` knocks it over:
+  the supervisor stops and holds the arm) and "restart" (plant and controller rebuilt, the rod
+  released at its start tilt again, the page's weights kept); on screen: time, tilt, |tau_ext|,
+  obstacle distance, IK mode, the supervisor state, the real-time factor and overruns.
+
+Every browser tab that opens the page is a viser client: all of them see the same scene and GUI.
 
 Loopback only: the server binds 127.0.0.1, and `install_loopback_guard` adds to viser's HTTP /
 websocket handshake what viser does not check itself (viser 1.1 accepts any Host and any Origin):
@@ -28,7 +36,8 @@ import math
 import threading
 import time
 import types
-from collections.abc import Callable, Mapping
+from collections import deque
+from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass
 from http import HTTPStatus
 from typing import Any
@@ -39,10 +48,11 @@ import numpy as np
 from nullspace_balance.config import Config
 from nullspace_balance.controller.stack import StackRequest, build_stack
 from nullspace_balance.devices.base import DeviceSample
-from nullspace_balance.errors import ConfigError
+from nullspace_balance.errors import ConfigError, NullspaceBalanceError
 from nullspace_balance.ik.subtasks import HeightHold
 from nullspace_balance.live.loop import LiveSummary, RealTimeSession
 from nullspace_balance.live.panel import LOOPBACK_NAMES
+from nullspace_balance.model.names import PENDULUM_BODY
 from nullspace_balance.sim.devices import SimulatedTracker
 from nullspace_balance.sim.plant import SimulatedRobot, true_obstacle_distance_m
 
@@ -53,7 +63,9 @@ WEIGHT_SLIDERS: Mapping[str, tuple[str, float, float, float]] = {
     "avoidance_weight": ("w3 avoidance (eq. 28)", 0.0, 300.0, 1.0),
     "touch_gain_rad_per_nm": ("touch gain c [rad/Nm]", 0.0, 0.02, 0.0005),
 }
-STATUS_RATE_HZ = 5.0  # on-screen text updates per second
+LQR_FIELDS = ("q angle", "q rate", "q r - r0", "q r_dot")  # Q_x's diagonal (eq. 4)
+STATUS_RATE_HZ = 5.0  # on-screen text and plot updates per second
+TRACE_PERIOD_STEPS = 5  # one plotted sample every this many control steps
 
 
 # --------------------------------------------------------------------------------------------------
@@ -265,8 +277,35 @@ class _Requests:
     """What the page asked for since the last control step (written by the server's threads)."""
 
     weights: dict[str, float] | None = None
+    lqr: tuple[list[float], float] | None = None
     reset: bool = False
+    drop: bool = False
     obstacle_m: np.ndarray | None = None
+
+
+class Traces:
+    """The plotted signals over a rolling window: time [s], tilt alpha / beta [deg], obstacle
+    distance [m], |tau_ext| [Nm]."""
+
+    def __init__(self, window_s: float, period_s: float) -> None:
+        n = max(2, math.ceil(window_s / period_s) + 1)
+        self.columns: tuple[deque[float], ...] = tuple(deque(maxlen=n) for _ in range(5))
+
+    def add(self, t_s: float, tilt_deg: Sequence[float], distance_m: float, tau_nm: float) -> None:
+        for column, value in zip(
+            self.columns, (t_s, tilt_deg[0], tilt_deg[1], distance_m, tau_nm), strict=True
+        ):
+            column.append(float(value))
+
+    def clear(self) -> None:
+        for column in self.columns:
+            column.clear()
+
+    def arrays(self) -> tuple[np.ndarray, ...]:
+        """(t, alpha, beta, distance, tau) as float arrays (at least two samples each)."""
+        if len(self.columns[0]) < 2:
+            return tuple(np.zeros(2) for _ in self.columns)
+        return tuple(np.array(c, dtype=float) for c in self.columns)
 
 
 class LabApp:
@@ -286,6 +325,13 @@ class LabApp:
         )
         self.paused = False
         self.weights = {k: float(getattr(config.interaction, k)) for k in WEIGHT_SLIDERS}
+        self.lqr_weights: tuple[list[float], float] = (
+            [float(q) for q in config.control.lqr_q_diag],
+            float(config.control.lqr_q_u),
+        )
+        self.lqr_message = ""
+        self.drop_until_s = -math.inf  # simulated time until which the rod is knocked
+        self.traces = Traces(c.plot_window_s, TRACE_PERIOD_STEPS * config.control.sample_time_s)
         self._lock = threading.Lock()
         self._requests = _Requests()
         self.server = viser.ViserServer(
@@ -345,12 +391,24 @@ class LabApp:
         self.status = gui.add_markdown("starting ...")
         with gui.add_folder("Session"):
             self.pause_button = gui.add_button("Pause")
-            self.reset_button = gui.add_button("Reset (drop and restart)")
+            self.drop_button = gui.add_button("Drop (knock the rod over)")
+            self.reset_button = gui.add_button("Restart (rebuild, release the rod)")
         with gui.add_folder("Subtask weights"):
             self.sliders = {
                 key: gui.add_slider(label, lo, hi, step, self.weights[key])
                 for key, (label, lo, hi, step) in WEIGHT_SLIDERS.items()
             }
+        with gui.add_folder("LQR weights (eq. 4)"):
+            q0, qu0 = self.lqr_weights
+            self.lqr_inputs = [
+                gui.add_number(label, q, min=0.0, step=0.1)
+                for label, q in zip(LQR_FIELDS, q0, strict=True)
+            ]
+            self.lqr_qu_input = gui.add_number("q_u", qu0, min=0.0, step=0.01)
+            self.lqr_button = gui.add_button("Apply LQR weights")
+            self.lqr_text = gui.add_markdown(self._lqr_design_text())
+        with gui.add_folder("Plots"):
+            self.plots = self._add_plots()
         with gui.add_folder("Push (sensed only by the torque sensors)"):
             links = list(self.session.robot.spec.links)
             self.push_on = gui.add_checkbox("push", False)
@@ -372,6 +430,17 @@ class LabApp:
             with self._lock:
                 self._requests.reset = True
 
+        @self.drop_button.on_click
+        def _(_: Any) -> None:
+            with self._lock:
+                self._requests.drop = True
+
+        @self.lqr_button.on_click
+        def _(_: Any) -> None:
+            q = [float(field.value) for field in self.lqr_inputs]
+            with self._lock:
+                self._requests.lqr = (q, float(self.lqr_qu_input.value))
+
         for key, slider in self.sliders.items():
 
             def changed(_: Any, key: str = key, slider: Any = slider) -> None:
@@ -381,6 +450,61 @@ class LabApp:
                     self._requests.weights = weights
 
             slider.on_update(changed)
+
+    def _add_plots(self) -> dict[str, Any]:
+        """Three uPlot charts (no plotly needed): tilt, obstacle distance, |tau_ext|."""
+        gui = self.server.gui
+        data = self.traces.arrays()
+        time_axis = {"label": "t [s]"}
+        return {
+            "tilt": gui.add_uplot(
+                (data[0], data[1], data[2]),
+                (
+                    time_axis,
+                    {"label": "alpha [deg]", "stroke": "red"},
+                    {"label": "beta [deg]", "stroke": "blue"},
+                ),
+                title="tilt [deg]",
+                aspect=2.0,
+            ),
+            "distance": gui.add_uplot(
+                (data[0], data[3]),
+                (time_axis, {"label": "distance [m]", "stroke": "green"}),
+                title="obstacle distance [m]",
+                aspect=2.0,
+            ),
+            "tau": gui.add_uplot(
+                (data[0], data[4]),
+                (time_axis, {"label": "|tau_ext| [Nm]", "stroke": "purple"}),
+                title="|tau_ext| [Nm]",
+                aspect=2.0,
+            ),
+        }
+
+    def _lqr_design_text(self) -> str:
+        """The running design's gains (per plane, u = k^T x) and the last refusal, if any."""
+        bal = self.session.controller.balance
+        k_a = ", ".join(f"{v:.3g}" for v in bal.lqr_alpha.k)
+        rho = max(bal.lqr_alpha.spectral_radius, bal.lqr_beta.spectral_radius)
+        text = f"k_alpha = [{k_a}]  \nspectral radius {rho:.4f}"
+        return text + (f"  \n**refused:** {self.lqr_message}" if self.lqr_message else "")
+
+    def _update_plots(self) -> None:
+        t, alpha, beta, distance, tau = self.traces.arrays()
+        self.plots["tilt"].data = (t, alpha, beta)
+        self.plots["distance"].data = (t, distance)
+        self.plots["tau"].data = (t, tau)
+
+    def _trace(self) -> None:
+        s = self.session
+        step = s.last_step
+        tau = float(np.linalg.norm(step.tau_ext_nm)) if step is not None else 0.0
+        self.traces.add(
+            s.truth.t_s,
+            np.degrees(s.truth.tilt_rad),
+            true_obstacle_distance_m(s.robot),
+            tau,
+        )
 
     def _update_scene(self) -> None:
         d = self.session.robot.data
@@ -406,6 +530,7 @@ class LabApp:
             f"**obstacle** {true_obstacle_distance_m(s.robot):.3f} m  \n"
             f"**real-time factor** {s.real_time_factor():.3f} &nbsp; **overruns** {s.overruns}"
             + (" &nbsp; **PAUSED**" if self.paused else "")
+            + (" &nbsp; **DROP**" if s.simulated_time_s < self.drop_until_s else "")
         )
 
     # the loop --------------------------------------------------------------------------------
@@ -417,9 +542,16 @@ class LabApp:
             s.reset()
             self.obstacle_gizmo.position = tuple(s.obstacle0_m)
             install_weights(s, self.weights)
+            s.controller.set_balance_weights(*self.lqr_weights)
+            self.drop_until_s = -math.inf
+            self.traces.clear()
         if req.weights is not None:
             install_weights(s, req.weights)  # refused values leave the stack as it was
             self.weights = req.weights
+        if req.lqr is not None:
+            self.apply_lqr_weights(*req.lqr)
+        if req.drop:
+            self.drop_until_s = s.simulated_time_s + self.config.lab.drop_duration_s
         if req.obstacle_m is not None:
             s.robot.set_obstacle_position(req.obstacle_m)
         force = np.array(self.push_force.value, dtype=float) if self.push_on.value else np.zeros(3)
@@ -428,6 +560,25 @@ class LabApp:
             robot.spec.push_point_m if self.push_link.value == robot.spec.push_body else np.zeros(3)
         )
         robot.apply_force("lab_push", str(self.push_link.value), force, point)
+        knock = self.config.lab.drop_force_n if s.simulated_time_s < self.drop_until_s else 0.0
+        robot.apply_force(
+            "lab_drop", PENDULUM_BODY, np.array([knock, 0.0, 0.0]), [0.0, 0.0, robot.rod_length_m]
+        )
+
+    def apply_lqr_weights(self, q_diag: Sequence[float], q_u: float) -> bool:
+        """Design the LQR from the page's weights; True if installed, else the refusal is shown
+        and the running design stays."""
+        try:
+            self.session.controller.set_balance_weights(q_diag, q_u)
+        except NullspaceBalanceError as exc:
+            self.lqr_message = str(exc)
+            installed = False
+        else:
+            self.lqr_weights = ([float(q) for q in q_diag], float(q_u))
+            self.lqr_message = ""
+            installed = True
+        self.lqr_text.content = self._lqr_design_text()
+        return installed
 
     def run(
         self,
@@ -452,6 +603,8 @@ class LabApp:
                 else:
                     self.teach.elbow_m = s.truth.p_world_elbow_m
                     step = s.step()
+                    if s.steps % TRACE_PERIOD_STEPS == 0:
+                        self._trace()
                     if step.stopped and not reported:
                         reported = True
                         if on_stop is not None:
@@ -463,6 +616,7 @@ class LabApp:
                 if now >= next_status_s:
                     next_status_s = now + 1.0 / STATUS_RATE_HZ
                     self._update_status()
+                    self._update_plots()
                 if not self.paused:
                     s.pace()
         except KeyboardInterrupt as exc:
