@@ -425,13 +425,24 @@ def live(
     viewer: Annotated[
         bool, typer.Option("--viewer/--no-viewer", help="open the MuJoCo desktop viewer")
     ] = True,
+    device: Annotated[
+        str | None,
+        typer.Option(
+            "--device",
+            help="teach device of the elbow: keyboard (keypad keys in the viewer), spacemouse "
+            "(pip install 'nullspace_balance[spacemouse]') or none; default: keyboard, or the "
+            "panel's jog with --panel",
+        ),
+    ] = None,
 ) -> None:
     """Balance in real time. In the MuJoCo viewer, Ctrl + right-drag on a link pushes the arm (it
     yields through its nullspace) and on the green sphere moves the tracked obstacle (the arm
-    avoids it). With --panel a browser page jogs the elbow, pushes the arm and moves the sphere
-    (open the printed URL: it carries the session's token). Ctrl+C ends the session (summary
-    printed, exit 130)."""
-    _guarded(lambda session: _live(session, config, set_, seed, duration, panel, port, viewer))
+    avoids it); the keypad jogs the elbow (8/2 x, 6/4 y, 9/3 z, 5 translate/rotate, 0 stop). With
+    --panel a browser page jogs the elbow, pushes the arm and moves the sphere (open the printed
+    URL: it carries the session's token). Ctrl+C ends the session (summary printed, exit 130)."""
+    _guarded(
+        lambda session: _live(session, config, set_, seed, duration, panel, port, viewer, device)
+    )
 
 
 def _live(
@@ -443,14 +454,27 @@ def _live(
     panel: bool,
     port: int,
     viewer: bool,
+    device: str | None = None,
 ) -> int:
     from nullspace_balance.runs import EXIT_CRITERION_FAILED, EXIT_OK, SignalGuard
 
     cfg = _load(config, set_)
+    devices = ("keyboard", "spacemouse", "none")
+    if device is not None and device not in devices:
+        _refuse(f"--device {device}: accepted: {', '.join(devices)}")
+    if panel and device in ("keyboard", "spacemouse"):
+        _refuse(f"--device {device} with --panel: one teach device at a time (the panel has one)")
+    if device == "keyboard" and not viewer:
+        _refuse("--device keyboard needs the viewer (its keys arrive through the viewer's window)")
+    if device is None:
+        device = "none" if panel or not viewer else "keyboard"
     if duration is not None and not (math.isfinite(duration) and duration > 0.0):
         _refuse(f"--duration {duration}: must be a positive finite number of seconds")
-    if not viewer and not panel:
-        _refuse("--no-viewer needs --panel (otherwise nothing could interact with the arm)")
+    if not viewer and not panel and device != "spacemouse":
+        _refuse(
+            "--no-viewer needs --panel or --device spacemouse (otherwise nothing could interact "
+            "with the arm)"
+        )
     if not 0 <= port <= 65535:
         _refuse(f"--port {port}: must be in [0, 65535] (0 picks a free port)")
     if (
@@ -469,6 +493,31 @@ def _live(
         _say(f"supervisor stop: {reason} (the arm is held)")
 
     with contextlib.ExitStack() as stack:
+        teach, key_callback, key_help = None, None, ""
+        t = cfg.teach
+        if device == "keyboard":
+            from nullspace_balance.devices.keyboard import KEY_HELP, KeyboardTeachDevice
+
+            keyboard = KeyboardTeachDevice(
+                t.keyboard_speed_m_s, t.keyboard_angular_speed_rad_s, t.keyboard_hold_s
+            )
+            teach, key_callback, key_help = keyboard, keyboard.key_callback, KEY_HELP
+        elif device == "spacemouse":
+            from nullspace_balance.devices.spacemouse import INSTALL_HINT, spacemouse_device
+
+            try:
+                teach = stack.enter_context(
+                    spacemouse_device(
+                        t.spacemouse_speed_max_m_s,
+                        t.spacemouse_angular_speed_max_rad_s,
+                        t.spacemouse_deadband,
+                        t.spacemouse_poll_period_s,
+                    )
+                )
+            except (ImportError, OSError) as exc:
+                _refuse(f"--device spacemouse: {_one_line(str(exc), 120)}; {INSTALL_HINT}")
+            except (RuntimeError, ValueError) as exc:
+                _refuse(f"--device spacemouse: {_one_line(str(exc), 200)} (is it plugged in?)")
         server = None
         if panel:
             try:
@@ -485,6 +534,9 @@ def _live(
                 viewer_factory=None if viewer else (lambda m, d: NullViewer()),
                 on_stop=stopped,
                 panel=server,
+                teach_device=teach,
+                key_callback=key_callback,
+                key_help=key_help,
             )
         except NullspaceBalanceError as exc:
             _tell(f"live failed: {exc}")

@@ -215,6 +215,19 @@ class LabConfig(BaseModel):
     drop_duration_s: Annotated[float, Field(gt=0.0, le=5.0)]
 
 
+class TeachConfig(BaseModel):
+    """`nullspace-balance live --device`: the keyboard and SpaceMouse teach devices (eq. 23-24)."""
+
+    model_config = _FROZEN
+    keyboard_speed_m_s: Annotated[float, Field(gt=0.0, le=1.0)]
+    keyboard_angular_speed_rad_s: Annotated[float, Field(gt=0.0, le=3.0)]
+    keyboard_hold_s: Annotated[float, Field(gt=0.0, le=5.0)]
+    spacemouse_speed_max_m_s: Annotated[float, Field(gt=0.0, le=1.0)]
+    spacemouse_angular_speed_max_rad_s: Annotated[float, Field(gt=0.0, le=3.0)]
+    spacemouse_deadband: Annotated[float, Field(ge=0.0, lt=1.0)]
+    spacemouse_poll_period_s: Annotated[float, Field(gt=0.0, le=0.1)]
+
+
 class RobotConfig(BaseModel):
     """Which arm (a spec under model/robots/) and where it starts."""
 
@@ -308,6 +321,7 @@ class Config(BaseModel):
     faults: FaultsConfig
     video: VideoConfig
     lab: LabConfig
+    teach: TeachConfig
 
     @model_validator(mode="after")
     def _control_period_is_whole_physics_steps(self) -> Config:

@@ -3,14 +3,22 @@ arm as in the paper: push it with the mouse (Ctrl + right-drag on a link applies
 the joint torque sensors report) and it yields through its nullspace; drag the green sphere (Ctrl +
 right-drag on it, a tracked object) toward the elbow and the arm avoids it; the rod stays up.
 
+With a teach device (`--device keyboard`: keypad keys, `devices.keyboard`; `--device spacemouse`)
+the elbow frame follows it (eq. 23-24). The viewer shows tilt, IK mode, |tau_ext|, the obstacle
+distance and the supervisor state as on-screen text.
+
 The loop is the same controller as the headless scenarios; the viewer is injected, so tests drive
-it with a stand-in.
+it with a stand-in. The real viewer renders in its own thread; `passive_viewer` closes it and
+waits for that thread to finish before the plant (model, data) can be freed or the process exits
+(otherwise X reports GLXBadDrawable on the last buffer swap, or the interpreter's exit tears GLFW
+down under the running render loop: a segmentation fault).
 """
 
 from __future__ import annotations
 
 import contextlib
-from collections.abc import Callable
+import threading
+from collections.abc import Callable, Iterator
 from contextlib import AbstractContextManager
 from typing import Any
 
@@ -18,6 +26,7 @@ import mujoco
 import numpy as np
 
 from nullspace_balance.config import Config
+from nullspace_balance.controller.loop import ControlStep
 from nullspace_balance.controller.stack import StackRequest
 from nullspace_balance.devices.base import Device
 from nullspace_balance.live.loop import OBSTACLE_START_OFFSET_M, LiveSummary, RealTimeSession
@@ -25,9 +34,18 @@ from nullspace_balance.live.panel import ControlPanel
 from nullspace_balance.sim.devices import SimulatedTracker
 from nullspace_balance.sim.plant import SimulatedRobot, true_obstacle_distance_m
 
-__all__ = ["OBSTACLE_START_OFFSET_M", "LiveSummary", "NullViewer", "live_stack", "run_live"]
+__all__ = [
+    "OBSTACLE_START_OFFSET_M",
+    "LiveSummary",
+    "NullViewer",
+    "live_stack",
+    "passive_viewer",
+    "run_live",
+]
 
 ViewerFactory = Callable[[mujoco.MjModel, mujoco.MjData], AbstractContextManager[Any]]
+TEXT_PERIOD_STEPS = 20  # the on-screen text is refreshed every this many control steps
+VIEWER_JOIN_TIMEOUT_S = 10.0  # how long closing waits for the viewer's render thread
 
 
 def live_stack(robot: SimulatedRobot, teach_device: Device | None = None) -> StackRequest:
@@ -69,6 +87,51 @@ class NullViewer:
         return contextlib.nullcontext()
 
 
+@contextlib.contextmanager
+def passive_viewer(
+    model: mujoco.MjModel,
+    data: mujoco.MjData,
+    key_callback: Callable[[int], None] | None = None,
+) -> Iterator[Any]:
+    """MuJoCo's passive viewer (a clean view: Tab / Shift+Tab bring its panels back), closed
+    cleanly: `close()` asks the render loop to end, then the render thread is joined, so neither
+    the model nor GLFW goes away under it."""
+    import mujoco.viewer
+
+    before = set(threading.enumerate())
+    handle = mujoco.viewer.launch_passive(
+        model, data, key_callback=key_callback, show_left_ui=False, show_right_ui=False
+    )
+    render_threads = [t for t in threading.enumerate() if t not in before]
+    try:
+        yield handle
+    finally:
+        handle.close()
+        for thread in render_threads:
+            thread.join(timeout=VIEWER_JOIN_TIMEOUT_S)
+
+
+def status_texts(session: RealTimeSession, step: ControlStep, keys: str = "") -> list[Any]:
+    """The viewer's overlay (font, grid position, labels, values): tilt, IK mode, |tau_ext|,
+    obstacle distance, supervisor state; the teach keys at the bottom."""
+    truth = session.truth
+    tilt = np.degrees(truth.tilt_rad)
+    state = step.stop_reason.value
+    labels = "t\ntilt alpha, beta\nIK mode\n|tau_ext|\nobstacle distance\nsupervisor\nreal-time"
+    values = (
+        f"{truth.t_s:.2f} s\n{tilt[0]:+.2f}, {tilt[1]:+.2f} deg\n{step.ik.mode.name}\n"
+        f"{float(np.linalg.norm(step.tau_ext_nm)):.2f} Nm\n"
+        f"{true_obstacle_distance_m(session.robot):.3f} m\n"
+        f"{'running' if state == 'none' else 'STOP: ' + state}\n"
+        f"{session.real_time_factor():.2f} x, {session.overruns} overruns"
+    )
+    font = mujoco.mjtFontScale.mjFONTSCALE_150
+    texts = [(font, mujoco.mjtGridPos.mjGRID_TOPLEFT, labels, values)]
+    if keys:
+        texts.append((font, mujoco.mjtGridPos.mjGRID_BOTTOMLEFT, "teach keys", keys))
+    return texts
+
+
 def _frame_the_scene(viewer: object) -> None:
     """Point the viewer's free camera at arm and rod (a stand-in viewer may have no camera)."""
     cam = getattr(viewer, "cam", None)
@@ -89,19 +152,17 @@ def run_live(
     real_time: bool = True,
     on_stop: Callable[[str], None] | None = None,
     panel: ControlPanel | None = None,
+    teach_device: Device | None = None,
+    key_callback: Callable[[int], None] | None = None,
+    key_help: str = "",
 ) -> LiveSummary:
     """Run until the viewer closes (or `duration_s` of simulated time passes). With a `panel`, the
-    browser's elbow jog is a teach device, its push a force on link 4, its slider the sphere."""
+    browser's elbow jog is a teach device, its push a force on link 4, its slider the sphere;
+    otherwise `teach_device` (e.g. the keyboard, whose `key_callback` the viewer calls) moves the
+    elbow. `key_help` is shown in the viewer."""
     if viewer_factory is None:
-        import functools
-
-        import mujoco.viewer
-
-        # a clean view of arm and rod; Tab / Shift+Tab bring the viewer's panels back
-        viewer_factory = functools.partial(
-            mujoco.viewer.launch_passive, show_left_ui=False, show_right_ui=False
-        )
-    teach = panel.teach_device if panel is not None else None
+        viewer_factory = lambda m, d: passive_viewer(m, d, key_callback)  # noqa: E731
+    teach = panel.teach_device if panel is not None else teach_device
     session = RealTimeSession(
         config, lambda robot: live_stack(robot, teach), seed=seed, real_time=real_time
     )
@@ -116,6 +177,8 @@ def run_live(
                     if panel is not None:
                         _apply_panel(panel, robot, session.obstacle0_m)
                     step = session.step()
+                if session.steps % TEXT_PERIOD_STEPS == 1 and hasattr(viewer, "set_texts"):
+                    viewer.set_texts(status_texts(session, step, key_help))
                 viewer.sync()
                 truth = session.truth
                 if panel is not None and session.steps % 10 == 0:
