@@ -419,7 +419,10 @@ def live(
         float | None, typer.Option("--duration", help="simulated time [s]; default: until closed")
     ] = None,
     panel: Annotated[
-        bool, typer.Option("--panel", help="also serve the browser control panel")
+        bool,
+        typer.Option(
+            "--panel", help="also serve the JSON API for scripts (the browser GUI is `lab`)"
+        ),
     ] = False,
     port: Annotated[int, typer.Option("--port", help="panel port on 127.0.0.1")] = 8765,
     viewer: Annotated[
@@ -438,8 +441,9 @@ def live(
     """Balance in real time. In the MuJoCo viewer, Ctrl + right-drag on a link pushes the arm (it
     yields through its nullspace) and on the green sphere moves the tracked obstacle (the arm
     avoids it); the keypad jogs the elbow (8/2 x, 6/4 y, 9/3 z, 5 translate/rotate, 0 stop). With
-    --panel a browser page jogs the elbow, pushes the arm and moves the sphere (open the printed
-    URL: it carries the session's token). Ctrl+C ends the session (summary printed, exit 130)."""
+    --panel a loopback JSON API lets scripts jog the elbow, push the arm and move the sphere (the
+    printed URL carries the session's token). Ctrl+C ends the session (summary printed, exit
+    130)."""
     _guarded(
         lambda session: _live(session, config, set_, seed, duration, panel, port, viewer, device)
     )

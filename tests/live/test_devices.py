@@ -5,6 +5,7 @@ the rod stays up."""
 from __future__ import annotations
 
 import contextlib
+import os
 from collections.abc import Iterator
 from dataclasses import dataclass
 
@@ -168,8 +169,12 @@ def test_a_spacemouse_that_stops_sending_goes_stale() -> None:
 def test_raw_hid_reports_through_pyspacemouse_become_the_twist() -> None:
     """A synthetic HID stream of a SpaceNavigator (report 1: translation, report 2: rotation,
     little-endian int16, full scale 350) through pyspacemouse's own decoding."""
-    pytest.importorskip("pyspacemouse", exc_type=ImportError)
-    import pyspacemouse
+    try:
+        import pyspacemouse
+    except (ImportError, OSError) as exc:  # not installed, or hidapi missing (easyhid's dlopen)
+        if os.environ.get("CI"):
+            pytest.fail(f"CI must have pyspacemouse and hidapi (.ci/run installs them): {exc}")
+        pytest.skip(f"pyspacemouse unusable ({exc}): pip install 'nullspace_balance[spacemouse]'")
 
     def report(channel: int, a: int, b: int, c: int) -> bytes:
         return bytes([channel]) + b"".join(v.to_bytes(2, "little", signed=True) for v in (a, b, c))

@@ -1,7 +1,10 @@
-"""Browser control panel of the live mode: jog the elbow (a teach device), push the arm, move the
-tracked sphere, watch the balance. A small JSON API on a stdlib HTTP server on loopback:
+"""The JSON API of the live mode, for scripts: jog the elbow (a teach device), push the arm, move the
+tracked sphere, read the balance. The browser GUI is `nullspace-balance lab` (live/lab.py), which
+replaced the hand-written page that was here; the API stays because a script (curl, a test rig, a
+notebook) can drive `live` through it, which viser's internal websocket protocol does not offer.
+A stdlib HTTP server on loopback:
 
-    GET  /?token=T         the panel page (it passes the token along with its POSTs)
+    GET  /                 a short page that documents the API (no controls)
     GET  /api/state        latest state of the loop (tilt, time, stop reason, elbow, distance,
                            control steps, overruns, real-time factor)
     POST /api/twist        {"twist": [vx, vy, vz, wx, wy, wz]}  elbow twist [m/s, rad/s], world
@@ -18,8 +21,8 @@ accepted per second and a fixed pool of `WORKERS` handler threads (50 clients ha
 cannot starve the control loop of the interpreter lock), and a client that hangs up
 or times out is counted (`client_errors`), never printed.
 
-The page repeats a held button's request every 100 ms; an input older than `hold_s` counts as
-released (the twist then goes stale and the command subtask holds the elbow still).
+A script repeats a held input every 100 ms; an input older than `hold_s` counts as released (the
+twist then goes stale and the command subtask holds the elbow still).
 """
 
 from __future__ import annotations
@@ -353,42 +356,18 @@ class ControlPanel:
 
 
 PAGE = """<!doctype html>
-<html><head><meta charset="utf-8"><title>nullspace_balance live</title>
-<style>
- body{font-family:system-ui,sans-serif;margin:1.5em;max-width:46em;background:#f6f7f9}
- h1{font-size:1.3em} fieldset{margin:.8em 0;border:1px solid #ccd;border-radius:6px}
- button{font-size:1em;margin:.2em;padding:.5em 1em;border-radius:5px;border:1px solid #889}
- #state{font-family:monospace;white-space:pre;background:#fff;padding:.6em;border:1px solid #ccd}
-</style></head><body>
-<h1>nullspace_balance: balancing while you move the nullspace</h1>
-<fieldset><legend>Teach device: move the elbow (hold a button)</legend>
- <button data-twist="0,0.1,0">elbow +y</button><button data-twist="0,-0.1,0">elbow -y</button>
- <button data-twist="0,0,0.1">elbow up</button><button data-twist="0,0,-0.1">elbow down</button>
-</fieldset>
-<fieldset><legend>Touch: push link 4 (hold a button; the arm learns of it from its torque sensors)</legend>
- <button data-push="0,20,0">push +y 20 N</button><button data-push="0,-20,0">push -y 20 N</button>
-</fieldset>
-<fieldset><legend>Tracked object: sphere offset from its start [m]</legend>
- y <input id="oy" type="range" min="-0.6" max="0" step="0.01" value="0">
- z <input id="oz" type="range" min="-0.3" max="0.3" step="0.01" value="0">
-</fieldset>
-<div id="state">waiting for the loop ...</div>
-<script>
-const token=new URLSearchParams(location.search).get("token")||"";
-function post(path, body){return fetch(path,{method:"POST",headers:{"Content-Type":"application/json",
- "X-Panel-Token":token},body:JSON.stringify(body)}).then(r=>{if(r.status===403){
- document.getElementById("state").textContent="refused: open the URL printed in the terminal (it carries ?token=...)";}return r;});}
-function holdButton(b, send){let t=null;
- const start=e=>{e.preventDefault();send();t=setInterval(send,100);};
- const stop=()=>{if(t){clearInterval(t);t=null;}};
- b.addEventListener("pointerdown",start);["pointerup","pointerleave"].forEach(ev=>b.addEventListener(ev,stop));}
-document.querySelectorAll("[data-twist]").forEach(b=>{const v=b.dataset.twist.split(",").map(Number);
- holdButton(b,()=>post("/api/twist",{twist:[v[0],v[1],v[2],0,0,0]}));});
-document.querySelectorAll("[data-push]").forEach(b=>{const v=b.dataset.push.split(",").map(Number);
- holdButton(b,()=>post("/api/push",{force_n:v}));});
-["oy","oz"].forEach(id=>document.getElementById(id).addEventListener("input",()=>post("/api/obstacle",
- {offset_m:[0,Number(document.getElementById("oy").value),Number(document.getElementById("oz").value)]})));
-setInterval(async()=>{try{const s=await (await fetch("/api/state")).json();
- document.getElementById("state").textContent=Object.entries(s).map(([k,v])=>k+": "+v).join("\\n");}catch(e){}},200);
-</script></body></html>
+<html><head><meta charset="utf-8"><title>nullspace_balance live: JSON API</title></head><body>
+<h1>nullspace_balance live: the JSON API for scripts</h1>
+<p>The browser GUI is <code>nullspace-balance lab</code> (a 3D scene, gizmos, sliders, plots).
+This server takes the requests of scripts, on loopback only:</p>
+<pre>
+GET  /api/state       the loop's latest state (JSON)
+POST /api/twist       {"twist": [vx, vy, vz, wx, wy, wz]}   elbow twist [m/s, rad/s], world
+POST /api/push        {"force_n": [fx, fy, fz]}             force on the push link [N], world
+POST /api/obstacle    {"offset_m": [dx, dy, dz]}            sphere offset from its start [m]
+</pre>
+<p>A POST needs <code>Content-Type: application/json</code>, this page's <code>Origin</code> and the
+session token (printed at start) in <code>X-Panel-Token</code>; repeat a held input every 100 ms
+(older than 0.25 s it counts as released).</p>
+</body></html>
 """
