@@ -204,6 +204,44 @@ def test_the_lab_in_chromium(
     )
     (shots / "lab_3_push.png").write_bytes(driver.get_screenshot_as_png())  # type: ignore[attr-defined]
     assert tau_before < 2.0
+    # the overview (docs/lab.png): the panel scrolled to its top, the push on the |tau_ext| plot
+    for close in driver.find_elements(By.CSS_SELECTOR, "button.mantine-Notification-closeButton"):  # type: ignore[attr-defined]
+        close.click()
+    status = driver.find_element(By.XPATH, "//*[contains(text(), 'real-time factor')]")  # type: ignore[attr-defined]
+    driver.execute_script("arguments[0].scrollIntoView({block: 'end'});", status)  # type: ignore[attr-defined]
+    time.sleep(1.0)
+    (shots / "lab_overview.png").write_bytes(driver.get_screenshot_as_png())  # type: ignore[attr-defined]
     checkbox.click()
     assert lab.session.controller.supervisor.reason.value == "none"
     assert float(np.max(np.abs(np.degrees(lab.session.truth.tilt_rad)))) < 5.0  # still up
+
+    # the three live plots are drawn (uPlot)
+    assert len(driver.find_elements(By.CSS_SELECTOR, ".uplot")) == 3  # type: ignore[attr-defined]
+
+    # LQR weights typed into the page: a valid set is designed, an invalid one refused on the page
+    def field(label: str) -> object:
+        tag = driver.find_element(By.XPATH, f"//label[normalize-space()='{label}']")  # type: ignore[attr-defined]
+        return driver.find_element(By.ID, tag.get_attribute("for"))  # type: ignore[attr-defined]
+
+    def type_into(label: str, text: str) -> None:
+        box = field(label)
+        driver.execute_script("arguments[0].scrollIntoView({block: 'center'});", box)  # type: ignore[attr-defined]
+        box.click()  # type: ignore[attr-defined]
+        box.send_keys(Keys.CONTROL, "a")  # type: ignore[attr-defined]
+        box.send_keys(text, Keys.TAB)  # type: ignore[attr-defined]
+
+    apply = driver.find_element(By.XPATH, "//button[contains(., 'Apply LQR')]")  # type: ignore[attr-defined]
+    bal = lab.session.controller.balance
+    k0 = float(np.linalg.norm(bal.lqr_alpha.k))
+    type_into("q_u", "1")  # ten times dearer input: smaller gains
+    _wait(lambda: abs(float(lab.lqr_qu_input.value) - 1.0) < 1e-9, 20.0, "q_u = 1 on the server")
+    apply.click()
+    _wait(lambda: float(np.linalg.norm(bal.lqr_alpha.k)) < 0.9 * k0, 20.0, "the new LQR design")
+    k1 = bal.lqr_alpha.k.copy()
+    type_into("q r - r0", "0")  # the position unweighted: no stabilising design
+    _wait(lambda: float(lab.lqr_inputs[2].value) == 0.0, 20.0, "q r - r0 = 0 on the server")
+    apply.click()
+    _wait(lambda: "refused" in driver.page_source, 20.0, "the refusal shown on the page")  # type: ignore[attr-defined]
+    np.testing.assert_array_equal(bal.lqr_alpha.k, k1)  # the running design stays
+    (shots / "lab_5_lqr_refused.png").write_bytes(driver.get_screenshot_as_png())  # type: ignore[attr-defined]
+    assert lab.session.controller.supervisor.reason.value == "none"

@@ -389,6 +389,8 @@ class LabApp:
     def _build_gui(self) -> None:
         gui, c = self.server.gui, self.config.lab
         self.status = gui.add_markdown("starting ...")
+        with gui.add_folder("Plots"):
+            self.plots = self._add_plots()
         with gui.add_folder("Session"):
             self.pause_button = gui.add_button("Pause")
             self.drop_button = gui.add_button("Drop (knock the rod over)")
@@ -407,8 +409,6 @@ class LabApp:
             self.lqr_qu_input = gui.add_number("q_u", qu0, min=0.0, step=0.01)
             self.lqr_button = gui.add_button("Apply LQR weights")
             self.lqr_text = gui.add_markdown(self._lqr_design_text())
-        with gui.add_folder("Plots"):
-            self.plots = self._add_plots()
         with gui.add_folder("Push (sensed only by the torque sensors)"):
             links = list(self.session.robot.spec.links)
             self.push_on = gui.add_checkbox("push", False)
@@ -465,18 +465,21 @@ class LabApp:
                     {"label": "beta [deg]", "stroke": "blue"},
                 ),
                 title="tilt [deg]",
+                scales={"x": {"time": False}},
                 aspect=2.0,
             ),
             "distance": gui.add_uplot(
                 (data[0], data[3]),
                 (time_axis, {"label": "distance [m]", "stroke": "green"}),
                 title="obstacle distance [m]",
+                scales={"x": {"time": False}},
                 aspect=2.0,
             ),
             "tau": gui.add_uplot(
                 (data[0], data[4]),
                 (time_axis, {"label": "|tau_ext| [Nm]", "stroke": "purple"}),
                 title="|tau_ext| [Nm]",
+                scales={"x": {"time": False}},
                 aspect=2.0,
             ),
         }
