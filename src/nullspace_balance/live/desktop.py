@@ -171,6 +171,7 @@ def run_live(
     interrupted_by = ""
     with viewer_factory(robot.model, robot.data) as viewer:
         _frame_the_scene(viewer)
+        session.start_clock()  # the window's start-up is not the loop's time
         try:
             while viewer.is_running() and (duration_s is None or robot.data.time < duration_s):
                 with viewer.lock():

@@ -591,6 +591,8 @@ class LabApp:
     ) -> LiveSummary:
         """Run until `duration_s` of simulated time (None: until Ctrl+C or `stop` is set)."""
         s = self.session
+        if s.steps == 0:
+            s.start_clock()  # the server's start-up is not the loop's time
         scene_period_s = 1.0 / self.config.lab.scene_rate_hz
         next_scene_s = next_status_s = time.perf_counter()
         interrupted_by = ""

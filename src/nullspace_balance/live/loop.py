@@ -77,6 +77,11 @@ class RealTimeSession:
         self.last_step: ControlStep | None = None
         self.restart_schedule()
 
+    def start_clock(self) -> None:
+        """Count wall time from now (once the front end is up: a window, a server)."""
+        self.wall0_s = time.perf_counter()
+        self.restart_schedule()
+
     def restart_schedule(self) -> None:
         """Pace from now on (after a pause, a reset, a stalled window)."""
         self._schedule0_s = time.perf_counter()
