@@ -490,6 +490,7 @@ def _live(
             "live needs a display (DISPLAY is not set): run it on a desktop, under xvfb-run, "
             "or with --no-viewer --panel"
         )
+    from nullspace_balance.devices.base import Device
     from nullspace_balance.live.desktop import NullViewer, run_live
     from nullspace_balance.live.panel import ControlPanel
 
@@ -497,7 +498,9 @@ def _live(
         _say(f"supervisor stop: {reason} (the arm is held)")
 
     with contextlib.ExitStack() as stack:
-        teach, key_callback, key_help = None, None, ""
+        teach: Device | None = None
+        key_callback: Callable[[int], None] | None = None
+        key_help = ""
         t = cfg.teach
         if device == "keyboard":
             from nullspace_balance.devices.keyboard import KEY_HELP, KeyboardTeachDevice

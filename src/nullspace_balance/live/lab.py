@@ -455,7 +455,7 @@ class LabApp:
         """Three uPlot charts (no plotly needed): tilt, obstacle distance, |tau_ext|."""
         gui = self.server.gui
         data = self.traces.arrays()
-        time_axis = {"label": "t [s]"}
+        time_axis: Any = {"label": "t [s]"}
         return {
             "tilt": gui.add_uplot(
                 (data[0], data[1], data[2]),
@@ -565,7 +565,10 @@ class LabApp:
         robot.apply_force("lab_push", str(self.push_link.value), force, point)
         knock = self.config.lab.drop_force_n if s.simulated_time_s < self.drop_until_s else 0.0
         robot.apply_force(
-            "lab_drop", PENDULUM_BODY, np.array([knock, 0.0, 0.0]), [0.0, 0.0, robot.rod_length_m]
+            "lab_drop",
+            PENDULUM_BODY,
+            np.array([knock, 0.0, 0.0]),
+            np.array([0.0, 0.0, robot.rod_length_m]),
         )
 
     def apply_lqr_weights(self, q_diag: Sequence[float], q_u: float) -> bool:
