@@ -574,8 +574,9 @@ def lab(
 ) -> None:
     """Balance in real time with a 3D scene in the browser (viser, loopback only): drag the elbow
     gizmo (the teach device) and the sphere's gizmo (the tracked obstacle), push a link, tune the
-    subtask weights and the touch gain, pause / reset. Open the printed URL. Ctrl+C ends the
-    session (summary printed, exit 130)."""
+    subtask weights, the touch gain and the LQR weights, watch the plots of tilt, obstacle
+    distance and |tau_ext|; pause, drop the rod, restart. Every tab that opens the printed URL sees
+    the same session. Ctrl+C ends the session (summary printed, exit 130)."""
     _guarded(lambda session: _lab(session, config, set_, seed, duration, port))
 
 
@@ -601,7 +602,7 @@ def _lab(
     from nullspace_balance.live.lab import LabApp
 
     def stopped(reason: str) -> None:
-        _say(f"supervisor stop: {reason} (the arm is held; Reset restarts)")
+        _say(f"supervisor stop: {reason} (the arm is held; Restart releases the rod again)")
 
     try:
         app_ = LabApp(cfg, seed=seed, port=port)

@@ -537,7 +537,8 @@ class LabApp:
         )
 
     # the loop --------------------------------------------------------------------------------
-    def _apply_requests(self) -> None:
+    def _apply_requests(self) -> bool:
+        """Apply what the page asked for; True if the session was restarted."""
         with self._lock:
             req, self._requests = self._requests, _Requests()
         s = self.session
@@ -570,6 +571,7 @@ class LabApp:
             np.array([knock, 0.0, 0.0]),
             np.array([0.0, 0.0, robot.rod_length_m]),
         )
+        return req.reset
 
     def apply_lqr_weights(self, q_diag: Sequence[float], q_u: float) -> bool:
         """Design the LQR from the page's weights; True if installed, else the refusal is shown
@@ -604,7 +606,8 @@ class LabApp:
             while (duration_s is None or s.simulated_time_s < duration_s) and not (
                 stop is not None and stop.is_set()
             ):
-                self._apply_requests()
+                if self._apply_requests():
+                    reported = False  # a new supervisor: its stop is reported again
                 if self.paused:
                     time.sleep(0.02)
                     s.restart_schedule()
