@@ -215,3 +215,27 @@ def test_drop_knocks_the_rod_over_and_restart_releases_it_again() -> None:
         assert s.controller.supervisor.reason.value == "none"  # a new controller, balancing
         assert s.truth.t_s == pytest.approx(1.5, abs=0.01)  # a new plant (its clock from 0)
         assert np.max(np.abs(np.degrees(s.truth.tilt_rad))) < 6.0
+
+
+def test_a_retuned_lqr_drives_the_next_steps() -> None:
+    """After `set_balance_weights` the balance command is u = k_new^T x_hat (eq. 4's feedback)
+    on both planes, with the observer's state carried on."""
+    from nullspace_balance.controller.loop import NullspaceBalanceController
+    from nullspace_balance.sim.plant import SimulatedRobot
+
+    config = load_config()
+    robot = SimulatedRobot(config)
+    controller = NullspaceBalanceController(config, robot.description)
+    controller.reset(robot.read())
+    for _ in range(20):
+        robot.write(controller.step(robot.read()).command)
+        robot.wait_for_next_cycle()
+    k_old = controller.balance.lqr_alpha.k.copy()
+    controller.set_balance_weights([400.0, 2.0, 20.0, 1.0], 0.05)
+    bal = controller.balance
+    assert not np.allclose(bal.lqr_alpha.k, k_old)
+    step = controller.step(robot.read())
+    u_y, u_x = step.balance.u_unclipped_xy_m_s2[1], step.balance.u_unclipped_xy_m_s2[0]
+    assert u_y == pytest.approx(float(bal.lqr_alpha.k @ step.balance.state_alpha), rel=1e-12)
+    assert u_x == pytest.approx(float(bal.lqr_beta.k @ step.balance.state_beta), rel=1e-12)
+    assert step.balance.step_index == 20  # the same observer, not a new one
