@@ -3,9 +3,10 @@
 A device is polled by its subtask once per control step with the controller's clock. A sample older
 than the configured timeout is stale: the subtask then goes to zero (DESIGN.md section 10).
 Backends: scripted (scenarios, tests), the keyboard (`keyboard.py`), a 3Dconnexion SpaceMouse
-(`spacemouse.py`), the JSON API's and the lab's elbow jog (`live/`). A device fed from another thread
-(a key callback, a HID reader, a web request) dates its sample with the controller clock minus the
-wall-clock age of its last input, so it goes stale as the controller's time passes.
+(`spacemouse.py`), the JSON API's and the lab's elbow jog (`live/`). The keyboard, the SpaceMouse and the
+JSON API are fed from other threads (a key callback, a HID reader, web requests): each dates its
+sample with the controller clock minus the wall-clock age of its last input, so it goes stale as the
+controller's time passes.
 """
 
 from __future__ import annotations
