@@ -170,7 +170,9 @@ class NullspaceBalanceController:
         """Re-tune the LQR of eq. 4 between two steps: Q_x = diag(q_diag) over [angle, rate,
         r - r0, r_dot], input weight q_u. The gains of both planes are designed anew (the observer,
         the trajectory and r0 carry on); a weight set that is invalid or whose design fails is
-        refused with a ConfigError and the running design stays in place."""
+        refused with a ConfigError and the running design stays in place. (`balance.settings`
+        keeps the weights the controller was built with; `balance.lqr_alpha` / `lqr_beta` hold the
+        running design.)"""
         q = np.asarray(q_diag, dtype=float).reshape(-1)
         if q.shape != (4,) or not np.all(np.isfinite(q)) or np.any(q < 0.0):
             raise ConfigError(
