@@ -9,7 +9,9 @@ import pytest
 
 PAPER_CANDIDATES = (
     os.environ.get("NULLSPACE_BALANCE_PAPER", ""),
-    str(Path(__file__).resolve().parents[3] / "shared" / "paper.txt"),  # shared/ beside the checkout
+    str(
+        Path(__file__).resolve().parents[3] / "shared" / "paper.txt"
+    ),  # shared/ beside the checkout
     "/work/shared/paper.txt",
 )
 
