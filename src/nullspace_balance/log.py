@@ -83,41 +83,90 @@ class CsvLogStream:
             self._fh = None
 
 
+class _Column:
+    """One signal's samples in a preallocated float64 buffer (rows x width), doubled when full."""
+
+    __slots__ = ("buffer", "flat", "width", "rows")
+
+    def __init__(self, width: int, capacity: int = 1024) -> None:
+        self.width = width
+        self.buffer = np.empty((capacity, width))
+        self.flat = self.buffer[:, 0] if width == 1 else self.buffer  # a view
+        self.rows = 0
+
+    def grow(self) -> None:
+        bigger = np.empty((2 * self.buffer.shape[0], self.width))
+        bigger[: self.rows] = self.buffer[: self.rows]
+        self.buffer = bigger
+        self.flat = bigger[:, 0] if self.width == 1 else bigger
+
+    def values(self, n: int) -> np.ndarray:
+        """The first `n` samples, (n,) for a scalar signal else (n, width); a copy."""
+        return self.flat[:n].copy()
+
+
 class TimeSeriesLog:
     """Append-only table of named signals (scalars or fixed-size vectors) sampled per control step.
 
-    With a `stream`, every sample is also appended to its CSV file; `critical` guards each append
-    against being cut in half by a signal (the memory copy and the file stay consistent)."""
+    Each signal is written into its own preallocated float64 column (grown by doubling: no
+    allocation per sample but the rare growth). With a `stream`, every sample is also appended to
+    its CSV file; `critical` guards each append against being cut in half by a signal (the memory
+    copy and the file stay consistent)."""
 
     def __init__(
         self,
         stream: CsvLogStream | None = None,
         critical: CriticalSection = contextlib.nullcontext,
     ) -> None:
-        self._columns: dict[str, list[np.ndarray]] = {}
+        self._columns: dict[str, _Column] = {}
         self._stream = stream
         self._critical = critical
 
     def append(self, **signals: Any) -> None:
-        """Record one sample of each named signal."""
-        sample = {k: np.atleast_1d(np.asarray(v, dtype=float)) for k, v in signals.items()}
+        """Record one sample of each named signal (a float, or a flat array of fixed size)."""
+        if self._stream is not None:
+            sample = {k: np.atleast_1d(np.asarray(v, dtype=float)) for k, v in signals.items()}
+            with self._critical():
+                self._stream.append(sample)  # refuses a sample of other signals first
+                for name, value in sample.items():
+                    self._write(name, value)
+            return
         with self._critical():
-            for name, value in sample.items():
-                self._columns.setdefault(name, []).append(value)
-            if self._stream is not None:
-                self._stream.append(sample)
+            for name, value in signals.items():
+                self._write(name, value)
+
+    def _write(self, name: str, value: Any) -> None:
+        column = self._columns.get(name)
+        scalar = isinstance(value, float | int) and not isinstance(value, bool)
+        if not scalar:
+            if type(value) is not np.ndarray or value.dtype != np.float64:
+                value = np.asarray(value, dtype=float)
+            if value.ndim > 1:
+                raise LogFormatError(
+                    f"log signal {name!r}: a scalar or a flat vector, got shape {value.shape}"
+                )
+            if value.size == 1:
+                value = float(value.reshape(()))
+                scalar = True
+        width = 1 if scalar else int(value.size)
+        if column is None:
+            column = self._columns[name] = _Column(width)
+        elif column.width != width:
+            raise LogFormatError(
+                f"log signal {name!r}: {width} values after {column.width} in earlier samples"
+            )
+        if column.rows == column.buffer.shape[0]:
+            column.grow()
+        column.flat[column.rows] = value
+        column.rows += 1
 
     def __len__(self) -> int:
-        return min((len(v) for v in self._columns.values()), default=0)
+        return min((c.rows for c in self._columns.values()), default=0)
 
     def arrays(self) -> dict[str, np.ndarray]:
         """Each signal as an array of shape (samples,) or (samples, k)."""
         n = len(self)
-        out = {}
-        for name, rows in self._columns.items():
-            arr = np.vstack(rows[:n]) if n else np.empty((0, rows[0].size if rows else 1))
-            out[name] = arr[:, 0] if arr.shape[1] == 1 else arr
-        return out
+        return {name: column.values(n) for name, column in self._columns.items()}
 
 
 @dataclass(frozen=True, eq=False)

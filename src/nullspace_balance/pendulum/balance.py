@@ -276,10 +276,8 @@ class BalanceController:
         T = self._T
         r0_x, r0_y = self._r0.tolist()
         u_prev_x, u_prev_y = self._u_prev.tolist()
-        y_alpha = np.array([tilt_a, ee_y - r0_y])
-        y_beta = np.array([tilt_b, ee_x - r0_x])
-        xa = self._obs_alpha.update(y_alpha, u_prev_y)
-        xb = self._obs_beta.update(y_beta, u_prev_x)
+        xa = self._obs_alpha.update_pair(tilt_a, ee_y - r0_y, u_prev_y)
+        xb = self._obs_beta.update_pair(tilt_b, ee_x - r0_x, u_prev_x)
         u_raw_x = float(self.lqr_beta.k.dot(xb))
         u_raw_y = float(self.lqr_alpha.k.dot(xa))
         if not isfinite(u_raw_x):
@@ -295,16 +293,17 @@ class BalanceController:
             self.clip_count += 1
         x_d_x, x_d_y = self._x_d.tolist()
         v_x, v_y = self._xd_dot.tolist()
-        self._x_d = np.array(
-            [x_d_x + v_x * T + 0.5 * u_x * T * T, x_d_y + v_y * T + 0.5 * u_y * T * T]
-        )
-        self._xd_dot = np.array([v_x + u_x * T, v_y + u_y * T])
-        u = np.array([u_x, u_y])
-        self._u_prev = u
+        # the state and the command's arrays are distinct (a caller may modify the command's)
+        x_d = [x_d_x + v_x * T + 0.5 * u_x * T * T, x_d_y + v_y * T + 0.5 * u_y * T * T]
+        xd_dot = [v_x + u_x * T, v_y + u_y * T]
+        u = [u_x, u_y]
+        self._x_d = np.array(x_d)
+        self._xd_dot = np.array(xd_dot)
+        self._u_prev = np.array(u)
         cmd = BalanceCommand(
-            x_d_xy_m=self._x_d.copy(),
-            xd_dot_xy_m_s=self._xd_dot.copy(),
-            u_xy_m_s2=u.copy(),
+            x_d_xy_m=np.array(x_d),
+            xd_dot_xy_m_s=np.array(xd_dot),
+            u_xy_m_s2=np.array(u),
             u_unclipped_xy_m_s2=np.array([u_raw_x, u_raw_y]),
             clipped_xy=np.array([clipped_x, clipped_y]),
             state_alpha=xa,

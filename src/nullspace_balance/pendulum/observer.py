@@ -219,6 +219,10 @@ class PlaneObserver:
         self._b_d = design.B_d[:, 0]
         self._C = design.C
         self._M = design.filter_gain
+        # the filter form in one product, x_new = [(I - M C) A, (I - M C) b, M] [x; u; y]
+        # (equal to predict-then-correct up to round-off): the hot path of a finite step
+        I_MC = np.eye(self._n) - self._M @ self._C
+        self._G = np.hstack([I_MC @ self._A_d, (I_MC @ self._b_d)[:, None], self._M])
         self._x = np.zeros(self._n)
         self.predict_only_count = 0
         self.consecutive_predict_only = 0
@@ -275,6 +279,21 @@ class PlaneObserver:
             self.consecutive_predict_only += 1
         self._x = x_new
         return self._x.copy()
+
+
+    def update_pair(self, y0: float, y1: float, u_applied_previous: float) -> np.ndarray:
+        """`update(np.array([y0, y1]), u)` for a plane with two measurements, given as floats;
+        a finite step runs as one product (`_G`), anything else through `update`."""
+        u = u_applied_previous
+        isfinite = math.isfinite
+        if self._p == 2 and isfinite(u) and isfinite(y0) and isfinite(y1):
+            x_new = self._G.dot(np.array([*self._x.tolist(), u, y0, y1]))
+            if math.isfinite(x_new.dot(x_new)):
+                self.last_measurement_used = True
+                self.consecutive_predict_only = 0
+                self._x = x_new
+                return x_new.copy()
+        return self.update(np.array([y0, y1]), u)
 
 
 def _all_finite(x: np.ndarray) -> bool:

@@ -56,9 +56,17 @@ class ExternalTorqueEstimator(Protocol):
 
 
 def _finite_frame(frame: SensorFrame) -> bool:
-    # x.x is finite iff every entry of x is (an overflowing sum falls back to the entry-wise test)
-    for x in (frame.q_rad, frame.qd_rad_s, frame.tau_sensed_nm):
-        if not (math.isfinite(np.vdot(x, x)) or np.all(np.isfinite(x))):
+    # x.x is finite iff every entry of x is (an overflowing sum falls back to the entry-wise test);
+    # one test for the three arrays and t in the usual case
+    q, qd, tau = frame.q_rad, frame.qd_rad_s, frame.tau_sensed_nm
+    vdot = np.vdot
+    if type(q) is np.ndarray and type(qd) is np.ndarray and type(tau) is np.ndarray:
+        if math.isfinite(q.dot(q) + qd.dot(qd) + tau.dot(tau) + frame.t_s):
+            return True
+    elif math.isfinite(vdot(q, q) + vdot(qd, qd) + vdot(tau, tau) + frame.t_s):
+        return True
+    for x in (q, qd, tau):
+        if not (math.isfinite(vdot(x, x)) or np.all(np.isfinite(x))):
             return False
     return math.isfinite(frame.t_s)
 
@@ -78,6 +86,52 @@ class _NominalDynamics:
         self._dof_index = _as_slice(self.index.arm_dof)
         if isinstance(self._dof_index, slice):
             self._dof_grid = (self._dof_index, self._dof_index)
+        # views of the arm's block (contiguous addresses; None: gathers, the general path)
+        contiguous = isinstance(self._qpos_index, slice) and isinstance(self._dof_index, slice)
+        self._views: tuple[np.ndarray, ...] | None = None
+        # without tendons and flexes, M and the bias need only the kinematic and dynamic stages
+        self._light = nominal_model.ntendon == 0 and nominal_model.nflex == 0
+        if contiguous:
+            d, dof = self.data, self._dof_index
+            self._views = (
+                d.qpos[self._qpos_index],
+                d.qvel[dof],
+                self._full_m[dof, dof],
+                d.qfrc_bias[dof],
+                d.qfrc_passive[dof],
+            )
+
+    def evaluate_into(
+        self, q_rad: np.ndarray, qd_rad_s: np.ndarray, mass_out: np.ndarray, bias_out: np.ndarray
+    ) -> None:
+        """`set_state(q, qd)` and `mass_and_bias()` into preallocated (n, n) and (n,) arrays: the
+        same values (the pendulum hinges are never written, so they stay at 0)."""
+        views = self._views
+        if views is None:
+            self.set_state(q_rad, qd_rad_s)
+            mass, bias = self.mass_and_bias()
+            mass_out[:] = mass
+            bias_out[:] = bias
+            return
+        qpos, qvel, full_arm, qfrc_bias, qfrc_passive = views
+        qpos[:] = q_rad
+        qvel[:] = qd_rad_s
+        m, d = self.model, self.data
+        if self._light:
+            # the stages of mj_fwdPosition / mj_fwdVelocity that M and qfrc_bias - qfrc_passive
+            # depend on (no collision, constraints or actuation: the same values)
+            mujoco.mj_kinematics(m, d)
+            mujoco.mj_comPos(m, d)
+            mujoco.mj_makeM(m, d)
+            mujoco.mj_comVel(m, d)
+            mujoco.mj_passive(m, d)
+            mujoco.mj_rne(m, d, 0, d.qfrc_bias)
+        else:
+            mujoco.mj_fwdPosition(m, d)
+            mujoco.mj_fwdVelocity(m, d)
+        mujoco.mj_fullM(m, d, self._full_m)
+        np.copyto(mass_out, full_arm)
+        np.subtract(qfrc_bias, qfrc_passive, out=bias_out)
 
     def set_state(self, q_rad: np.ndarray, qd_rad_s: np.ndarray) -> None:
         d = self.data
@@ -287,6 +341,16 @@ class MomentumObserver:
         self._t_prev = math.nan
         self._started = False
         self.rejected_frames = 0
+        # the hot path's workspaces: the next step's M, b, qd (swapped with the *_prev ones) and
+        # temporaries; K_d of the nominal period, computed once
+        n = self._n
+        self._mass_next = np.zeros((n, n))
+        self._bias_next = np.zeros(n)
+        self._qd_next = np.zeros(n)
+        self._dm = np.zeros((n, n))
+        self._t1 = np.zeros(n)
+        self._t2 = np.zeros(n)
+        self._kd_nominal = (gain_1_s, self.discrete_gain_1_s(sample_time_s))
 
     @property
     def estimate_nm(self) -> np.ndarray:
@@ -319,6 +383,8 @@ class MomentumObserver:
         self._r = -(np.asarray(frame.tau_sensed_nm, dtype=float) - bias)
         self._sigma = -self._r / self.discrete_gain_1_s(self._T)
         self._bias_prev, self._m_prev, self._qd_prev = bias, mass, qd.copy()
+        self._r = np.array(self._r)  # owned, written in place by `update`
+        self._sigma = np.array(self._sigma)
         self._t_prev = frame.t_s
         self._started = True
 
@@ -333,18 +399,39 @@ class MomentumObserver:
         dt = frame.t_s - self._t_prev
         if not (dt > 0.0):
             dt = self._T
-        mass, bias, qd = self._evaluate(frame)
-        self._sigma = (
-            self._sigma
-            + dt * np.asarray(frame.tau_sensed_nm, dtype=float)  # period mean: exact integral
-            - 0.5 * dt * (bias + self._bias_prev)
-            + 0.5 * (mass - self._m_prev) @ (qd + self._qd_prev)
-            + dt * self._r
-        )
-        self._r = self.discrete_gain_1_s(dt) * (mass @ qd - self._p0 - self._sigma)
-        self._bias_prev, self._m_prev, self._qd_prev = bias, mass, qd
+        # in place on preallocated arrays, the operations of
+        #   sigma = sigma + dt tau - 0.5 dt (b + b_prev) + 0.5 (M - M_prev) (qd + qd_prev) + dt r
+        #   r = K_d (M qd - p0 - sigma)
+        # in the same order (left to right)
+        mass, bias, qd = self._mass_next, self._bias_next, self._qd_next
+        np.copyto(qd, frame.qd_rad_s)
+        self._dyn.evaluate_into(frame.q_rad, qd, mass, bias)
+        sigma, r, t1, t2, dm = self._sigma, self._r, self._t1, self._t2, self._dm
+        np.multiply(frame.tau_sensed_nm, dt, out=t1)  # period mean: exact integral
+        sigma += t1
+        np.add(bias, self._bias_prev, out=t1)
+        t1 *= 0.5 * dt
+        sigma -= t1
+        np.subtract(mass, self._m_prev, out=dm)
+        dm *= 0.5
+        np.add(qd, self._qd_prev, out=t1)
+        np.dot(dm, t1, out=t2)
+        sigma += t2
+        np.multiply(r, dt, out=t1)
+        sigma += t1
+        np.dot(mass, qd, out=t1)
+        t1 -= self._p0
+        t1 -= sigma
+        gain, kd = self._kd_nominal
+        if dt != self._T or gain != self.gain_1_s:
+            kd = self.discrete_gain_1_s(dt)
+        np.multiply(t1, kd, out=r)
+        # the buffers of this step become the previous ones; the previous ones the next
+        self._mass_next, self._m_prev = self._m_prev, mass
+        self._bias_next, self._bias_prev = self._bias_prev, bias
+        self._qd_next, self._qd_prev = self._qd_prev, qd
         self._t_prev = frame.t_s
-        return -self._r
+        return -r
 
 
 def make_external_torque_estimator(

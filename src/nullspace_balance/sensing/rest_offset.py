@@ -142,8 +142,13 @@ class RestOffsetEstimator:
         return self._estimate.copy()
 
     def _still(self, frame: SensorFrame) -> bool:
-        qd = np.asarray(frame.qd_rad_s, dtype=float)
-        return bool(_all_finite(qd) and np.max(np.abs(qd)) < self.settings.speed_rad_s)
+        qd = frame.qd_rad_s
+        if type(qd) is not np.ndarray or qd.dtype != np.float64:
+            qd = np.asarray(qd, dtype=float)
+        if not _all_finite(qd):
+            return False
+        # max |qd| of finite floats (abs and max are exact: the value of np.max(np.abs(qd)))
+        return max(map(abs, qd.tolist()), default=-math.inf) < self.settings.speed_rad_s
 
     def _learn(self, offset_nm: np.ndarray, q_rad: np.ndarray) -> None:
         self.offset_nm = np.array(offset_nm, dtype=float)
@@ -188,7 +193,7 @@ class RestOffsetEstimator:
             return self._estimate.copy()
         if self._still(frame) and _all_finite(frame.q_rad):
             self._window.append(raw)
-        else:
+        elif self._window:
             self._window.clear()
         if len(self._window) == self._window.maxlen:
             q = np.asarray(frame.q_rad, dtype=float)
@@ -199,8 +204,9 @@ class RestOffsetEstimator:
             if moved or self._provisional:
                 self._learn(np.mean(np.array(self._window), axis=0), q)
                 self._provisional = False
-        self._estimate = raw - self.offset_nm
-        return self._estimate.copy()
+        estimate = raw - self.offset_nm
+        self._estimate = estimate
+        return estimate.copy()
 
 
 def _all_finite(x: np.ndarray) -> bool:
