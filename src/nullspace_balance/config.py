@@ -45,6 +45,13 @@ class SimConfig(BaseModel):
     gravity_m_s2: Annotated[float, Field(gt=0.0, le=30.0)]
 
 
+class PerformanceConfig(BaseModel):
+    """Which implementation runs the hot paths (`kernels.py`): numpy, or the numba kernels."""
+
+    model_config = _FROZEN
+    kernels: Literal["auto", "python", "numba"]
+
+
 class SensorsConfig(BaseModel):
     """Sensor models of the simulated robot (noise is seeded)."""
 
@@ -311,6 +318,7 @@ class Config(BaseModel):
     nominal_model: NominalModelConfig
     pendulum: PendulumConfig
     sim: SimConfig
+    performance: PerformanceConfig
     sensors: SensorsConfig
     joint_control: JointControlConfig
     control: ControlConfig

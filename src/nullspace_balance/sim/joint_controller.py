@@ -77,6 +77,39 @@ class ComputedTorqueController:
         self._qacc_view = d.qacc
         self._qfrc_inverse = d.qfrc_inverse
 
+    def kernel_views(self) -> tuple[np.ndarray, ...] | None:
+        """What `sim.kernels` needs to run `torque` around its mj_inverse: views of the nominal
+        model's arm qpos, qvel and qfrc_inverse, its whole qacc, the first arm dof (as an array),
+        the gains [kp, kd, ki, limit, dt], the integral, tau_max; None if the arm's addresses are
+        not contiguous."""
+        qs, ds = self._qpos_slice, self._dof_slice
+        if not (isinstance(qs, slice) and isinstance(ds, slice)):
+            return None
+        g = self._gains
+        gains = np.array(
+            [g.kp_1_s2, g.kd_1_s, g.ki_1_s3, g.integral_limit_rad_s, self._dt], dtype=float
+        )
+        return (
+            self._qpos[qs],
+            self._qvel[ds],
+            self._qfrc_inverse[ds],
+            self._qacc_view,
+            np.array([ds.start or 0]),
+            gains,
+            self._integral,
+            self._tau_max,
+        )
+
+    @property
+    def model(self) -> mujoco.MjModel:
+        """The nominal model of the inverse dynamics."""
+        return self._model
+
+    @property
+    def data(self) -> mujoco.MjData:
+        """Its own MjData (the arm's state written by `torque`)."""
+        return self._data
+
     def reset(self) -> None:
         """Clear the integral of the position error."""
         self._integral[:] = 0.0

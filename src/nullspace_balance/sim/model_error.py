@@ -116,6 +116,26 @@ class MotorSideTorque:
         self._qacc = self._out
         self._damper = self._out
 
+    @property
+    def fast(self) -> bool:
+        """True when the friction rows are one per arm dof in dof order (read as a slice)."""
+        return self._fast
+
+    @property
+    def friction_rows(self) -> int:
+        """How many dof friction rows the model has (the fast path needs data.nf equal)."""
+        return self._rows
+
+    @property
+    def dof_slice(self) -> slice:
+        """The arm's dofs as a slice (valid when `fast`)."""
+        return self._dof_slice
+
+    @property
+    def armature(self) -> np.ndarray:
+        """The arm dofs' armature [kg m^2] (zeros when the dofs are not contiguous)."""
+        return self._armature
+
     def __call__(self, data: mujoco.MjData) -> np.ndarray:
         """The motor-side torque of the last step (a buffer, overwritten by the next call)."""
         if not self._fast:

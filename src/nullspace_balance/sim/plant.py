@@ -9,12 +9,14 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass, field
+from typing import Any
 
 import mujoco
 import numpy as np
 
 from nullspace_balance.config import Config
 from nullspace_balance.errors import SimulationError
+from nullspace_balance.kernels import use_numba
 from nullspace_balance.model.build import (
     ModelIndex,
     build_model,
@@ -138,6 +140,10 @@ class SimulatedRobot:
         self._xfrc = d.xfrc_applied
         self._motor_side = MotorSideTorque(self.model, self._ix.arm_dof)
         self._xfrc_dirty = True  # whether xfrc_applied may differ from _outside_xfrc
+        # `[performance] kernels`: the compiled 1 kHz loop (sim/kernels.py), or None
+        self._kernel_state: _KernelState | None = None
+        if use_numba(config.performance.kernels):
+            self._kernel_state = _KernelState.of(self)
         self.reset()
 
     # --- RobotInterface -------------------------------------------------------------------
@@ -328,6 +334,9 @@ class SimulatedRobot:
         return q_d, self._qd_d
 
     def _physics_step(self) -> None:
+        if self._kernel_state is not None:
+            self._physics_step_compiled(self._kernel_state)
+            return
         m, d = self.model, self.data
         if not self._stage1_current:
             mujoco.mj_step1(m, d)
@@ -352,6 +361,49 @@ class SimulatedRobot:
         if self._realistic:  # the link-side sensor sits after the gearbox and the motor
             link = np.add(tau, self._motor_side(d), out=self._link_nm)
             self._tau_sum_nm += link
+        else:
+            self._tau_sum_nm += tau
+        self._tilt_sensor.record(self._hinge_qpos)
+
+    def _physics_step_compiled(self, k: _KernelState) -> None:
+        """`_physics_step` with its arithmetic in three numba kernels (the same operations)."""
+        m, d = self.model, self.data
+        if not self._stage1_current:
+            mujoco.mj_step1(m, d)
+        self._stage1_current = False
+        fused = self._joint_noise_fused
+        if fused:
+            self._rng.standard_normal(out=self._qqd_meas)
+        else:
+            noise, rng = self._noise, self._rng
+            noisy_into(self._q_meas, self._encoder, noise.encoder_std_rad, rng)
+            noisy_into(self._qd_meas, self._velocity, noise.velocity_std_rad_s, rng)
+        self._cycle_step += 1
+        k.setpoint_and_acceleration(
+            self._qqd_meas, self._qqd_std, k.joints, fused, self._cycle_step,
+            self._steps_per_cycle, self._target_start, self._diff, self._q_d, self._qd_d,
+            self._q_meas, self._qd_meas, k.gains, k.velocity_feedforward, k.integral,
+            k.qpos_arm, k.qvel_arm, k.qacc, k.dof0,
+        )  # fmt: skip
+        mujoco.mj_inverse(k.model, k.data)
+        tau = self._last_tau_nm
+        k.clip_and_sum(k.qfrc_inverse_arm, k.tau_max, tau, self._ctrl, self._tau_cmd_sum_nm)
+        self._tau_steps += 1
+        self._apply_external_forces()
+        mujoco.mj_step2(m, d)
+        if self._realistic:  # the link-side sensor sits after the gearbox and the motor
+            ms = self._motor_side
+            nf = int(d.nf)
+            if k.motor_fast and (nf == k.friction_rows):
+                ne = int(d.ne)
+                friction = d.efc_force[ne : ne + nf] if nf else k.no_friction
+                k.link_sum(
+                    tau, k.armature, k.qacc_plant, k.damper, friction, self._link_nm,
+                    self._tau_sum_nm,
+                )  # fmt: skip
+            else:
+                link = np.add(tau, ms(d), out=self._link_nm)
+                self._tau_sum_nm += link
         else:
             self._tau_sum_nm += tau
         self._tilt_sensor.record(self._hinge_qpos)
@@ -402,6 +454,70 @@ class SimulatedRobot:
                 f"(non-finite: {bad}, MuJoCo warnings: {names_}); the physics step or the joint "
                 "gains are likely too large (sim.timestep_s, joint_control.bandwidth_hz)"
             )
+
+
+@dataclass(frozen=True, eq=False)
+class _KernelState:
+    """The compiled kernels of the 1 kHz loop and the views they work on (`[performance]`)."""
+
+    setpoint_and_acceleration: Any
+    clip_and_sum: Any
+    link_sum: Any
+    joints: np.ndarray  # the encoder + velocity sensordata (fused noise), else an empty array
+    model: mujoco.MjModel  # the joint controller's nominal model and data
+    data: mujoco.MjData
+    qpos_arm: np.ndarray
+    qvel_arm: np.ndarray
+    qfrc_inverse_arm: np.ndarray
+    qacc: np.ndarray
+    dof0: int
+    gains: np.ndarray
+    velocity_feedforward: bool
+    integral: np.ndarray
+    tau_max: np.ndarray
+    motor_fast: bool  # MotorSideTorque's fast path applies (then the kernel replaces it)
+    friction_rows: int
+    armature: np.ndarray
+    qacc_plant: np.ndarray  # the plant's arm qacc and qfrc_damper (views)
+    damper: np.ndarray
+    no_friction: np.ndarray
+
+    @staticmethod
+    def of(robot: SimulatedRobot) -> _KernelState | None:
+        """The kernels for `robot` (None when its addresses do not allow them)."""
+        from nullspace_balance.sim import kernels
+
+        jc = robot._joint_controller
+        views = jc.kernel_views()
+        if views is None:
+            return None
+        qpos_arm, qvel_arm, qfrc_arm, qacc, dof0, gains, integral, tau_max = views
+        ms = robot._motor_side
+        dofs = ms.dof_slice
+        d = robot.data
+        return _KernelState(
+            kernels.joint_setpoint_and_acceleration,
+            kernels.clip_torque_and_sum,
+            kernels.link_torque_sum,
+            robot._joints if robot._joint_noise_fused else np.zeros(0),
+            jc.model,
+            jc.data,
+            qpos_arm,
+            qvel_arm,
+            qfrc_arm,
+            qacc,
+            int(dof0[0]),
+            gains,
+            jc.gains.velocity_feedforward,
+            integral,
+            tau_max,
+            ms.fast,
+            ms.friction_rows,
+            ms.armature,
+            d.qacc[dofs],
+            d.qfrc_damper[dofs],
+            np.zeros(0),
+        )
 
 
 def _all_finite(x: np.ndarray) -> bool:
