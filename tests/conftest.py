@@ -10,7 +10,22 @@ import mujoco
 import pytest
 
 from nullspace_balance.config import EXACT_PLANT_OVERRIDES, Config, load_config
+from nullspace_balance.kernels import numba_available
 from nullspace_balance.model.build import build_model
+
+
+@pytest.fixture(
+    params=[
+        "python",
+        pytest.param(
+            "numba",
+            marks=pytest.mark.skipif(not numba_available(), reason="numba is not installed"),
+        ),
+    ]
+)
+def kernels(request: pytest.FixtureRequest) -> str:
+    """`[performance] kernels` of an exactness test: the numpy path, and numba's where installed."""
+    return str(request.param)
 
 
 @pytest.fixture(scope="session")

@@ -59,8 +59,10 @@ SCENARIOS = (
 ATOL = 1e-10
 
 
-def _full_stack_config() -> Config:
-    return load_config(overrides=["interaction.joint_limit_weight=0.05"])
+def _full_stack_config(kernels: str = "python") -> Config:
+    return load_config(
+        overrides=["interaction.joint_limit_weight=0.05", f"performance.kernels={kernels}"]
+    )
 
 
 def _request(config: Config, p_elbow_m: np.ndarray) -> StackRequest:
@@ -358,11 +360,13 @@ def _record_frames(
 @pytest.mark.acceptance
 @pytest.mark.parametrize(("scenario", "duration_s"), SCENARIOS)
 def test_step_equals_reference_on_recorded_frames(
-    monkeypatch: pytest.MonkeyPatch, scenario: str, duration_s: float
+    monkeypatch: pytest.MonkeyPatch, scenario: str, duration_s: float, kernels: str
 ) -> None:
+    """The step on either kernel path (`[performance] kernels`) against the plain reference, whose
+    external-torque estimator runs the numpy path."""
     frames = _record_frames(monkeypatch, scenario, duration_s)
     assert len(frames) > 0.9 * duration_s / 0.006
-    config = _full_stack_config()
+    config = _full_stack_config(kernels)
     from nullspace_balance.sim.plant import SimulatedRobot
 
     description = SimulatedRobot(config).description
@@ -372,7 +376,7 @@ def test_step_equals_reference_on_recorded_frames(
     kin.update(controller.q_cmd_rad)
     request = _request(config, kin.data.site_xpos[kin.index.elbow_site].copy())
     controller.install(request)
-    reference = ReferenceStep(config, controller)
+    reference = ReferenceStep(_full_stack_config("python"), controller)
     reference.reset(frames[0], request)
     for k, frame in enumerate(frames[1:]):
         fast = _fast(controller.step(frame))

@@ -120,9 +120,9 @@ def _random_case(
     return J, dx, conditions, lo, hi
 
 
-def test_solver_equals_reference_on_random_problems() -> None:
+def test_solver_equals_reference_on_random_problems(kernels: str) -> None:
     rng = np.random.default_rng(0)
-    settings = IkSolverSettings()
+    settings = IkSolverSettings(kernels=kernels)
     solver = IkSolver(N, M, settings)
     modes = {m: 0 for m in IkMode}
     for _ in range(600):
@@ -133,9 +133,9 @@ def test_solver_equals_reference_on_random_problems() -> None:
     assert modes[IkMode.HARD] > 100 and modes[IkMode.SOFT] > 50  # both branches exercised
 
 
-def test_non_finite_input_matches_reference_hold() -> None:
+def test_non_finite_input_matches_reference_hold(kernels: str) -> None:
     rng = np.random.default_rng(1)
-    settings = IkSolverSettings()
+    settings = IkSolverSettings(kernels=kernels)
     solver = IkSolver(N, M, settings)
     for target in ("J", "dx", "lo"):
         J, dx, conditions, lo, hi = _random_case(rng)
@@ -169,10 +169,10 @@ def _stepper(kin: ArmKinematics, settings: IkSolverSettings) -> tuple[IkStepper,
 
 
 def test_preallocated_stack_equals_general_path_bitwise_and_reference(
-    kin: ArmKinematics,
+    kin: ArmKinematics, kernels: str
 ) -> None:
     rng = np.random.default_rng(2)
-    settings = IkSolverSettings()
+    settings = IkSolverSettings(kernels=kernels)
     fast, bounds = _stepper(kin, settings)
     general, _ = _stepper(kin, settings)
     lo_q, hi_q = kin.model.jnt_range[kin.index.arm_qpos].T

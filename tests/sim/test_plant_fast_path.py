@@ -67,14 +67,18 @@ def _plain_physics_step(robot: SimulatedRobot, k: int, start, end, integral) -> 
     "overrides",
     [[], ["joint_control.integral_time_s=0.05", "joint_control.velocity_feedforward=true"]],
 )
-def test_physics_step_equals_plain_implementation_bitwise(overrides: list[str]) -> None:
-    config = load_config(overrides=overrides)
+def test_physics_step_equals_plain_implementation_bitwise(
+    overrides: list[str], kernels: str
+) -> None:
+    """Either `[performance] kernels` path against the plain step, bit for bit."""
+    config = load_config(overrides=[*overrides, f"performance.kernels={kernels}"])
     fast, plain = SimulatedRobot(config, seed=3), SimulatedRobot(config, seed=3)
     q0 = fast.truth().q_rad
     target = q0 + np.array([0.02, -0.015, 0.01, 0.02, -0.01, 0.015, 0.02])
     for robot in (fast, plain):
         robot.write(JointCommand(target))
         robot.apply_force("push", robot.spec.push_body, np.array([0.0, 25.0, -5.0]))
+    assert (fast._kernel_state is not None) == (kernels == "numba")  # the path asked for ran
     integral = np.zeros(7)
     link_sum = np.zeros(7)
     for k in range(8):  # past the 6-step period: the setpoint holds, its velocity is zero

@@ -34,6 +34,7 @@ def ik_solver_settings_from_config(config: Config) -> IkSolverSettings:
         solver=config.ik.solver,
         damping=config.ik.damping,
         soft_main_task_weight=config.ik.soft_main_task_weight,
+        kernels=config.performance.kernels,
     )
 
 

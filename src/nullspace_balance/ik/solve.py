@@ -27,10 +27,12 @@ from __future__ import annotations
 import math
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass
+from typing import Any
 
 import numpy as np
 
 from nullspace_balance.errors import IkInputError
+from nullspace_balance.kernels import use_numba
 from nullspace_balance.ik.backends import SOLVER_NAMES, available_solvers, make_workspace
 from nullspace_balance.ik.linear import IkMode, IkStep, LinearCondition, check_problem_size
 from nullspace_balance.ik.problem import IkProblem, ProblemWorkspace, build_ik_problem
@@ -67,8 +69,10 @@ class IkSolverSettings:
     singular_value_threshold: float = 1e-3
     equality_tolerance: float = 1e-9
     bound_tolerance: float = 1e-9
+    kernels: str = "python"  # `[performance] kernels`: "python", "numba" or "auto"
 
     def __post_init__(self) -> None:
+        use_numba(self.kernels)  # refuses an unknown mode (and "numba" without numba)
         if self.solver not in SOLVER_NAMES:
             raise IkInputError(
                 f"IkSolverSettings.solver: unknown solver {self.solver!r}; "
@@ -183,6 +187,14 @@ class IkSolver:
         self._J = np.empty((m, n))
         self._singular_values = _singular_values_function()
         self._well_conditioned = _well_conditioned_function(m, self._sv_threshold)
+        # `[performance] kernels`: the prepared path's checks in numba (ik/kernels.py), or None
+        self._kernels: tuple[Any, Any] | None = None
+        if use_numba(s.kernels):
+            from nullspace_balance.ik import kernels
+
+            self._kernels = (kernels.well_conditioned, kernels.clip_and_residual)
+            self._gram = np.empty((m, m))
+            self._sv_threshold_sq = self._sv_threshold * self._sv_threshold
 
     # ------------------------------------------------------------------------------------------
     def problem(
@@ -311,6 +323,8 @@ class IkSolver:
         hi: np.ndarray,
     ) -> IkStep | None:
         """`_solve_fast` after its type and shape checks (float64 C-contiguous arrays)."""
+        if self._kernels is not None:
+            return self._solve_prepared_compiled(self._kernels, J, dx, H, g, lo, hi)
         if self._sv_threshold > 0.0 and not self._well_conditioned(J):
             return None
         if not J.flags.writeable:  # the solvers take writable buffers only
@@ -330,6 +344,32 @@ class IkSolver:
         residual = max(map(abs, values))  # = max|r| (abs and max are exact)
         total = sum(values)
         if not residual <= self._eq_tol or total != total:  # max() skips NaN, sum() does not
+            return None
+        return IkStep.of(dq, IkMode.HARD, residual, status, iterations)
+
+    def _solve_prepared_compiled(
+        self,
+        kernels: tuple[Any, Any],
+        J: np.ndarray,
+        dx: np.ndarray,
+        H: np.ndarray,
+        g: np.ndarray,
+        lo: np.ndarray,
+        hi: np.ndarray,
+    ) -> IkStep | None:
+        """`_solve_prepared` with the conditioning test and the HARD checks in numba."""
+        well_conditioned, clip_and_residual = kernels
+        if self._sv_threshold > 0.0 and not well_conditioned(J, self._sv_threshold_sq, self._gram):
+            return None
+        if not J.flags.writeable:  # the solvers take writable buffers only
+            np.copyto(self._J, J)
+            J = self._J
+        x, status, iterations = self._backend.solve_hard(H, g, J, dx, lo, hi)
+        if x is None or type(x) is not np.ndarray or x.dtype != np.float64 or x.shape != lo.shape:
+            return None
+        dq = np.empty_like(x)
+        residual = clip_and_residual(x, lo, hi, J, dx, dq, self._bound_tol_sq)
+        if not 0.0 <= residual <= self._eq_tol:  # -1: bound violation; NaN: non-finite
             return None
         return IkStep.of(dq, IkMode.HARD, residual, status, iterations)
 

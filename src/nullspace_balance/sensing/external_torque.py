@@ -26,6 +26,7 @@ import numpy as np
 
 from nullspace_balance.config import Config
 from nullspace_balance.errors import ConfigError, DesignError
+from nullspace_balance.kernels import use_numba
 from nullspace_balance.model.build import ModelIndex, build_nominal_model
 from nullspace_balance.robot import SensorFrame
 from nullspace_balance.sensing.rest_offset import (
@@ -322,7 +323,12 @@ class MomentumObserver:
     """
 
     def __init__(
-        self, nominal_model: mujoco.MjModel, sample_time_s: float, gain_1_s: float
+        self,
+        nominal_model: mujoco.MjModel,
+        sample_time_s: float,
+        gain_1_s: float,
+        *,
+        kernels: str = "python",
     ) -> None:
         if not (math.isfinite(sample_time_s) and sample_time_s > 0.0):
             raise DesignError(f"sample time must be positive, got {sample_time_s}")
@@ -351,6 +357,12 @@ class MomentumObserver:
         self._t1 = np.zeros(n)
         self._t2 = np.zeros(n)
         self._kd_nominal = (gain_1_s, self.discrete_gain_1_s(sample_time_s))
+        # `[performance] kernels`: the update's arithmetic in one numba kernel, or None
+        self._kernel: Any = None
+        if use_numba(kernels):
+            from nullspace_balance.sensing.kernels import momentum_update
+
+            self._kernel = momentum_update
 
     @property
     def estimate_nm(self) -> np.ndarray:
@@ -407,7 +419,17 @@ class MomentumObserver:
         np.copyto(qd, frame.qd_rad_s)
         self._dyn.evaluate_into(frame.q_rad, qd, mass, bias)
         sigma, r, t1, t2, dm = self._sigma, self._r, self._t1, self._t2, self._dm
-        np.multiply(frame.tau_sensed_nm, dt, out=t1)  # period mean: exact integral
+        gain, kd = self._kd_nominal
+        if dt != self._T or gain != self.gain_1_s:
+            kd = self.discrete_gain_1_s(dt)
+        tau = frame.tau_sensed_nm
+        if self._kernel is not None and type(tau) is np.ndarray and tau.dtype == np.float64:
+            self._kernel(
+                sigma, r, tau, bias, self._bias_prev, mass, self._m_prev, qd, self._qd_prev,
+                self._p0, dt, kd,
+            )  # fmt: skip
+            return self._finish_update(frame, mass, bias, qd)
+        np.multiply(tau, dt, out=t1)  # period mean: exact integral
         sigma += t1
         np.add(bias, self._bias_prev, out=t1)
         t1 *= 0.5 * dt
@@ -422,16 +444,18 @@ class MomentumObserver:
         np.dot(mass, qd, out=t1)
         t1 -= self._p0
         t1 -= sigma
-        gain, kd = self._kd_nominal
-        if dt != self._T or gain != self.gain_1_s:
-            kd = self.discrete_gain_1_s(dt)
         np.multiply(t1, kd, out=r)
+        return self._finish_update(frame, mass, bias, qd)
+
+    def _finish_update(
+        self, frame: SensorFrame, mass: np.ndarray, bias: np.ndarray, qd: np.ndarray
+    ) -> np.ndarray:
         # the buffers of this step become the previous ones; the previous ones the next
         self._mass_next, self._m_prev = self._m_prev, mass
         self._bias_next, self._bias_prev = self._bias_prev, bias
         self._qd_next, self._qd_prev = self._qd_prev, qd
         self._t_prev = frame.t_s
-        return -r
+        return -self._r
 
 
 def make_external_torque_estimator(
@@ -441,10 +465,12 @@ def make_external_torque_estimator(
     *,
     momentum_gain_1_s: float,
     acceleration_filter_hz: float,
+    kernels: str = "python",
 ) -> ExternalTorqueEstimator:
-    """The estimator named by `kind` (config `interaction.touch_estimator`): one of ESTIMATOR_KINDS."""
+    """The estimator named by `kind` (config `interaction.touch_estimator`): one of ESTIMATOR_KINDS;
+    `kernels` is `[performance] kernels` (the momentum observer's update)."""
     if kind == "momentum":
-        return MomentumObserver(nominal_model, sample_time_s, momentum_gain_1_s)
+        return MomentumObserver(nominal_model, sample_time_s, momentum_gain_1_s, kernels=kernels)
     if kind == "inverse_dynamics":
         return InverseDynamicsEstimator(nominal_model, sample_time_s, acceleration_filter_hz)
     raise ConfigError(
@@ -492,6 +518,7 @@ def external_torque_estimator_from_config(
         config.control.sample_time_s,
         momentum_gain_1_s=c.momentum_observer_gain_1_s,
         acceleration_filter_hz=c.acceleration_filter_hz,
+        kernels=config.performance.kernels,
     )
     if config.nominal_model.torque_offset_nm:
         estimator = SensorOffsetCorrection(

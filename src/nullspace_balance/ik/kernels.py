@@ -1,0 +1,86 @@
+"""numba kernels of the IK solver's hot path (`IkSolver.solve_prepared`, `[performance] kernels`).
+
+`well_conditioned`: the Cholesky test of J J^T - t^2 I that `_well_conditioned_function` runs with
+LAPACK (the same decision except for sigma_min within round-off of the threshold);
+`clip_and_residual`: the HARD step's clip to the bounds, its bound check and max |J dq - dx|
+(NaN propagates as through np.maximum / np.minimum). Imported only when the kernels are selected.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+from nullspace_balance.kernels import jit
+
+
+@jit
+def well_conditioned(J: np.ndarray, threshold_sq: float, work: np.ndarray) -> bool:
+    """True iff J J^T - threshold_sq I is positive definite (sigma_min(J) > threshold)."""
+    m, n = J.shape
+    for i in range(m):
+        for j in range(i + 1):
+            s = 0.0
+            for k in range(n):
+                s += J[i, k] * J[j, k]
+            if i == j:
+                s -= threshold_sq
+            work[i, j] = s
+    for j in range(m):
+        d = work[j, j]
+        for k in range(j):
+            d -= work[j, k] * work[j, k]
+        if not d > 0.0:  # also False for NaN
+            return False
+        d = math.sqrt(d)
+        work[j, j] = d
+        for i in range(j + 1, m):
+            s = work[i, j]
+            for k in range(j):
+                s -= work[i, k] * work[j, k]
+            work[i, j] = s / d
+    return True
+
+
+@jit
+def clip_and_residual(
+    x: np.ndarray,
+    lo: np.ndarray,
+    hi: np.ndarray,
+    J: np.ndarray,
+    dx: np.ndarray,
+    dq_out: np.ndarray,
+    bound_tol_sq: float,
+) -> float:
+    """dq = min(max(x, lo), hi) into dq_out; -1.0 if ||x - dq||^2 > bound_tol_sq (or NaN), else
+    max_i |(J dq - dx)_i| (NaN if any entry is NaN)."""
+    n = x.shape[0]
+    violation = 0.0
+    for i in range(n):
+        v = x[i]
+        a = lo[i]
+        b = hi[i]
+        if v != v or a != a or b != b:
+            v = math.nan
+        else:
+            if v < a:
+                v = a
+            if v > b:
+                v = b
+        dq_out[i] = v
+        e = x[i] - v
+        violation += e * e
+    if not violation <= bound_tol_sq:
+        return -1.0
+    residual = 0.0
+    for i in range(J.shape[0]):
+        s = 0.0
+        for j in range(n):
+            s += J[i, j] * dq_out[j]
+        r = s - dx[i]
+        if r != r:
+            return math.nan
+        if abs(r) > residual:
+            residual = abs(r)
+    return residual
