@@ -28,7 +28,9 @@ Every path follows the same horizontal circle of the flange (radius 2 cm, 1 Hz) 
 - lean reference: the paper's problem written for speed and nothing else (MuJoCo kinematics and site
   Jacobian into preallocated arrays, the 5 main-task rows, constant minimum-norm cost and velocity
   bounds, daqp called directly; no checks, no fallback, no subtask objects).
-Medians and p99 in microseconds, each path's median as a ratio to mink's (< 1: faster) and mink's
+Our rows run once per `[performance] kernels` setting (python; numba where installed), and the
+IK step also with `ik.priorities = "strict"` (the subtask levels in sequence, issue 14) and with
+`ik.method = "pseudoinverse"` (the eq. 11 baseline). Medians and p99 in microseconds, each path's median as a ratio to mink's (< 1: faster) and mink's
 median over the path's ("x faster"). Then the closed-loop real-time factor of `stabilize` and
 `interact` (1 kHz physics, 6 ms control, truth and log per step; no rendering, the figures are drawn
 after the timed loop), as the scenarios report it. The machine is noisy: run it more than once.
@@ -73,8 +75,8 @@ def _stats(samples_us: list[float]) -> tuple[float, float]:
     return float(np.median(v)), float(np.percentile(v, 99))
 
 
-def _controller() -> tuple[NullspaceBalanceController, SensorFrame]:
-    config = load_config(overrides=["pendulum.locked=true"])
+def _controller(extra: tuple[str, ...] = ()) -> tuple[NullspaceBalanceController, SensorFrame]:
+    config = load_config(overrides=["pendulum.locked=true", *extra])
     robot = SimulatedRobot(config, seed=0)
     controller = NullspaceBalanceController(config, robot.description)
     frame = robot.read()
@@ -83,9 +85,10 @@ def _controller() -> tuple[NullspaceBalanceController, SensorFrame]:
     return controller, frame
 
 
-def ours_ik_step(n: int) -> tuple[list[float], float]:
-    """`RedundantIk.step` alone toward the circle (x_d due now, x_d_dot over the period)."""
-    controller, frame = _controller()
+def ours_ik_step(n: int, extra: tuple[str, ...] = ()) -> tuple[list[float], float]:
+    """`RedundantIk.step` alone toward the circle (x_d due now, x_d_dot over the period), with
+    the configuration overrides `extra` (kernels, `ik.priorities`, `ik.method`)."""
+    controller, frame = _controller(extra)
     ik: RedundantIk = controller.ik
     p0 = ik.flange_position(ik.q_cmd_rad)
     x_d = p0[:2].copy()
@@ -164,8 +167,8 @@ def lean_reference(n: int) -> tuple[list[float], float]:
     return times, float(np.linalg.norm(data.site_xpos[site][:2] - _circle(p0, n)))
 
 
-def ours_ik(n: int) -> tuple[list[float], float]:
-    controller, frame = _controller()
+def ours_ik(n: int, extra: tuple[str, ...] = ()) -> tuple[list[float], float]:
+    controller, frame = _controller(extra)
     ik: RedundantIk = controller.ik
     p0 = ik.flange_position(ik.q_cmd_rad)
     times = []
@@ -178,8 +181,8 @@ def ours_ik(n: int) -> tuple[list[float], float]:
     return times, float(error)
 
 
-def ours_whole_step(n: int) -> list[float]:
-    config = load_config(overrides=["pendulum.locked=true"])
+def ours_whole_step(n: int, extra: tuple[str, ...] = ()) -> list[float]:
+    config = load_config(overrides=["pendulum.locked=true", *extra])
     robot = SimulatedRobot(config, seed=0)
     controller = NullspaceBalanceController(config, robot.description)
     frame = robot.read()
@@ -196,11 +199,13 @@ def ours_whole_step(n: int) -> list[float]:
     return times
 
 
-def _full_stack_controller(robot: SimulatedRobot, frame: SensorFrame) -> NullspaceBalanceController:
+def _full_stack_controller(
+    robot: SimulatedRobot, frame: SensorFrame, extra: tuple[str, ...] = ()
+) -> NullspaceBalanceController:
     """A controller reset at `frame` with every subtask of the stack factory active."""
     from nullspace_balance.devices.base import ScriptedDevice
 
-    config = load_config(overrides=["interaction.joint_limit_weight=0.05"])
+    config = load_config(overrides=["interaction.joint_limit_weight=0.05", *extra])
     controller = NullspaceBalanceController(config, robot.description)
     controller.reset(frame)
     kin = controller.kinematics
@@ -214,10 +219,10 @@ def _full_stack_controller(robot: SimulatedRobot, frame: SensorFrame) -> Nullspa
     return controller
 
 
-def ours_full_step(n: int) -> tuple[list[float], int]:
+def ours_full_step(n: int, extra: tuple[str, ...] = ()) -> tuple[list[float], int]:
     """The whole step with every subtask, on `n` frames recorded from a balancing closed loop
     (pushed sideways at the flange in its second half), replayed into a fresh controller."""
-    config = load_config()
+    config = load_config(overrides=list(extra))
     robot = SimulatedRobot(config, seed=0)
     frame = robot.read()
     recorder = _full_stack_controller(robot, frame)
@@ -230,7 +235,7 @@ def ours_full_step(n: int) -> tuple[list[float], int]:
         frames.append(f)
         robot.write(recorder.step(f).command)
         robot.wait_for_next_cycle()
-    controller = _full_stack_controller(robot, frames[0])
+    controller = _full_stack_controller(robot, frames[0], extra)
     times = []
     for f in frames[1:]:
         t0 = CLOCK_NS()
@@ -239,13 +244,13 @@ def ours_full_step(n: int) -> tuple[list[float], int]:
     return times, len(controller.subtasks)
 
 
-def closed_loop_rtf(name: str) -> dict[str, float]:
+def closed_loop_rtf(name: str, extra: tuple[str, ...] = ()) -> dict[str, float]:
     """The scenario's own figures: real-time factor of its timed loop, median step in the loop."""
     from nullspace_balance.scenarios.base import RunRequest
     from nullspace_balance.scenarios.catalogue import get_scenario
 
     scenario = get_scenario(name)
-    config = load_config(None, (), extra=scenario.config_defaults)
+    config = load_config(None, list(extra), extra=scenario.config_defaults)
     result = scenario.run(RunRequest(config, 0, scenario.default_duration_s))
     m = result.metrics
     return {
@@ -327,16 +332,29 @@ def pink_ik(n: int) -> tuple[list[float], float] | None:
     return times, float(np.linalg.norm(reached[:2] - _circle(p0, n)))
 
 
+def kernel_settings() -> tuple[str, ...]:
+    """The `[performance] kernels` settings to time: python, and numba where it is installed."""
+    from nullspace_balance.kernels import numba_available
+
+    return ("python", "numba") if numba_available() else ("python",)
+
+
 def main(n: int) -> None:
-    ik_times, ik_error = ours_ik(n)
-    step_times, step_error = ours_ik_step(n)
-    rows = [
-        ("ours: IK step (RedundantIk.step)", step_times, step_error),
-        ("ours: IK step (follow)", ik_times, ik_error),
-        ("ours: whole control step", ours_whole_step(n), float("nan")),
-    ]
-    full_times, n_subtasks = ours_full_step(n)
-    rows.append((f"ours: whole step, {n_subtasks} subtasks", full_times, float("nan")))
+    rows: list[tuple[str, list[float], float]] = []
+    for kernels in kernel_settings():
+        k = (f"performance.kernels={kernels}",)
+        tag = f"[{kernels}]"
+        step_times, step_error = ours_ik_step(n, k)
+        rows.append((f"ours {tag}: IK step", step_times, step_error))
+        ik_times, ik_error = ours_ik(n, k)
+        rows.append((f"ours {tag}: IK step (follow)", ik_times, ik_error))
+        strict_times, strict_error = ours_ik_step(n, (*k, "ik.priorities=strict"))
+        rows.append((f"ours {tag}: IK step, strict", strict_times, strict_error))
+        pinv_times, pinv_error = ours_ik_step(n, (*k, "ik.method=pseudoinverse"))
+        rows.append((f"ours {tag}: IK step, eq. 11 pinv", pinv_times, pinv_error))
+        rows.append((f"ours {tag}: whole control step", ours_whole_step(n, k), float("nan")))
+        full_times, n_subtasks = ours_full_step(n, k)
+        rows.append((f"ours {tag}: whole step, {n_subtasks} subtasks", full_times, float("nan")))
     clock = "thread CPU" if CLOCK_NS is time.thread_time_ns else "wall"
     print(f"{n} steps of a 2 cm / 1 Hz flange circle at Ta = 6 ms ({clock} clock)")
     peer = mink_ik(n)
@@ -352,19 +370,26 @@ def main(n: int) -> None:
     lean_times, lean_error = lean_reference(n)
     rows.append(("lean reference (daqp direct)", lean_times, lean_error))
     base = _stats(peer[0])[0] if peer is not None else float("nan")
-    header = f"{'path':34s} {'median_us':>10s} {'p99_us':>10s} {'vs mink':>8s} {'x faster':>9s}"
+    header = f"{'path':40s} {'median_us':>10s} {'p99_us':>10s} {'vs mink':>8s} {'x faster':>9s}"
     print(f"{header} {'final_err_mm':>13s}")
     for name, samples, error in rows:
         med, p99 = _stats(samples)
         print(
-            f"{name:34s} {med:10.1f} {p99:10.1f} {med / base:8.2f} {base / med:9.2f} "
+            f"{name:40s} {med:10.1f} {p99:10.1f} {med / base:8.2f} {base / med:9.2f} "
             f"{1e3 * error:13.3f}"
         )
     print("closed loop (wall clock; no rendering):")
-    print(f"{'scenario':12s} {'sim_s':>6s} {'real_time_factor':>17s} {'step_median_us':>15s}")
+    print(
+        f"{'scenario':12s} {'kernels':8s} {'sim_s':>6s} {'real_time_factor':>17s} "
+        f"{'step_median_us':>15s}"
+    )
     for name in ("stabilize", "interact"):
-        r = closed_loop_rtf(name)
-        print(f"{name:12s} {r['duration_s']:6.1f} {r['rtf']:17.1f} {r['step_us']:15.1f}")
+        for kernels in kernel_settings():
+            r = closed_loop_rtf(name, (f"performance.kernels={kernels}",))
+            print(
+                f"{name:12s} {kernels:8s} {r['duration_s']:6.1f} {r['rtf']:17.1f} "
+                f"{r['step_us']:15.1f}"
+            )
 
 
 if __name__ == "__main__":
