@@ -20,6 +20,8 @@ import numpy as np
 
 from nullspace_balance.errors import LogFormatError
 
+_FLOAT64 = np.dtype(np.float64)
+
 CriticalSection = Callable[[], AbstractContextManager[object]]
 """A block that a signal must not cut in half (the runner defers SIGINT/SIGTERM to its end)."""
 
@@ -86,16 +88,19 @@ class CsvLogStream:
 class _Column:
     """One signal's samples in a preallocated float64 buffer (rows x width), doubled when full."""
 
-    __slots__ = ("buffer", "flat", "width", "rows")
+    __slots__ = ("buffer", "flat", "width", "shape", "rows", "capacity")
 
     def __init__(self, width: int, capacity: int = 1024) -> None:
         self.width = width
+        self.shape = (width,)
         self.buffer = np.empty((capacity, width))
         self.flat = self.buffer[:, 0] if width == 1 else self.buffer  # a view
         self.rows = 0
+        self.capacity = capacity
 
     def grow(self) -> None:
-        bigger = np.empty((2 * self.buffer.shape[0], self.width))
+        self.capacity *= 2
+        bigger = np.empty((self.capacity, self.width))
         bigger[: self.rows] = self.buffer[: self.rows]
         self.buffer = bigger
         self.flat = bigger[:, 0] if self.width == 1 else bigger
@@ -131,8 +136,27 @@ class TimeSeriesLog:
                 for name, value in sample.items():
                     self._write(name, value)
             return
+        float64 = _FLOAT64
         with self._critical():
+            columns = self._columns
             for name, value in signals.items():
+                # the usual sample: a float or a float64 vector of the column's size, room left
+                column = columns.get(name)
+                if column is not None and column.rows < column.capacity:
+                    kind = type(value)
+                    if column.width == 1:
+                        if kind is float or kind is np.float64 or kind is int:
+                            column.flat[column.rows] = value
+                            column.rows += 1
+                            continue
+                    elif (
+                        kind is np.ndarray
+                        and value.dtype == float64
+                        and value.shape == column.shape
+                    ):
+                        column.flat[column.rows] = value
+                        column.rows += 1
+                        continue
                 self._write(name, value)
 
     def _write(self, name: str, value: Any) -> None:
@@ -155,7 +179,7 @@ class TimeSeriesLog:
             raise LogFormatError(
                 f"log signal {name!r}: {width} values after {column.width} in earlier samples"
             )
-        if column.rows == column.buffer.shape[0]:
+        if column.rows == column.capacity:
             column.grow()
         column.flat[column.rows] = value
         column.rows += 1

@@ -116,6 +116,27 @@ class ControlStep:
     step_time_us: float
     tau_ext_nm: np.ndarray  # external joint torque estimate (paper sign, -J^T F)
 
+    @classmethod
+    def of(
+        cls,
+        command: JointCommand,
+        balance: BalanceCommand,
+        ik: IkStep,
+        x_d_xy_m: np.ndarray,
+        stopped: bool,
+        stop_reason: StopReason,
+        step_time_us: float,
+        tau_ext_nm: np.ndarray,
+    ) -> ControlStep:
+        """The same as ``ControlStep(...)``, built without the frozen dataclass's per-field
+        ``object.__setattr__`` (the hot path)."""
+        step = object.__new__(cls)
+        step.__dict__.update(
+            command=command, balance=balance, ik=ik, x_d_xy_m=x_d_xy_m, stopped=stopped,
+            stop_reason=stop_reason, step_time_us=step_time_us, tau_ext_nm=tau_ext_nm,
+        )  # fmt: skip
+        return step
+
 
 class NullspaceBalanceController:
     """Balances the rod with the main task while the subtasks use the two redundant DOF."""
@@ -258,7 +279,9 @@ class NullspaceBalanceController:
         """One control period Ta."""
         t0 = time.perf_counter()
         ee_xy = self.ik.flange_position(frame.q_rad)[:2]  # kinematics at the measured q
-        tilt_world = tilt_in_world(self._usable_tilt(frame), self.kinematics.flange.R_world)
+        kin = self.kinematics
+        R_world_flange = kin.data.site_xmat[kin.index.flange_site].reshape(3, 3)  # = flange.R_world
+        tilt_world = tilt_in_world(self._usable_tilt(frame), R_world_flange)
         bal = self.balance.step(tilt_world, ee_xy)  # its x_d is due at t_{k+1}
         tau_ext = self.external_torque.update(frame)  # eq. 25's tau_sens - tau_nom
         ik, x_target = self.follow(frame, bal.x_d_xy_m, tau_ext)
@@ -270,7 +293,7 @@ class NullspaceBalanceController:
             tau_ext,
         )
         self.ik.q_cmd_rad = np.array(verdict.command.q_target_rad)
-        return ControlStep(
+        return ControlStep.of(
             command=verdict.command,
             balance=bal,
             ik=ik,

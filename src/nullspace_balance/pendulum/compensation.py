@@ -132,7 +132,12 @@ class CartesianCompensator:
         self._settings = settings
         self._n = int(n_axes)
         _, _, self._b, self._a = compensator_coefficients(settings)
-        self._z = np.zeros((2, self._n))  # direct form II transposed states
+        # the coefficients as Python floats (the hot path runs on floats: the same IEEE operations)
+        self._bf = tuple(float(v) for v in self._b)
+        self._af = tuple(float(v) for v in self._a)
+        # direct form II transposed states per axis, as Python floats
+        self._z0 = [0.0] * self._n
+        self._z1 = [0.0] * self._n
         self._initialized = False
 
     @property
@@ -159,10 +164,10 @@ class CartesianCompensator:
 
     def reset(self, initial_value: np.ndarray | float) -> None:
         """Put the filter at steady state for a constant input ``initial_value`` (output equal)."""
-        u0 = self._vector(initial_value)
-        b, a = self._b, self._a
-        self._z[1] = (b[2] - a[2]) * u0
-        self._z[0] = (b[1] - a[1]) * u0 + self._z[1]
+        u0 = self._vector(initial_value).tolist()
+        b, a = self._bf, self._af
+        self._z1 = [(b[2] - a[2]) * u for u in u0]
+        self._z0 = [(b[1] - a[1]) * u + z1 for u, z1 in zip(u0, self._z1, strict=True)]
         self._initialized = True
 
     def step(self, value: np.ndarray | float) -> np.ndarray:
@@ -170,11 +175,16 @@ class CartesianCompensator:
         u = self._vector(value)
         if not self._initialized:
             self.reset(u)
-        b, a, z = self._b, self._a, self._z
-        y = b[0] * u + z[0]
-        z[0] = b[1] * u - a[1] * y + z[1]
-        z[1] = b[2] * u - a[2] * y
-        return y
+        b0, b1, b2 = self._bf[0], self._bf[1], self._bf[2]
+        a1, a2 = self._af[1], self._af[2]
+        z0, z1 = self._z0, self._z1
+        y = []
+        for i, x in enumerate(u.tolist()):
+            yi = b0 * x + z0[i]
+            z0[i] = b1 * x - a1 * yi + z1[i]
+            z1[i] = b2 * x - a2 * yi
+            y.append(yi)
+        return np.array(y)
 
 
 @dataclass(frozen=True, eq=False)

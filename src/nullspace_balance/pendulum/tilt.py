@@ -29,7 +29,20 @@ def tilt_from_axis(axis: np.ndarray) -> np.ndarray:
 
 
 def tilt_in_world(tilt_flange_rad: np.ndarray, R_world_flange: np.ndarray) -> np.ndarray:
-    """A reading in flange axes as the angles about the world's x and y axes (NaN stays NaN)."""
-    if not (math.isfinite(tilt_flange_rad[0]) and math.isfinite(tilt_flange_rad[1])):
+    """A reading in flange axes as the angles about the world's x and y axes (NaN stays NaN).
+
+    `tilt_from_axis(R @ rod_axis(tilt))` on Python floats (the hot path: one call per step)."""
+    a, b = float(tilt_flange_rad[0]), float(tilt_flange_rad[1])
+    if not (math.isfinite(a) and math.isfinite(b)):
         return np.full(2, np.nan)
-    return tilt_from_axis(R_world_flange @ rod_axis(tilt_flange_rad))
+    if type(R_world_flange) is np.ndarray and R_world_flange.shape == (3, 3):
+        r00, r01, r02, r10, r11, r12, r20, r21, r22 = R_world_flange.ravel().tolist()
+    else:
+        return tilt_from_axis(np.asarray(R_world_flange, dtype=float) @ rod_axis(np.array([a, b])))
+    cb = math.cos(b)
+    u0, u1, u2 = math.sin(b), -math.sin(a) * cb, math.cos(a) * cb
+    x = r00 * u0 + r01 * u1 + r02 * u2
+    y = r10 * u0 + r11 * u1 + r12 * u2
+    z = r20 * u0 + r21 * u1 + r22 * u2
+    norm = math.sqrt(x * x + y * y + z * z)
+    return np.array([math.atan2(-y, z), math.asin(max(-1.0, min(1.0, x / norm)))])
