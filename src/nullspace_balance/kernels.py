@@ -46,4 +46,5 @@ def jit(fn: F) -> F:
     """numba.njit(cache=True) of `fn` (compiled at its first call; numba must be importable)."""
     import numba
 
-    return numba.njit(cache=True, nogil=True)(fn)  # type: ignore[no-any-return]
+    compiled: F = numba.njit(cache=True, nogil=True)(fn)  # type: ignore[assignment]
+    return compiled

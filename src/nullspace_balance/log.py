@@ -88,7 +88,7 @@ class CsvLogStream:
 class _Column:
     """One signal's samples in a preallocated float64 buffer (rows x width), doubled when full."""
 
-    __slots__ = ("buffer", "flat", "width", "shape", "rows", "capacity")
+    __slots__ = ("buffer", "capacity", "flat", "rows", "shape", "width")
 
     def __init__(self, width: int, capacity: int = 1024) -> None:
         self.width = width

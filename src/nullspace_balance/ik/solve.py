@@ -32,10 +32,10 @@ from typing import Any
 import numpy as np
 
 from nullspace_balance.errors import IkInputError
-from nullspace_balance.kernels import use_numba
 from nullspace_balance.ik.backends import SOLVER_NAMES, available_solvers, make_workspace
 from nullspace_balance.ik.linear import IkMode, IkStep, LinearCondition, check_problem_size
 from nullspace_balance.ik.problem import IkProblem, ProblemWorkspace, build_ik_problem
+from nullspace_balance.kernels import use_numba
 
 _FLOAT64 = np.dtype(np.float64)
 

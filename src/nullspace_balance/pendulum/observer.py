@@ -280,7 +280,6 @@ class PlaneObserver:
         self._x = x_new
         return self._x.copy()
 
-
     def update_pair(self, y0: float, y1: float, u_applied_previous: float) -> np.ndarray:
         """`update(np.array([y0, y1]), u)` for a plane with two measurements, given as floats;
         a finite step runs as one product (`_G`), anything else through `update`."""

@@ -56,10 +56,7 @@ def joint_setpoint_and_acceleration(
     for i in range(n):
         error = q_d[i] - q[i]
         acc = error * kp
-        if velocity_feedforward:
-            tmp = qd_d[i] - qd[i]
-        else:
-            tmp = 0.0 - qd[i]
+        tmp = qd_d[i] - qd[i] if velocity_feedforward else 0.0 - qd[i]
         acc = acc + tmp * kd
         if ki > 0.0:
             v = integral[i] + error * dt
