@@ -307,7 +307,20 @@ def _fast(step: ControlStep) -> dict[str, np.ndarray]:
     }  # fmt: skip
 
 
+_RECORDED: dict[tuple[str, float], list[SensorFrame]] = {}  # per test process: both kernel paths
+
+
 def _record_frames(
+    monkeypatch: pytest.MonkeyPatch, scenario: str, duration_s: float
+) -> list[SensorFrame]:
+    """`_recorded_frames`, once per scenario and test process (the kernel variants share them)."""
+    key = (scenario, duration_s)
+    if key not in _RECORDED:
+        _RECORDED[key] = _recorded_frames(monkeypatch, scenario, duration_s)
+    return _RECORDED[key]
+
+
+def _recorded_frames(
     monkeypatch: pytest.MonkeyPatch, scenario: str, duration_s: float
 ) -> list[SensorFrame]:
     """The frames the first controller of a short run of `scenario` was reset with and stepped
