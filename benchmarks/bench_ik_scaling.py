@@ -114,7 +114,7 @@ def main() -> None:
     for n in JOINTS:
         medians[n] = []
         for rows in ROWS:
-            times = run(n, rows, args.steps, seed=n)[200:]  # after a warm-up
+            times = run(n, rows, args.steps, seed=n)[min(200, args.steps // 4) :]  # warm-up
             med, p99 = float(np.median(times)), float(np.percentile(times, 99))
             medians[n].append(med)
             print(f"{n:6d} {rows:5d} {med:10.1f} {p99:10.1f}")
