@@ -100,24 +100,25 @@ class LinearCondition:
             and A.dtype == _FLOAT64
             and a.dtype == _FLOAT64
             and A.ndim == 2
-            and A.shape[0] >= 1
-            and A.shape[1] >= 1
-            and a.shape == (A.shape[0],)
             and type(weight) is float
             and 0.0 <= weight < math.inf  # False for NaN
             and type(name) is str
-            # x.x is finite iff x is (or it overflows: then the constructor decides precisely)
-            and math.isfinite(np.vdot(A, A))
-            and math.isfinite(np.vdot(a, a))
         ):
-            A.setflags(write=False)
-            a.setflags(write=False)
-            condition = object.__new__(cls)
-            object.__setattr__(condition, "A", A)
-            object.__setattr__(condition, "a", a)
-            object.__setattr__(condition, "weight", weight)
-            object.__setattr__(condition, "name", name)
-            return condition
+            k, n = A.shape
+            # x.x is finite iff x is (or it overflows: then the constructor decides precisely);
+            # one test for both arrays
+            if (
+                k >= 1
+                and n >= 1
+                and a.shape == (k,)
+                and math.isfinite(np.vdot(A, A) + a.dot(a))
+            ):
+                A.setflags(write=False)
+                a.setflags(write=False)
+                condition = object.__new__(cls)
+                # the frozen dataclass's fields, set without its per-field object.__setattr__
+                condition.__dict__.update(A=A, a=a, weight=weight, name=name)
+                return condition
         return cls(A, a, weight, name)
 
     @property
