@@ -102,3 +102,22 @@ def test_wall_clock_figures_are_split_off_with_their_nesting() -> None:
         "control_step_us_median": 120.0,
         "case_a": {"wall_time_s": 1.0},
     }
+
+
+def test_the_preallocated_columns_keep_every_sample_past_their_growth() -> None:
+    """3000 samples (the columns start at 1024 rows and double): each signal's array is the
+    stack of what was appended, scalars as (n,), vectors as (n, k), ints and numpy floats as
+    floats; a sample's vector of another size is refused."""
+    rng = np.random.default_rng(3)
+    log = TimeSeriesLog()
+    q, t, mode = rng.normal(size=(3000, 7)), rng.normal(size=3000), rng.integers(0, 3, 3000)
+    for k in range(3000):
+        log.append(t_s=np.float64(t[k]), q_rad=q[k], mode=int(mode[k]), one=[t[k]])
+        q[k, 0] = 99.0  # the log kept a copy, not the caller's array
+    arrays = log.arrays()
+    assert len(log) == 3000
+    assert np.array_equal(arrays["t_s"], t) and np.array_equal(arrays["one"], t)
+    assert arrays["q_rad"].shape == (3000, 7) and not np.any(arrays["q_rad"][:, 0] == 99.0)
+    assert arrays["mode"].dtype == np.float64 and np.array_equal(arrays["mode"], mode)
+    with pytest.raises(LogFormatError, match="q_rad"):
+        log.append(t_s=0.0, q_rad=np.zeros(6), mode=0, one=0.0)
