@@ -107,12 +107,7 @@ class LinearCondition:
             k, n = A.shape
             # x.x is finite iff x is (or it overflows: then the constructor decides precisely);
             # one test for both arrays
-            if (
-                k >= 1
-                and n >= 1
-                and a.shape == (k,)
-                and math.isfinite(np.vdot(A, A) + a.dot(a))
-            ):
+            if k >= 1 and n >= 1 and a.shape == (k,) and math.isfinite(np.vdot(A, A) + a.dot(a)):
                 A.setflags(write=False)
                 a.setflags(write=False)
                 condition = object.__new__(cls)
