@@ -1,6 +1,6 @@
 """Time the 6 ms control step and its parts on frames recorded from a closed-loop `stabilize` run.
 
-    python benchmarks/bench_control_step.py [n_steps]
+    python benchmarks/bench_control_step.py [n_steps] [--kernels auto|python|numba]
 
 Prints median and p99 [us] of the whole step and of each stage, measured by replaying the recorded
 sensor frames into a fresh controller (the same inputs for every variant); then the plant's control
@@ -26,9 +26,11 @@ from nullspace_balance.ik.subtasks import SubtaskContext
 from nullspace_balance.robot import JointCommand, SensorFrame
 from nullspace_balance.sim.plant import SimulatedRobot
 
+OVERRIDES: list[str] = []  # `--kernels MODE` adds performance.kernels=MODE
+
 
 def record(n_steps: int) -> tuple[list[SensorFrame], SimulatedRobot]:
-    config = load_config()
+    config = load_config(overrides=OVERRIDES)
     robot = SimulatedRobot(config, seed=0)
     controller = NullspaceBalanceController(config, robot.description)
     frame = robot.read()
@@ -44,7 +46,7 @@ def record(n_steps: int) -> tuple[list[SensorFrame], SimulatedRobot]:
 
 
 def fresh_controller(robot: SimulatedRobot, first: SensorFrame) -> NullspaceBalanceController:
-    config = load_config()
+    config = load_config(overrides=OVERRIDES)
     controller = NullspaceBalanceController(config, robot.description)
     controller.reset(first)
     controller.install(StackRequest())
@@ -107,7 +109,14 @@ def main(n_steps: int) -> None:
         verdict = c.supervisor.check(c.ik.q_cmd_rad + ik.dq_rad, np.zeros(2), 0)
         stages["supervisor"].append((time.perf_counter_ns() - t0) / 1e3)
         c.ik.q_cmd_rad = np.array(verdict.command.q_target_rad)
-    print(f"control step of the default `stabilize` stack, {len(rest)} recorded frames")
+    from nullspace_balance.kernels import use_numba
+
+    kernels = load_config(overrides=OVERRIDES).performance.kernels
+    path = "numba" if use_numba(kernels) else "python"
+    print(
+        f"control step of the default `stabilize` stack, {len(rest)} recorded frames "
+        f"([performance] kernels = {kernels!r}: {path})"
+    )
     print(f"{'stage':32s} {'median us':>10s} {'p99 us':>10s}")
     for name, values in [("whole step", whole), *stages.items()]:
         v = np.array(values)
@@ -144,6 +153,12 @@ def plant_period(robot: SimulatedRobot, n_periods: int) -> None:
 
 
 if __name__ == "__main__":
-    n = int(sys.argv[1]) if len(sys.argv) > 1 else 1000
+    args = sys.argv[1:]
+    if "--kernels" in args:
+        i = args.index("--kernels")
+        OVERRIDES.append(f"performance.kernels={args[i + 1]}")
+        del args[i : i + 2]
+    n = int(args[0]) if args else 1000
     main(n)
-    plant_period(SimulatedRobot(load_config(overrides=["pendulum.locked=true"]), seed=0), n)
+    locked = load_config(overrides=["pendulum.locked=true", *OVERRIDES])
+    plant_period(SimulatedRobot(locked, seed=0), n)
