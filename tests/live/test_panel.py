@@ -94,6 +94,11 @@ class _PageViewer:
         self.count += 1
         if 300 <= self.count < 700:
             _post(self.panel, "api/twist", {"twist": [0, 0.1, 0, 0, 0, 0]})
+        if 700 <= self.count < 720:
+            # the page's inputs age in wall time: pace 20 released syncs at the real 6 ms (0.12 s >
+            # interaction.device_timeout_s = 0.1 s), as the real-time loop would, so the jog is stale by
+            # sync 720 however much faster than real time this loop runs
+            time.sleep(0.006)
         if 900 <= self.count < 1230:
             _post(self.panel, "api/push", {"force_n": [0, -20, 0]})
         self.elbow_y.append(float(self.data.site("elbow").xpos[1]))
