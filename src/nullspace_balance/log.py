@@ -110,6 +110,49 @@ class _Column:
         return self.flat[:n].copy()
 
 
+class LogRow:
+    """One preallocated row of a fixed set of signals, filled in place every sample and recorded
+    by `TimeSeriesLog.append_row` (one copy into a preallocated table; no per-sample dict).
+
+    `values` is the row (float64); `slot(name)` is where a signal sits in it: an int for a scalar
+    signal, a slice for a vector; `view(name)` the vector's view into `values`."""
+
+    __slots__ = ("capacity", "layout", "slots", "values", "width")
+
+    def __init__(self, layout: Mapping[str, int], capacity: int = 1024) -> None:
+        slots: dict[str, int | slice] = {}
+        start = 0
+        for name, width in layout.items():
+            if width < 1:
+                raise LogFormatError(f"log signal {name!r}: width {width}, expected >= 1")
+            slots[name] = start if width == 1 else slice(start, start + width)
+            start += width
+        self.layout = dict(layout)
+        self.slots = slots
+        self.width = start
+        self.values = np.zeros(start)
+        self.capacity = max(1, capacity)
+
+    def slot(self, name: str) -> int | slice:
+        """Where signal `name` sits in `values`."""
+        return self.slots[name]
+
+    def view(self, name: str) -> np.ndarray:
+        """The vector signal's view into `values` (write it in place)."""
+        where = self.slots[name]
+        if isinstance(where, int):
+            raise LogFormatError(f"log signal {name!r} is a scalar: write values[slot(name)]")
+        return self.values[where]
+
+    def signals(self) -> dict[str, Any]:
+        """The row as `TimeSeriesLog.append` keywords (floats and copies)."""
+        v = self.values
+        return {
+            name: float(v[where]) if isinstance(where, int) else v[where].copy()
+            for name, where in self.slots.items()
+        }
+
+
 class TimeSeriesLog:
     """Append-only table of named signals (scalars or fixed-size vectors) sampled per control step.
 
@@ -126,6 +169,41 @@ class TimeSeriesLog:
         self._columns: dict[str, _Column] = {}
         self._stream = stream
         self._critical = critical
+        # the tables of `append_row`: one (rows x row width) column per LogRow, and the order in
+        # which every signal first appeared (columns and rows' signals together)
+        self._tables: dict[int, tuple[LogRow, _Column]] = {}
+        self._order: dict[str, tuple[_Column, int | slice] | None] = {}
+
+    def append_row(self, row: LogRow, extra: Mapping[str, Any] | None = None) -> None:
+        """Record `row.values` (one sample of each of its signals) and, in the same sample, the
+        `extra` signals as `append` does. With a stream the sample goes through `append`."""
+        if self._stream is not None:
+            signals = row.signals()
+            if extra:
+                signals.update(extra)
+            self.append(**signals)
+            return
+        entry = self._tables.get(id(row))
+        if entry is None:
+            entry = self._register(row)
+        table = entry[1]
+        with self._critical():
+            if table.rows == table.capacity:
+                table.grow()
+            table.buffer[table.rows] = row.values
+            table.rows += 1
+        if extra:
+            self.append(**extra)
+
+    def _register(self, row: LogRow) -> tuple[LogRow, _Column]:
+        clash = [n for n in row.slots if n in self._order]
+        if clash:
+            raise LogFormatError(f"log signals {clash} are already logged elsewhere in this log")
+        table = _Column(row.width, row.capacity)
+        entry = self._tables[id(row)] = (row, table)
+        for name, where in row.slots.items():
+            self._order[name] = (table, where)
+        return entry
 
     def append(self, **signals: Any) -> None:
         """Record one sample of each named signal (a float, or a flat array of fixed size)."""
@@ -174,7 +252,10 @@ class TimeSeriesLog:
                 scalar = True
         width = 1 if scalar else int(value.size)
         if column is None:
+            if name in self._order:
+                raise LogFormatError(f"log signal {name!r} is already logged by a LogRow")
             column = self._columns[name] = _Column(width)
+            self._order[name] = None
         elif column.width != width:
             raise LogFormatError(
                 f"log signal {name!r}: {width} values after {column.width} in earlier samples"
@@ -185,12 +266,22 @@ class TimeSeriesLog:
         column.rows += 1
 
     def __len__(self) -> int:
-        return min((c.rows for c in self._columns.values()), default=0)
+        columns = [c.rows for c in self._columns.values()]
+        columns.extend(t.rows for _, t in self._tables.values())
+        return min(columns, default=0)
 
     def arrays(self) -> dict[str, np.ndarray]:
-        """Each signal as an array of shape (samples,) or (samples, k)."""
+        """Each signal as an array of shape (samples,) or (samples, k), in the order the signals
+        first appeared."""
         n = len(self)
-        return {name: column.values(n) for name, column in self._columns.items()}
+        out: dict[str, np.ndarray] = {}
+        for name, where in self._order.items():
+            if where is None:
+                out[name] = self._columns[name].values(n)
+            else:
+                table, part = where
+                out[name] = table.buffer[:n, part].copy()
+        return out
 
 
 @dataclass(frozen=True, eq=False)

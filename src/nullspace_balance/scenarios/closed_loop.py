@@ -17,7 +17,7 @@ import numpy as np
 from nullspace_balance.controller.loop import ControlStep, NullspaceBalanceController
 from nullspace_balance.controller.stack import StackRequest
 from nullspace_balance.errors import SimulationError
-from nullspace_balance.log import TimeSeries
+from nullspace_balance.log import LogRow, TimeSeries
 from nullspace_balance.robot import RobotInterface, SensorFrame
 from nullspace_balance.scenarios.base import RunRequest
 from nullspace_balance.sim.plant import SimulatedRobot
@@ -53,6 +53,34 @@ class ClosedLoopResult:
     simulation_error: str | None = None  # the run ended early: the physics diverged
 
 
+_DEG_PER_RAD = 180.0 / math.pi  # x * this == np.degrees(x), bit for bit
+
+
+def _signal_layout(n_joints: int) -> dict[str, int]:
+    """The signals every closed loop logs per step, and their widths."""
+    n = n_joints
+    return {
+        "t_s": 1,
+        "tilt_true_deg": 2,
+        "tilt_measured_deg": 2,
+        "tilt_estimated_deg": 2,
+        "p_world_flange_m": 3,
+        "x_d_xy_m": 2,
+        "x_d_uncompensated_xy_m": 2,
+        "r0_xy_m": 2,
+        "u_xy_m_s2": 2,
+        "orientation_error_deg": 1,
+        "height_change_m": 1,
+        "q_rad": n,
+        "q_cmd_rad": n,
+        "ik_mode": 1,
+        "step_time_us": 1,
+        "p_world_elbow_m": 3,
+        "tau_ext_true_nm": n,
+        "stopped": 1,
+    }
+
+
 def run_closed_loop(
     request: RunRequest,
     *,
@@ -79,6 +107,24 @@ def run_closed_loop(
     fall_rad = math.radians(config.control.fall_threshold_deg)
     stop_after_fall = round(1.0 / config.control.sample_time_s)
     fallen_at: int | None = None
+    # the per-step signals: one preallocated row, filled in place (no per-step dict or truth copy)
+    n = robot.description.n_joints
+    row = LogRow(_signal_layout(n), capacity=n_cycles)
+    values, slot = row.values, row.slot
+    i_t, i_ori, i_height = slot("t_s"), slot("orientation_error_deg"), slot("height_change_m")
+    i_mode, i_step_us, i_stopped = slot("ik_mode"), slot("step_time_us"), slot("stopped")
+    i_tilt, i_meas, i_est = (
+        slot("tilt_true_deg").start, slot("tilt_measured_deg").start, slot("tilt_estimated_deg").start
+    )  # fmt: skip
+    v_flange, v_q, v_q_cmd = row.view("p_world_flange_m"), row.view("q_rad"), row.view("q_cmd_rad")
+    v_x_d, v_x_d_unc = row.view("x_d_xy_m"), row.view("x_d_uncompensated_xy_m")
+    v_r0, v_u = row.view("r0_xy_m"), row.view("u_xy_m_s2")
+    v_elbow, v_tau_ext = row.view("p_world_elbow_m"), row.view("tau_ext_true_nm")
+    views = robot.truth_views()
+    rod_axis, R_world_flange = views.rod_axis_world, views.R_world_flange
+    p_flange, q_true, p_elbow = views.p_world_flange_m, views.q_rad, views.p_world_elbow_m
+    z0 = float(p0[2])
+    deg = _DEG_PER_RAD
     wall0 = time.perf_counter()
     simulation_error: str | None = None
     video = request.video  # None: no cost in the loop but this check
@@ -97,37 +143,41 @@ def run_closed_loop(
             except SimulationError as exc:  # keep what was logged, say why it ended
                 simulation_error = str(exc)
                 break
-            truth = robot.truth()
-            rot_err = R0 @ truth.R_world_flange.T
+            # = truth().tilt_rad (pendulum.tilt.tilt_from_axis on the rod's axis), on floats
+            x, y, z = rod_axis.tolist()
+            norm = math.sqrt(x * x + y * y + z * z)
+            alpha, beta = math.atan2(-y, z), math.asin(max(-1.0, min(1.0, x / norm)))
+            rot_err = R0 @ R_world_flange.T
             angle = math.acos(max(-1.0, min(1.0, (np.trace(rot_err) - 1.0) / 2.0)))
-            signals = dict(
-                t_s=truth.t_s,
-                tilt_true_deg=np.degrees(truth.tilt_rad),
-                tilt_measured_deg=np.degrees(frame.tilt_rad),
-                tilt_estimated_deg=np.degrees(
-                    [step.balance.state_alpha[0], step.balance.state_beta[0]]
-                ),
-                p_world_flange_m=truth.p_world_flange_m,
-                x_d_xy_m=step.x_d_xy_m,
-                x_d_uncompensated_xy_m=step.balance.x_d_xy_m,
-                r0_xy_m=controller.balance.r0_xy_m,
-                u_xy_m_s2=step.balance.u_xy_m_s2,
-                orientation_error_deg=math.degrees(angle),
-                height_change_m=truth.p_world_flange_m[2] - p0[2],
-                q_rad=truth.q_rad,
-                q_cmd_rad=step.command.q_target_rad,
-                ik_mode=_MODE_CODE[step.ik.mode.name.lower()],
-                step_time_us=step.step_time_us,
-                p_world_elbow_m=truth.p_world_elbow_m,
-                tau_ext_true_nm=truth.tau_ext_true_nm,
-                stopped=float(step.stopped),
+            bal = step.balance
+            tilt_measured = frame.tilt_rad
+            values[i_t] = robot.time_s
+            values[i_tilt] = alpha * deg  # = np.degrees
+            values[i_tilt + 1] = beta * deg
+            values[i_meas] = tilt_measured[0] * deg
+            values[i_meas + 1] = tilt_measured[1] * deg
+            values[i_est] = bal.state_alpha[0] * deg
+            values[i_est + 1] = bal.state_beta[0] * deg
+            v_flange[:] = p_flange
+            v_x_d[:] = step.x_d_xy_m
+            v_x_d_unc[:] = bal.x_d_xy_m
+            v_r0[:] = controller.balance.r0_xy_m
+            v_u[:] = bal.u_xy_m_s2
+            values[i_ori] = math.degrees(angle)
+            values[i_height] = p_flange[2] - z0
+            v_q[:] = q_true
+            v_q_cmd[:] = step.command.q_target_rad
+            values[i_mode] = _MODE_CODE[step.ik.mode.name.lower()]
+            values[i_step_us] = step.step_time_us
+            v_elbow[:] = p_elbow
+            robot.external_joint_torque_into(v_tau_ext)
+            values[i_stopped] = float(step.stopped)
+            log.append_row(
+                row, None if extra_log is None else extra_log(robot, controller, frame, step)
             )
-            if extra_log is not None:
-                signals.update(extra_log(robot, controller, frame, step))
-            log.append(**signals)
             if video is not None:
-                video.observe(robot, truth, T)
-            if fallen_at is None and float(np.max(np.abs(truth.tilt_rad))) > fall_rad:
+                video.observe(robot, robot.truth(), T)
+            if fallen_at is None and (abs(alpha) > fall_rad or abs(beta) > fall_rad):
                 fallen_at = k
             if fallen_at is not None and k - fallen_at > stop_after_fall:
                 break

@@ -50,6 +50,23 @@ class PlantTruth:
     tau_applied_nm: np.ndarray  # (n,) motor torques
 
 
+@dataclass(frozen=True, eq=False)
+class TruthViews:
+    """Read-only views of the plant's ground truth, current after every `wait_for_next_cycle`
+    (the per-step log reads them without copies; copy what you keep). Logs and metrics only."""
+
+    q_rad: np.ndarray  # (n,)
+    p_world_flange_m: np.ndarray  # (3,)
+    R_world_flange: np.ndarray  # (3, 3)
+    p_world_elbow_m: np.ndarray  # (3,)
+    rod_axis_world: np.ndarray  # (3,) the rod's axis (the pendulum body's z axis) in world
+
+
+def _read_only(view: np.ndarray) -> np.ndarray:
+    view.flags.writeable = False
+    return view
+
+
 @dataclass
 class _ExternalForce:
     body_id: int
@@ -130,6 +147,16 @@ class SimulatedRobot:
             [np.full(n, self._noise.encoder_std_rad), np.full(n, self._noise.velocity_std_rad_s)]
         )
         self._link_nm = np.zeros(n)
+        # `read`: one draw of 2 + 3n normals when every joint sensor is noisy (else per sensor)
+        self._read_fused = self._joint_noise_fused and self._noise.torque_std_nm != 0.0
+        self._read_base = np.zeros(2 + 3 * n)  # tilt + offset, encoders, velocities, torques
+        self._read_std = np.concatenate(
+            [
+                np.full(2, self._noise.tilt_std_rad),
+                self._qqd_std,
+                np.full(n, self._noise.torque_std_nm),
+            ]
+        )
         self._sensordata = d.sensordata
         self._encoder = _view(d.sensordata, self._ix.encoder_adr)
         self._velocity = _view(d.sensordata, self._ix.velocity_adr)
@@ -154,6 +181,8 @@ class SimulatedRobot:
 
     def read(self) -> SensorFrame:
         """Encoders, velocities, link-side torques and a fresh inclination sample, with noise."""
+        if self._read_fused:
+            return self._read_fused_draw()
         d = self.data
         ix = self._ix
         tilt = self._tilt_sensor.sample()
@@ -173,13 +202,48 @@ class SimulatedRobot:
             tau_commanded_nm=tau_commanded,
         )
 
+    def _read_fused_draw(self) -> SensorFrame:
+        """`read` with one noise draw of 2 + 3n (tilt, encoders, velocities, torques: the same
+        draws in the same order, the generator's normals are sequential) into one fresh array,
+        whose views are the frame's arrays; the same operations on the same values."""
+        n = self._n
+        base = self._read_base
+        np.add(self._tilt_sensor.delayed_true_rad(), self._noise.tilt_offset_rad, out=base[:2])
+        np.copyto(base[2 : 2 + 2 * n], self._joints)
+        steps = self._tau_steps
+        tau = base[2 + 2 * n :]
+        if steps == 0:
+            np.copyto(tau, self._last_tau_nm)
+            tau_commanded = self._last_tau_nm.copy()
+        else:
+            np.divide(self._tau_sum_nm, steps, out=tau)
+            tau_commanded = self._tau_cmd_sum_nm / steps
+        if self._realistic:
+            np.add(tau, self.imperfections.torque_offset_nm, out=tau)
+        z = self._rng.standard_normal(2 + 3 * n)
+        np.multiply(z, self._read_std, out=z)
+        np.add(base, z, out=z)
+        return SensorFrame(
+            t_s=float(self.data.time),
+            q_rad=z[2 : 2 + n],
+            qd_rad_s=z[2 + n : 2 + 2 * n],
+            tau_sensed_nm=z[2 + 2 * n :],
+            tilt_rad=z[:2],
+            tilt_fresh=True,
+            tau_commanded_nm=tau_commanded,
+        )
+
     def write(self, command: JointCommand) -> None:
         """Interpolate linearly from the current target to `command` over the next period."""
-        q = np.asarray(command.q_target_rad, dtype=float)
-        if q.shape != (self._n,) or not np.all(np.isfinite(q)):
+        q = command.q_target_rad
+        if type(q) is not np.ndarray or q.dtype != np.float64:
+            q = np.asarray(q, dtype=float)
+        if q.shape != (self._n,) or not _all_finite(q):
             raise SimulationError(f"joint command must be {self._n} finite values, got {q!r}")
-        self._target_start = self._target_end
-        self._target_end = q.copy()
+        # the old start's buffer becomes the new end (the two are distinct arrays)
+        start, end = self._target_end, self._target_start
+        np.copyto(end, q)
+        self._target_start, self._target_end = start, end
         self._cycle_step = 0
         self._period_changed()
 
@@ -265,6 +329,30 @@ class SimulatedRobot:
     def set_obstacle_position(self, p_world_m: np.ndarray, which: int = 0) -> None:
         """Move mocap obstacle `which` (0-2); a position tracker would report this pose."""
         self.data.mocap_pos[self._ix.obstacle_mocaps[which]] = p_world_m
+
+    def truth_views(self) -> TruthViews:
+        """Views of the state `truth` copies (the same values, no copies)."""
+        d, ix = self.data, self._ix
+        return TruthViews(
+            q_rad=_read_only(_view(d.qpos, ix.arm_qpos)),
+            p_world_flange_m=_read_only(d.site_xpos[ix.flange_site]),
+            R_world_flange=_read_only(d.site_xmat[ix.flange_site].reshape(3, 3)),
+            p_world_elbow_m=_read_only(d.site_xpos[ix.elbow_site]),
+            rod_axis_world=_read_only(d.xmat[ix.pendulum_body].reshape(3, 3)[:, 2]),
+        )
+
+    @property
+    def time_s(self) -> float:
+        """The simulated time (`truth().t_s`)."""
+        return float(self.data.time)
+
+    def external_joint_torque_into(self, out: np.ndarray) -> np.ndarray:
+        """`truth().tau_ext_true_nm` written into `out` (n,); returns `out`."""
+        if not self._forces and not self._outside_xfrc.any():
+            out[:] = 0.0
+            return out
+        out[:] = self._external_joint_torque()
+        return out
 
     def truth(self) -> PlantTruth:
         """Ground truth of the current state (logging and metrics only)."""

@@ -46,6 +46,10 @@ class TiltSensor:
         """Called at every physics step with the true hinge angles."""
         self._history.append(np.array(true_tilt_rad, dtype=float))
 
+    def delayed_true_rad(self) -> np.ndarray:
+        """The true hinge angles the next reading is taken from (the oldest kept sample; a view)."""
+        return self._history[0]
+
     def sample(self) -> np.ndarray:
         """The (delayed, offset, noisy) reading; the oldest kept sample is the delayed one."""
         true = self._history[0]
