@@ -496,16 +496,29 @@ class SimulatedRobot:
             self._tau_sum_nm += tau
         self._tilt_sensor.record(self._hinge_qpos)
 
-    def _total_wrenches(self) -> np.ndarray:
+    def _total_wrenches(self, out: np.ndarray | None = None) -> np.ndarray:
         """(nbody, 6) body wrenches at the COMs: what came from outside (a viewer's mouse push)
-        plus the scripted forces of `apply_force` at their current points."""
+        plus the scripted forces of `apply_force` at their current points (into `out` if given;
+        the moment r x f on floats: np.cross's operations)."""
         d = self.data
-        total = self._outside_xfrc.copy()
+        if out is None:
+            total = self._outside_xfrc.copy()
+        else:
+            total = out
+            np.copyto(total, self._outside_xfrc)
+        xmat, xpos, xipos = d.xmat, d.xpos, d.xipos
         for f in self._forces.values():
-            R = d.xmat[f.body_id].reshape(3, 3)
-            p_world = d.xpos[f.body_id] + R @ f.point_body_m
-            total[f.body_id, :3] += f.force_world_n
-            total[f.body_id, 3:] += np.cross(p_world - d.xipos[f.body_id], f.force_world_n)
+            b = f.body_id
+            p_world = xpos[b] + xmat[b].reshape(3, 3) @ f.point_body_m
+            r0, r1, r2 = (p_world - xipos[b]).tolist()
+            f0, f1, f2 = f.force_world_n.tolist()
+            row = total[b]
+            row[0] += f0
+            row[1] += f1
+            row[2] += f2
+            row[3] += r1 * f2 - r2 * f1
+            row[4] += r2 * f0 - r0 * f2
+            row[5] += r0 * f1 - r1 * f0
         return total
 
     def _apply_external_forces(self) -> None:
@@ -513,7 +526,7 @@ class SimulatedRobot:
         wrench, which xfrc_applied already holds unless a scripted force was written since it was
         last set (`_xfrc_dirty`): MuJoCo never writes xfrc_applied itself."""
         if self._forces:
-            self._xfrc[:] = self._total_wrenches()
+            self._total_wrenches(out=self._xfrc)
             self._xfrc_dirty = True
         elif self._xfrc_dirty:
             self._xfrc[:] = self._outside_xfrc
