@@ -11,7 +11,7 @@ import numpy as np
 import pytest
 
 from nullspace_balance.errors import LogFormatError, RunInterrupted
-from nullspace_balance.log import CsvLogStream, TimeSeries, TimeSeriesLog
+from nullspace_balance.log import CsvLogStream, LogRow, TimeSeries, TimeSeriesLog
 from nullspace_balance.runs import SignalGuard, split_timing
 
 
@@ -121,3 +121,37 @@ def test_the_preallocated_columns_keep_every_sample_past_their_growth() -> None:
     assert arrays["mode"].dtype == np.float64 and np.array_equal(arrays["mode"], mode)
     with pytest.raises(LogFormatError, match="q_rad"):
         log.append(t_s=0.0, q_rad=np.zeros(6), mode=0, one=0.0)
+
+
+def _fill_rows(log: TimeSeriesLog, n: int, rng: np.random.Generator) -> None:
+    """`_fill`'s samples, the first four signals through a preallocated `LogRow` (capacity 8:
+    it grows), `odd` as an extra signal of the same sample."""
+    row = LogRow({"t_s": 1, "q_rad": 7, "tilt_deg": 2, "flag": 1}, capacity=8)
+    values, q, tilt = row.values, row.view("q_rad"), row.view("tilt_deg")
+    for k in range(n):
+        values[row.slot("t_s")] = 0.006 * (k + 1)
+        q[:] = rng.normal(size=7)
+        tilt[:] = rng.normal(size=2) * 1e-7
+        values[row.slot("flag")] = float(k % 2)
+        odd = np.array([np.nan, np.inf, -0.0]) if k == 3 else rng.normal(size=3)
+        log.append_row(row, {"odd": odd})
+
+
+def test_a_log_row_records_what_append_records(tmp_path: Path) -> None:
+    """The same samples through `append` and through `LogRow` + `append_row`: the same arrays
+    in the same order (bit for bit, NaN and -0.0 included), in memory and streamed."""
+    plain, rows = TimeSeriesLog(), TimeSeriesLog()
+    _fill(plain, 57, np.random.default_rng(4))
+    _fill_rows(rows, 57, np.random.default_rng(4))
+    a, b = plain.arrays(), rows.arrays()
+    assert list(a) == list(b) and len(rows) == 57
+    for name in a:
+        assert a[name].shape == b[name].shape
+        assert np.array_equal(a[name].view(np.uint64), b[name].view(np.uint64)), name
+    stream = CsvLogStream(tmp_path / "rows.csv", flush_interval_s=3600.0)
+    _fill_rows(TimeSeriesLog(stream), 57, np.random.default_rng(4))
+    stream.close()
+    TimeSeries(a).write_csv(tmp_path / "plain.csv")
+    assert (tmp_path / "rows.csv").read_bytes() == (tmp_path / "plain.csv").read_bytes()
+    with pytest.raises(LogFormatError, match="q_rad"):
+        rows.append(q_rad=np.zeros(7))  # a row's signal cannot also be appended
