@@ -34,8 +34,11 @@ class ArmKinematics:
         self.model = model
         self.data = mujoco.MjData(model)
         self.index = ModelIndex.of(model)
-        self._jp = np.zeros((3, model.nv))
-        self._jr = np.zeros((3, model.nv))
+        # [J_p; J_r] in one buffer: MuJoCo writes its two (contiguous) row blocks, the arm's
+        # columns leave it in one copy
+        self._jac = np.zeros((6, model.nv))
+        self._jp = self._jac[:3]
+        self._jr = self._jac[3:]
         self.q_rad = np.full(self.index.n_joints, np.nan)
         # contiguous addresses (the usual case) index as slices: a view instead of a gather
         self._qpos_index = _as_slice(self.index.arm_qpos)
@@ -70,10 +73,9 @@ class ArmKinematics:
     def _stack_arm_columns(self) -> np.ndarray:
         """[J_p; J_r] restricted to the arm's dofs, as a new (6, n) array."""
         dof = self._dof_index
-        J = np.empty((6, self.index.n_joints))
-        J[:3] = self._jp[:, dof]
-        J[3:] = self._jr[:, dof]
-        return J
+        if isinstance(dof, slice):
+            return self._jac[:, dof].copy()  # C-contiguous
+        return self._jac[:, dof]  # a gather: a new array
 
     def point_jacobian(self, p_world_m: np.ndarray, body_id: int) -> np.ndarray:
         """(3, n) translational Jacobian of a world point rigidly attached to `body_id`."""

@@ -89,7 +89,9 @@ class MainTask:
         dx_out[2] = k * r_x
         dx_out[3] = k * r_y
         dx_out[4] = k * r_z
-        np.take(kin.flange_jacobian(), MAIN_TASK_ROWS, axis=0, out=J_out)  # S J of eq. 21
+        J = kin.flange_jacobian()  # S J of eq. 21: rows 0, 1 and 3, 4, 5 (MAIN_TASK_ROWS)
+        J_out[:2] = J[:2]  # two slice copies: half the time of np.take on these sizes
+        J_out[2:] = J[3:]
         return e_x, e_y
 
 

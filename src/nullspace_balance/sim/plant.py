@@ -223,7 +223,9 @@ class SimulatedRobot:
         z = self._rng.standard_normal(2 + 3 * n)
         np.multiply(z, self._read_std, out=z)
         np.add(base, z, out=z)
-        return SensorFrame(
+        # = SensorFrame(...) without the frozen dataclass's per-field object.__setattr__
+        frame = object.__new__(SensorFrame)
+        frame.__dict__.update(
             t_s=float(self.data.time),
             q_rad=z[2 : 2 + n],
             qd_rad_s=z[2 + n : 2 + 2 * n],
@@ -232,6 +234,7 @@ class SimulatedRobot:
             tilt_fresh=True,
             tau_commanded_nm=tau_commanded,
         )
+        return frame
 
     def write(self, command: JointCommand) -> None:
         """Interpolate linearly from the current target to `command` over the next period."""
