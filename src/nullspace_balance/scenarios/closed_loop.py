@@ -125,6 +125,7 @@ def run_closed_loop(
     p_flange, q_true, p_elbow = views.p_world_flange_m, views.q_rad, views.p_world_elbow_m
     z0 = float(p0[2])
     deg = _DEG_PER_RAD
+    mode_codes: dict[object, int] = {}
     wall0 = time.perf_counter()
     simulation_error: str | None = None
     video = request.video  # None: no cost in the loop but this check
@@ -167,7 +168,11 @@ def run_closed_loop(
             values[i_height] = p_flange[2] - z0
             v_q[:] = q_true
             v_q_cmd[:] = step.command.q_target_rad
-            values[i_mode] = _MODE_CODE[step.ik.mode.name.lower()]
+            mode = step.ik.mode
+            code = mode_codes.get(mode)
+            if code is None:  # once per mode: Enum.name is slow
+                code = mode_codes[mode] = _MODE_CODE[mode.name.lower()]
+            values[i_mode] = code
             values[i_step_us] = step.step_time_us
             v_elbow[:] = p_elbow
             robot.external_joint_torque_into(v_tau_ext)

@@ -116,6 +116,8 @@ class SimulatedRobot:
         )
         self._forces: dict[str, _ExternalForce] = {}
         self._outside_xfrc = np.zeros((self.model.nbody, 6))
+        self._wrench_buf = np.zeros((self.model.nbody, 6))  # `_external_joint_torque`'s
+        self._qfrc_ext = np.zeros(self.model.nv)
         self._cycle_start_s = 0.0
         n = self.spec.n_joints
         self._n = n
@@ -167,6 +169,10 @@ class SimulatedRobot:
         self._xfrc = d.xfrc_applied
         self._motor_side = MotorSideTorque(self.model, self._ix.arm_dof)
         self._xfrc_dirty = True  # whether xfrc_applied may differ from _outside_xfrc
+        # `true_obstacle_distance_m`: the link geoms (links 2..n) as ints, a fromto buffer
+        self._distance_geoms = [int(g) for g in self._ix.arm_geoms[1:]]
+        self._obstacle_geom = int(self._ix.obstacle_geom)
+        self._fromto = np.zeros(6)
         # `[performance] kernels`: the compiled 1 kHz loop (sim/kernels.py), or None
         self._kernel_state: _KernelState | None = None
         if use_numba(config.performance.kernels):
@@ -373,6 +379,15 @@ class SimulatedRobot:
             tau_applied_nm=self._last_tau_nm.copy(),
         )
 
+    def true_obstacle_distance_m(self) -> float:
+        """Signed distance between the arm's link geoms (links 2..n) and obstacle 0 (ground
+        truth; `mj_geomDistance` per link with distmax 1 m, the least of them)."""
+        m, d = self.model, self.data
+        obstacle = self._obstacle_geom
+        fromto = self._fromto
+        geom_distance = mujoco.mj_geomDistance
+        return min([geom_distance(m, d, g, obstacle, 1.0, fromto) for g in self._distance_geoms])
+
     @property
     def rod_length_m(self) -> float:
         """The simulated rod's length (the design's, unless `[plant]` says otherwise)."""
@@ -536,12 +551,14 @@ class SimulatedRobot:
             self._xfrc_dirty = False
 
     def _external_joint_torque(self) -> np.ndarray:
-        """J^T of every applied wrench (mj_applyFT at each body's COM), on the arm's joints."""
+        """J^T of every applied wrench (mj_applyFT at each body's COM), on the arm's joints
+        (a new array; the wrenches and qfrc in buffers allocated once)."""
         d = self.data
-        qfrc = np.zeros(self.model.nv)
+        qfrc = self._qfrc_ext
+        qfrc[:] = 0.0
         if not self._forces and not self._outside_xfrc.any():
             return qfrc[self._ix.arm_dof]  # no wrench: what the loop below would return
-        wrenches = self._total_wrenches()
+        wrenches = self._total_wrenches(out=self._wrench_buf)
         for body in np.nonzero(np.any(wrenches != 0.0, axis=1))[0]:
             b = int(body)
             mujoco.mj_applyFT(self.model, d, wrenches[b, :3], wrenches[b, 3:], d.xipos[b], b, qfrc)
@@ -649,9 +666,4 @@ def tilt_growth_rate_1_s(length_m: float, mass_kg: float, gravity_m_s2: float) -
 def true_obstacle_distance_m(robot: SimulatedRobot) -> float:
     """Signed distance between the arm's link geoms (links 2..n) and obstacle 0 in the plant
     (ground truth, for metrics and the live summary only)."""
-    ix = robot.index
-    fromto = np.zeros(6)
-    return min(
-        mujoco.mj_geomDistance(robot.model, robot.data, int(g), int(ix.obstacle_geom), 1.0, fromto)
-        for g in ix.arm_geoms[1:]
-    )
+    return robot.true_obstacle_distance_m()
