@@ -137,6 +137,11 @@ class LogRow:
         """Where signal `name` sits in `values`."""
         return self.slots[name]
 
+    def offset(self, name: str) -> int:
+        """Index in `values` of the signal's first component."""
+        where = self.slots[name]
+        return where if isinstance(where, int) else int(where.start)
+
     def view(self, name: str) -> np.ndarray:
         """The vector signal's view into `values` (write it in place)."""
         where = self.slots[name]

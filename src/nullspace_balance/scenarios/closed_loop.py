@@ -1,7 +1,8 @@
 """The closed loop of a balancing scenario: robot <-> controller, scripted events, log and metrics.
 
 The loop touches the simulator only through `RobotInterface` (read, write, wait_for_next_cycle); the
-ground truth (`SimulatedRobot.truth`) goes to the log and the metrics, never to the controller.
+ground truth (`SimulatedRobot.truth`, per step its views `truth_views`) goes to the log and the
+metrics, never to the controller. The per-step signals are written into one preallocated `LogRow`.
 """
 
 from __future__ import annotations
@@ -114,7 +115,7 @@ def run_closed_loop(
     i_t, i_ori, i_height = slot("t_s"), slot("orientation_error_deg"), slot("height_change_m")
     i_mode, i_step_us, i_stopped = slot("ik_mode"), slot("step_time_us"), slot("stopped")
     i_tilt, i_meas, i_est = (
-        slot("tilt_true_deg").start, slot("tilt_measured_deg").start, slot("tilt_estimated_deg").start
+        row.offset("tilt_true_deg"), row.offset("tilt_measured_deg"), row.offset("tilt_estimated_deg")
     )  # fmt: skip
     v_flange, v_q, v_q_cmd = row.view("p_world_flange_m"), row.view("q_rad"), row.view("q_cmd_rad")
     v_x_d, v_x_d_unc = row.view("x_d_xy_m"), row.view("x_d_uncompensated_xy_m")
