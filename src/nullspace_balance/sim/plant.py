@@ -50,6 +50,23 @@ class PlantTruth:
     tau_applied_nm: np.ndarray  # (n,) motor torques
 
 
+@dataclass(frozen=True, eq=False)
+class TruthViews:
+    """Read-only views of the plant's ground truth, current after every `wait_for_next_cycle`
+    (the per-step log reads them without copies; copy what you keep). Logs and metrics only."""
+
+    q_rad: np.ndarray  # (n,)
+    p_world_flange_m: np.ndarray  # (3,)
+    R_world_flange: np.ndarray  # (3, 3)
+    p_world_elbow_m: np.ndarray  # (3,)
+    rod_axis_world: np.ndarray  # (3,) the rod's axis (the pendulum body's z axis) in world
+
+
+def _read_only(view: np.ndarray) -> np.ndarray:
+    view.flags.writeable = False
+    return view
+
+
 @dataclass
 class _ExternalForce:
     body_id: int
@@ -99,6 +116,8 @@ class SimulatedRobot:
         )
         self._forces: dict[str, _ExternalForce] = {}
         self._outside_xfrc = np.zeros((self.model.nbody, 6))
+        self._wrench_buf = np.zeros((self.model.nbody, 6))  # `_external_joint_torque`'s
+        self._qfrc_ext = np.zeros(self.model.nv)
         self._cycle_start_s = 0.0
         n = self.spec.n_joints
         self._n = n
@@ -130,6 +149,16 @@ class SimulatedRobot:
             [np.full(n, self._noise.encoder_std_rad), np.full(n, self._noise.velocity_std_rad_s)]
         )
         self._link_nm = np.zeros(n)
+        # `read`: one draw of 2 + 3n normals when every joint sensor is noisy (else per sensor)
+        self._read_fused = self._joint_noise_fused and self._noise.torque_std_nm != 0.0
+        self._read_base = np.zeros(2 + 3 * n)  # tilt + offset, encoders, velocities, torques
+        self._read_std = np.concatenate(
+            [
+                np.full(2, self._noise.tilt_std_rad),
+                self._qqd_std,
+                np.full(n, self._noise.torque_std_nm),
+            ]
+        )
         self._sensordata = d.sensordata
         self._encoder = _view(d.sensordata, self._ix.encoder_adr)
         self._velocity = _view(d.sensordata, self._ix.velocity_adr)
@@ -140,6 +169,10 @@ class SimulatedRobot:
         self._xfrc = d.xfrc_applied
         self._motor_side = MotorSideTorque(self.model, self._ix.arm_dof)
         self._xfrc_dirty = True  # whether xfrc_applied may differ from _outside_xfrc
+        # `true_obstacle_distance_m`: the link geoms (links 2..n) as ints, a fromto buffer
+        self._distance_geoms = [int(g) for g in self._ix.arm_geoms[1:]]
+        self._obstacle_geom = int(self._ix.obstacle_geom)
+        self._fromto = np.zeros(6)
         # `[performance] kernels`: the compiled 1 kHz loop (sim/kernels.py), or None
         self._kernel_state: _KernelState | None = None
         if use_numba(config.performance.kernels):
@@ -154,6 +187,8 @@ class SimulatedRobot:
 
     def read(self) -> SensorFrame:
         """Encoders, velocities, link-side torques and a fresh inclination sample, with noise."""
+        if self._read_fused:
+            return self._read_fused_draw()
         d = self.data
         ix = self._ix
         tilt = self._tilt_sensor.sample()
@@ -173,13 +208,51 @@ class SimulatedRobot:
             tau_commanded_nm=tau_commanded,
         )
 
+    def _read_fused_draw(self) -> SensorFrame:
+        """`read` with one noise draw of 2 + 3n (tilt, encoders, velocities, torques: the same
+        draws in the same order, the generator's normals are sequential) into one fresh array,
+        whose views are the frame's arrays; the same operations on the same values."""
+        n = self._n
+        base = self._read_base
+        np.add(self._tilt_sensor.delayed_true_rad(), self._noise.tilt_offset_rad, out=base[:2])
+        np.copyto(base[2 : 2 + 2 * n], self._joints)
+        steps = self._tau_steps
+        tau = base[2 + 2 * n :]
+        if steps == 0:
+            np.copyto(tau, self._last_tau_nm)
+            tau_commanded = self._last_tau_nm.copy()
+        else:
+            np.divide(self._tau_sum_nm, steps, out=tau)
+            tau_commanded = self._tau_cmd_sum_nm / steps
+        if self._realistic:
+            np.add(tau, self.imperfections.torque_offset_nm, out=tau)
+        z = self._rng.standard_normal(2 + 3 * n)
+        np.multiply(z, self._read_std, out=z)
+        np.add(base, z, out=z)
+        # = SensorFrame(...) without the frozen dataclass's per-field object.__setattr__
+        frame = object.__new__(SensorFrame)
+        frame.__dict__.update(
+            t_s=float(self.data.time),
+            q_rad=z[2 : 2 + n],
+            qd_rad_s=z[2 + n : 2 + 2 * n],
+            tau_sensed_nm=z[2 + 2 * n :],
+            tilt_rad=z[:2],
+            tilt_fresh=True,
+            tau_commanded_nm=tau_commanded,
+        )
+        return frame
+
     def write(self, command: JointCommand) -> None:
         """Interpolate linearly from the current target to `command` over the next period."""
-        q = np.asarray(command.q_target_rad, dtype=float)
-        if q.shape != (self._n,) or not np.all(np.isfinite(q)):
+        q = command.q_target_rad
+        if type(q) is not np.ndarray or q.dtype != np.float64:
+            q = np.asarray(q, dtype=float)
+        if q.shape != (self._n,) or not _all_finite(q):
             raise SimulationError(f"joint command must be {self._n} finite values, got {q!r}")
-        self._target_start = self._target_end
-        self._target_end = q.copy()
+        # the old start's buffer becomes the new end (the two are distinct arrays)
+        start, end = self._target_end, self._target_start
+        np.copyto(end, q)
+        self._target_start, self._target_end = start, end
         self._cycle_step = 0
         self._period_changed()
 
@@ -266,6 +339,30 @@ class SimulatedRobot:
         """Move mocap obstacle `which` (0-2); a position tracker would report this pose."""
         self.data.mocap_pos[self._ix.obstacle_mocaps[which]] = p_world_m
 
+    def truth_views(self) -> TruthViews:
+        """Views of the state `truth` copies (the same values, no copies)."""
+        d, ix = self.data, self._ix
+        return TruthViews(
+            q_rad=_read_only(_view(d.qpos, ix.arm_qpos)),
+            p_world_flange_m=_read_only(d.site_xpos[ix.flange_site]),
+            R_world_flange=_read_only(d.site_xmat[ix.flange_site].reshape(3, 3)),
+            p_world_elbow_m=_read_only(d.site_xpos[ix.elbow_site]),
+            rod_axis_world=_read_only(d.xmat[ix.pendulum_body].reshape(3, 3)[:, 2]),
+        )
+
+    @property
+    def time_s(self) -> float:
+        """The simulated time (`truth().t_s`)."""
+        return float(self.data.time)
+
+    def external_joint_torque_into(self, out: np.ndarray) -> np.ndarray:
+        """`truth().tau_ext_true_nm` written into `out` (n,); returns `out`."""
+        if not self._forces and not self._outside_xfrc.any():
+            out[:] = 0.0
+            return out
+        out[:] = self._external_joint_torque()
+        return out
+
     def truth(self) -> PlantTruth:
         """Ground truth of the current state (logging and metrics only)."""
         d, ix = self.data, self._ix
@@ -281,6 +378,15 @@ class SimulatedRobot:
             tau_ext_true_nm=self._external_joint_torque(),
             tau_applied_nm=self._last_tau_nm.copy(),
         )
+
+    def true_obstacle_distance_m(self) -> float:
+        """Signed distance between the arm's link geoms (links 2..n) and obstacle 0 (ground
+        truth; `mj_geomDistance` per link with distmax 1 m, the least of them)."""
+        m, d = self.model, self.data
+        obstacle = self._obstacle_geom
+        fromto = self._fromto
+        geom_distance = mujoco.mj_geomDistance
+        return min([geom_distance(m, d, g, obstacle, 1.0, fromto) for g in self._distance_geoms])
 
     @property
     def rod_length_m(self) -> float:
@@ -408,16 +514,29 @@ class SimulatedRobot:
             self._tau_sum_nm += tau
         self._tilt_sensor.record(self._hinge_qpos)
 
-    def _total_wrenches(self) -> np.ndarray:
+    def _total_wrenches(self, out: np.ndarray | None = None) -> np.ndarray:
         """(nbody, 6) body wrenches at the COMs: what came from outside (a viewer's mouse push)
-        plus the scripted forces of `apply_force` at their current points."""
+        plus the scripted forces of `apply_force` at their current points (into `out` if given;
+        the moment r x f on floats: np.cross's operations)."""
         d = self.data
-        total = self._outside_xfrc.copy()
+        if out is None:
+            total = self._outside_xfrc.copy()
+        else:
+            total = out
+            np.copyto(total, self._outside_xfrc)
+        xmat, xpos, xipos = d.xmat, d.xpos, d.xipos
         for f in self._forces.values():
-            R = d.xmat[f.body_id].reshape(3, 3)
-            p_world = d.xpos[f.body_id] + R @ f.point_body_m
-            total[f.body_id, :3] += f.force_world_n
-            total[f.body_id, 3:] += np.cross(p_world - d.xipos[f.body_id], f.force_world_n)
+            b = f.body_id
+            p_world = xpos[b] + xmat[b].reshape(3, 3) @ f.point_body_m
+            r0, r1, r2 = (p_world - xipos[b]).tolist()
+            f0, f1, f2 = f.force_world_n.tolist()
+            row = total[b]
+            row[0] += f0
+            row[1] += f1
+            row[2] += f2
+            row[3] += r1 * f2 - r2 * f1
+            row[4] += r2 * f0 - r0 * f2
+            row[5] += r0 * f1 - r1 * f0
         return total
 
     def _apply_external_forces(self) -> None:
@@ -425,19 +544,21 @@ class SimulatedRobot:
         wrench, which xfrc_applied already holds unless a scripted force was written since it was
         last set (`_xfrc_dirty`): MuJoCo never writes xfrc_applied itself."""
         if self._forces:
-            self._xfrc[:] = self._total_wrenches()
+            self._total_wrenches(out=self._xfrc)
             self._xfrc_dirty = True
         elif self._xfrc_dirty:
             self._xfrc[:] = self._outside_xfrc
             self._xfrc_dirty = False
 
     def _external_joint_torque(self) -> np.ndarray:
-        """J^T of every applied wrench (mj_applyFT at each body's COM), on the arm's joints."""
+        """J^T of every applied wrench (mj_applyFT at each body's COM), on the arm's joints
+        (a new array; the wrenches and qfrc in buffers allocated once)."""
         d = self.data
-        qfrc = np.zeros(self.model.nv)
+        qfrc = self._qfrc_ext
+        qfrc[:] = 0.0
         if not self._forces and not self._outside_xfrc.any():
             return qfrc[self._ix.arm_dof]  # no wrench: what the loop below would return
-        wrenches = self._total_wrenches()
+        wrenches = self._total_wrenches(out=self._wrench_buf)
         for body in np.nonzero(np.any(wrenches != 0.0, axis=1))[0]:
             b = int(body)
             mujoco.mj_applyFT(self.model, d, wrenches[b, :3], wrenches[b, 3:], d.xipos[b], b, qfrc)
@@ -545,9 +666,4 @@ def tilt_growth_rate_1_s(length_m: float, mass_kg: float, gravity_m_s2: float) -
 def true_obstacle_distance_m(robot: SimulatedRobot) -> float:
     """Signed distance between the arm's link geoms (links 2..n) and obstacle 0 in the plant
     (ground truth, for metrics and the live summary only)."""
-    ix = robot.index
-    fromto = np.zeros(6)
-    return min(
-        mujoco.mj_geomDistance(robot.model, robot.data, int(g), int(ix.obstacle_geom), 1.0, fromto)
-        for g in ix.arm_geoms[1:]
-    )
+    return robot.true_obstacle_distance_m()
