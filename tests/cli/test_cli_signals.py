@@ -7,27 +7,13 @@ from __future__ import annotations
 import csv
 import itertools
 import json
-import os
 import signal
 import subprocess
-import sys
 import time
+from collections.abc import Callable
 from pathlib import Path
 
 import pytest
-
-SRC = Path(__file__).resolve().parents[2] / "src"
-
-
-def _start(args: list[str]) -> subprocess.Popen[str]:
-    env = {**os.environ, "PYTHONPATH": str(SRC), "MPLBACKEND": "Agg", "COLUMNS": "200"}
-    return subprocess.Popen(
-        [sys.executable, "-m", "nullspace_balance.cli", *args],
-        env=env,
-        stdout=subprocess.PIPE,
-        stderr=subprocess.PIPE,
-        text=True,
-    )
 
 
 def _rows(path: Path) -> int:
@@ -39,10 +25,13 @@ def _rows(path: Path) -> int:
 @pytest.mark.acceptance
 @pytest.mark.parametrize(("sig", "code"), [(signal.SIGINT, 130), (signal.SIGTERM, 143)])
 def test_a_signal_ends_run_with_log_metrics_and_figures_of_what_ran(
-    tmp_path: Path, sig: signal.Signals, code: int
+    tmp_path: Path,
+    sig: signal.Signals,
+    code: int,
+    start_cli: Callable[[list[str]], subprocess.Popen[str]],
 ) -> None:
     out = tmp_path / "o"
-    proc = _start(["run", "stabilize", "--duration", "60", "--out", str(out)])
+    proc = start_cli(["run", "stabilize", "--duration", "60", "--out", str(out)])
     try:
         # the log streams while the run goes: rows arrive on disk before the run ends
         deadline = time.monotonic() + 90.0
@@ -92,8 +81,10 @@ def test_a_signal_ends_run_with_log_metrics_and_figures_of_what_ran(
 
 @pytest.mark.acceptance
 @pytest.mark.parametrize(("sig", "code"), [(signal.SIGINT, 130), (signal.SIGTERM, 143)])
-def test_a_signal_ends_live_with_the_session_summary(sig: signal.Signals, code: int) -> None:
-    proc = _start(["live", "--no-viewer", "--panel", "--port", "0"])
+def test_a_signal_ends_live_with_the_session_summary(
+    sig: signal.Signals, code: int, start_cli: Callable[[list[str]], subprocess.Popen[str]]
+) -> None:
+    proc = start_cli(["live", "--no-viewer", "--panel", "--port", "0"])
     try:
         assert proc.stdout is not None
         first = proc.stdout.readline()  # the panel's URL, printed once the server listens

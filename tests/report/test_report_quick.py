@@ -7,31 +7,18 @@ from __future__ import annotations
 
 import base64
 import json
-import os
 import re
 import signal
 import subprocess
-import sys
 import time
+from collections.abc import Callable
 from pathlib import Path
 
 import pytest
 
 from nullspace_balance.report.experiments import EXPERIMENTS, Quote
 
-SRC = Path(__file__).resolve().parents[2] / "src"
 VERDICTS = ("holds", "partly", "does not hold", "error", "not run")
-
-
-def _start(args: list[str]) -> subprocess.Popen[str]:
-    env = {**os.environ, "PYTHONPATH": str(SRC), "MPLBACKEND": "Agg", "COLUMNS": "200"}
-    return subprocess.Popen(
-        [sys.executable, "-m", "nullspace_balance.cli", *args],
-        env=env,
-        stdout=subprocess.PIPE,
-        stderr=subprocess.PIPE,
-        text=True,
-    )
 
 
 def _summary_rows(md: str) -> list[list[str]]:
@@ -41,9 +28,13 @@ def _summary_rows(md: str) -> list[list[str]]:
 
 
 @pytest.mark.acceptance
-def test_quick_report(tmp_path: Path, paper_text_if_here: str | None) -> None:
+def test_quick_report(
+    tmp_path: Path,
+    paper_text_if_here: str | None,
+    start_cli: Callable[[list[str]], subprocess.Popen[str]],
+) -> None:
     out = tmp_path / "report"
-    proc = _start(["report", "--quick", "--out", str(out)])
+    proc = start_cli(["report", "--quick", "--out", str(out)])
     stdout, stderr = proc.communicate(timeout=600)
     assert proc.returncode == 0, stdout + stderr  # every claim holds on the quick set
     run = json.loads((out / "run.json").read_text())
@@ -91,9 +82,11 @@ def test_quick_report(tmp_path: Path, paper_text_if_here: str | None) -> None:
 
 
 @pytest.mark.acceptance
-def test_ctrl_c_writes_a_report_of_what_finished(tmp_path: Path) -> None:
+def test_ctrl_c_writes_a_report_of_what_finished(
+    tmp_path: Path, start_cli: Callable[[list[str]], subprocess.Popen[str]]
+) -> None:
     out = tmp_path / "report"
-    proc = _start(["report", "--quick", "--out", str(out), "--workers", "1"])
+    proc = start_cli(["report", "--quick", "--out", str(out), "--workers", "1"])
     try:
         deadline = time.monotonic() + 300.0
         finished = 0
