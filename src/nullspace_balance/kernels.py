@@ -5,7 +5,9 @@ when numba is not importable), "auto" (numba when importable, else python). The 
 the same operations as the numpy code they replace, element by element in the same order, so both
 paths agree to round-off (tests/sim/test_plant_fast_path.py, tests/sensing/, tests/controller/
 test_step_reference.py run both). numba is imported only when a kernel is asked for; compiled
-kernels are cached on disk (`cache=True`), so a process pays the compilation once per machine.
+kernels are cached on disk (`cache=True`), so a process pays the compilation once per machine;
+loading them still costs a process 0.3-0.7 s at their first use, so the objects that own kernels
+`warm_up` them when they are constructed (outside any timed loop).
 """
 
 from __future__ import annotations
@@ -48,3 +50,12 @@ def jit(fn: F) -> F:
 
     compiled: F = numba.njit(cache=True, nogil=True)(fn)  # type: ignore[assignment]
     return compiled
+
+
+def warm_up(kernel: Any, *args: object) -> None:
+    """Load (from the disk cache, else compile) `kernel`'s specialisation for the numba types of
+    `args` (the arrays and scalars of its real call: same dtypes, layouts, writability), without
+    running it: the first real call then finds it in the dispatcher (`kernel.signatures`)."""
+    import numba
+
+    kernel.compile(tuple(numba.typeof(a) for a in args))

@@ -35,7 +35,7 @@ from nullspace_balance.errors import IkInputError
 from nullspace_balance.ik.backends import SOLVER_NAMES, available_solvers, make_workspace
 from nullspace_balance.ik.linear import IkMode, IkStep, LinearCondition, check_problem_size
 from nullspace_balance.ik.problem import IkProblem, ProblemWorkspace, build_ik_problem
-from nullspace_balance.kernels import use_numba
+from nullspace_balance.kernels import use_numba, warm_up
 
 _FLOAT64 = np.dtype(np.float64)
 
@@ -195,6 +195,9 @@ class IkSolver:
             self._kernels = (kernels.well_conditioned, kernels.clip_and_residual)
             self._gram = np.empty((m, m))
             self._sv_threshold_sq = self._sv_threshold * self._sv_threshold
+            warm_up(kernels.well_conditioned, self._J, self._sv_threshold_sq, self._gram)
+            v = self._tmp
+            warm_up(kernels.clip_and_residual, v, v, v, self._J, self._r, v, self._bound_tol_sq)
 
     # ------------------------------------------------------------------------------------------
     def problem(

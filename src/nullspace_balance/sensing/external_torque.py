@@ -26,7 +26,7 @@ import numpy as np
 
 from nullspace_balance.config import Config
 from nullspace_balance.errors import ConfigError, DesignError
-from nullspace_balance.kernels import use_numba
+from nullspace_balance.kernels import use_numba, warm_up
 from nullspace_balance.model.build import ModelIndex, build_nominal_model
 from nullspace_balance.robot import SensorFrame
 from nullspace_balance.sensing.rest_offset import (
@@ -363,6 +363,8 @@ class MomentumObserver:
             from nullspace_balance.sensing.kernels import momentum_update
 
             self._kernel = momentum_update
+            v, dt = self._sigma, sample_time_s
+            warm_up(momentum_update, v, v, v, v, v, self._dm, self._dm, v, v, v, dt, dt)
 
     @property
     def estimate_nm(self) -> np.ndarray:

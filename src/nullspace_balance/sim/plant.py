@@ -16,7 +16,7 @@ import numpy as np
 
 from nullspace_balance.config import Config
 from nullspace_balance.errors import SimulationError
-from nullspace_balance.kernels import use_numba
+from nullspace_balance.kernels import use_numba, warm_up
 from nullspace_balance.model.build import (
     ModelIndex,
     build_model,
@@ -178,6 +178,8 @@ class SimulatedRobot:
         if use_numba(config.performance.kernels):
             self._kernel_state = _KernelState.of(self)
         self.reset()
+        if self._kernel_state is not None:
+            self._warm_up_kernels(self._kernel_state)
 
     # --- RobotInterface -------------------------------------------------------------------
     @property
@@ -470,6 +472,23 @@ class SimulatedRobot:
         else:
             self._tau_sum_nm += tau
         self._tilt_sensor.record(self._hinge_qpos)
+
+    def _warm_up_kernels(self, k: _KernelState) -> None:
+        """Load the three kernels for the arguments `_physics_step_compiled` passes (not run)."""
+        warm_up(
+            k.setpoint_and_acceleration,
+            self._qqd_meas, self._qqd_std, k.joints, self._joint_noise_fused, self._cycle_step,
+            self._steps_per_cycle, self._target_start, self._diff, self._q_d, self._qd_d,
+            self._q_meas, self._qd_meas, k.gains, k.velocity_feedforward, k.integral,
+            k.qpos_arm, k.qvel_arm, k.qacc, k.dof0,
+        )  # fmt: skip
+        warm_up(k.clip_and_sum, k.qfrc_inverse_arm, k.tau_max, self._last_tau_nm, self._ctrl,
+                self._tau_cmd_sum_nm)  # fmt: skip
+        if self._realistic and k.motor_fast:
+            warm_up(
+                k.link_sum, self._last_tau_nm, k.armature, k.qacc_plant, k.damper, k.no_friction,
+                self._link_nm, self._tau_sum_nm,
+            )  # fmt: skip
 
     def _physics_step_compiled(self, k: _KernelState) -> None:
         """`_physics_step` with its arithmetic in three numba kernels (the same operations)."""
