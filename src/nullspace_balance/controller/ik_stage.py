@@ -15,7 +15,7 @@ from nullspace_balance.config import Config
 from nullspace_balance.devices.base import Device, fresh_value
 from nullspace_balance.errors import IkInputError, NotResetError
 from nullspace_balance.ik.bounds import JointStepBounds, joint_step_bounds
-from nullspace_balance.ik.distance import ObstacleDistance, nearest_obstacle_distance
+from nullspace_balance.ik.distance import ObstacleDistance, ObstacleDistanceQuery
 from nullspace_balance.ik.hierarchy import StrictHierarchySolver, StrictIkStepper
 from nullspace_balance.ik.kinematics import ArmKinematics
 from nullspace_balance.ik.linear import IkMode, IkStep
@@ -53,6 +53,13 @@ class RedundantIk:
         self.subtasks: list[Subtask] = list(subtasks)
         # eq. 26-28's obstacles: measured once per step for every subtask (SubtaskContext.obstacles)
         self.tracker: Device | None = None
+        # ... on the arm at q_cmd without link 1 (no self motion moves it away from anything)
+        self._obstacle_distances = ObstacleDistanceQuery(
+            self.kinematics,
+            self.kinematics.index.arm_geoms[1:],
+            distmax_m=config.interaction.avoidance_influence_m,
+        )
+        self._device_timeout_s = config.interaction.device_timeout_s
         settings = ik_solver_settings_from_config(config)
         n = description.n_joints
         # ik.method / ik.priorities: the QP (eq. 14-20), the eq. 11 baseline, strict levels
@@ -121,18 +128,10 @@ class RedundantIk:
         stale). Link 1 is left out: no self motion moves it away from anything."""
         if self.tracker is None:
             return None
-        c = self._config.interaction
-        positions = fresh_value(self.tracker, t_s, c.device_timeout_s)
+        positions = fresh_value(self.tracker, t_s, self._device_timeout_s)
         if positions is None:
             return None
-        return tuple(
-            nearest_obstacle_distance(
-                self.kinematics,
-                list(np.atleast_2d(positions)),
-                robot_geoms=self.kinematics.index.arm_geoms[1:],
-                distmax_m=c.avoidance_influence_m,
-            )
-        )
+        return tuple(self._obstacle_distances(np.atleast_2d(positions)))  # one row per obstacle
 
     def step(
         self,

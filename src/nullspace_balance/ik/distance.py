@@ -11,7 +11,8 @@ that line gives the same row). mj_geomDistance's `fromto` runs from g1 (robot) t
 penetration (d < 0) the two surface points cross over, so n = sign(d) (p_robot - p_obstacle) / |...|
 is used, which stays correct even with the obstacle center inside the link. Cost: about 1 us per
 geom pair plus one mj_kinematics + mj_comPos; one call with 7 links measured at ~22 us for one
-obstacle and ~58 us for three (Python loop over the pairs dominates).
+obstacle and ~58 us for three (Python loop over the pairs dominates). `ObstacleDistanceQuery`
+resolves the addresses and allocates the buffers once, for the controller's per-step call.
 """
 
 from __future__ import annotations
@@ -59,67 +60,98 @@ def nearest_obstacle_distance(
     link 1). The arm configuration is the one of the last `kin.update(q)`. A non-finite position gives
     an inactive result.
     """
-    m, d, ix = kin.model, kin.data, kin.index
-    geoms = ix.arm_geoms if robot_geoms is None else np.asarray(robot_geoms, dtype=int)
-    if len(obstacle_positions_world_m) > len(ix.obstacle_mocaps):
-        raise NullspaceBalanceError(
-            f"{len(obstacle_positions_world_m)} obstacles given, the model tracks at most "
-            f"{len(ix.obstacle_mocaps)}"
-        )
-    positions = [np.asarray(p, dtype=float).reshape(3) for p in obstacle_positions_world_m]
-    valid = [math.isfinite(np.vdot(p, p)) or bool(np.all(np.isfinite(p))) for p in positions]
-    for i, (p, ok) in enumerate(zip(positions, valid, strict=True)):
-        if ok:
-            d.mocap_pos[ix.obstacle_mocaps[i]] = p
-    mujoco.mj_kinematics(m, d)
-    mujoco.mj_comPos(m, d)  # mj_jac needs subtree_com / cdof of this configuration
+    return ObstacleDistanceQuery(kin, robot_geoms, distmax_m)(obstacle_positions_world_m)
 
-    fromto = np.zeros(6)
-    best_fromto = np.zeros(6)
-    jac_p = np.zeros((3, m.nv))
-    results: list[ObstacleDistance] = []
-    for i, (p, ok) in enumerate(zip(positions, valid, strict=True)):
-        obstacle_geom = int(ix.obstacle_geoms[i])
-        best_d = distmax_m
-        best_geom = -1
-        if ok:
-            for g in geoms:
-                dist = mujoco.mj_geomDistance(m, d, int(g), obstacle_geom, distmax_m, fromto)
-                if dist < best_d:
-                    best_d, best_geom = dist, int(g)
-                    best_fromto[:] = fromto
-        if best_geom < 0:
+
+class ObstacleDistanceQuery:
+    """`nearest_obstacle_distance` for fixed kinematics, robot geoms and distmax, with its
+    addresses resolved and its buffers allocated once (the controller's per-step query)."""
+
+    def __init__(
+        self,
+        kin: ArmKinematics,
+        robot_geoms: Sequence[int] | np.ndarray | None = None,
+        distmax_m: float = 0.15,
+    ) -> None:
+        ix = kin.index
+        self._kin = kin
+        geoms = ix.arm_geoms if robot_geoms is None else np.asarray(robot_geoms, dtype=int)
+        self._geoms = [int(g) for g in geoms]
+        self._obstacle_geoms = [int(g) for g in ix.obstacle_geoms]
+        self._obstacle_mocaps = [int(b) for b in ix.obstacle_mocaps]
+        self._geom_body = [int(b) for b in kin.model.geom_bodyid]
+        self._arm_dof = ix.arm_dof
+        self._n_joints = ix.n_joints
+        self.distmax_m = distmax_m
+        self._fromto = np.zeros(6)
+        self._best_fromto = np.zeros(6)
+        self._jac_p = np.zeros((3, kin.model.nv))
+
+    def __call__(self, obstacle_positions_world_m: Sequence[np.ndarray]) -> list[ObstacleDistance]:
+        """The distances at the kinematics' last `update` (see `nearest_obstacle_distance`)."""
+        kin = self._kin
+        m, d = kin.model, kin.data
+        mocaps = self._obstacle_mocaps
+        if len(obstacle_positions_world_m) > len(mocaps):
+            raise NullspaceBalanceError(
+                f"{len(obstacle_positions_world_m)} obstacles given, the model tracks at most "
+                f"{len(mocaps)}"
+            )
+        positions = [np.asarray(p, dtype=float).reshape(3) for p in obstacle_positions_world_m]
+        valid = [math.isfinite(np.vdot(p, p)) or bool(np.all(np.isfinite(p))) for p in positions]
+        mocap_pos = d.mocap_pos
+        for i, (p, ok) in enumerate(zip(positions, valid, strict=True)):
+            if ok:
+                mocap_pos[mocaps[i]] = p
+        mujoco.mj_kinematics(m, d)
+        mujoco.mj_comPos(m, d)  # mj_jac needs subtree_com / cdof of this configuration
+
+        distmax_m = self.distmax_m
+        fromto, best_fromto, jac_p = self._fromto, self._best_fromto, self._jac_p
+        geom_distance = mujoco.mj_geomDistance
+        results: list[ObstacleDistance] = []
+        for i, (p, ok) in enumerate(zip(positions, valid, strict=True)):
+            obstacle_geom = self._obstacle_geoms[i]
+            best_d = distmax_m
+            best_geom = -1
+            if ok:
+                for g in self._geoms:
+                    dist = geom_distance(m, d, g, obstacle_geom, distmax_m, fromto)
+                    if dist < best_d:
+                        best_d, best_geom = dist, g
+                        best_fromto[:] = fromto
+            if best_geom < 0:
+                results.append(
+                    ObstacleDistance(
+                        distance_m=float(distmax_m),
+                        p_world_robot_m=np.full(3, np.nan),
+                        p_world_obstacle_m=p.copy(),
+                        robot_geom=-1,
+                        robot_body=-1,
+                        gradient_1_per_rad=np.zeros(self._n_joints),
+                        active=False,
+                    )
+                )
+                continue
+            p_robot = best_fromto[:3].copy()
+            p_obstacle = best_fromto[3:].copy()
+            separation = p_robot - p_obstacle
+            norm = math.sqrt(separation.dot(separation))  # = np.linalg.norm (sqrt of x.x)
+            if norm > _MIN_WITNESS_SEPARATION_M:
+                n = np.sign(best_d) * separation / norm
+            else:  # touching: fall back to the direction from the sphere center
+                away = p_robot - d.geom_xpos[obstacle_geom]
+                n = away / max(math.sqrt(away.dot(away)), _MIN_WITNESS_SEPARATION_M)
+            body = self._geom_body[best_geom]
+            mujoco.mj_jac(m, d, jac_p, None, p_robot, body)
             results.append(
                 ObstacleDistance(
-                    distance_m=float(distmax_m),
-                    p_world_robot_m=np.full(3, np.nan),
-                    p_world_obstacle_m=p.copy(),
-                    robot_geom=-1,
-                    robot_body=-1,
-                    gradient_1_per_rad=np.zeros(kin.index.n_joints),
-                    active=False,
+                    distance_m=float(best_d),
+                    p_world_robot_m=p_robot,
+                    p_world_obstacle_m=p_obstacle,
+                    robot_geom=best_geom,
+                    robot_body=body,
+                    gradient_1_per_rad=n @ jac_p[:, self._arm_dof],
                 )
             )
-            continue
-        p_robot = best_fromto[:3].copy()
-        p_obstacle = best_fromto[3:].copy()
-        separation = p_robot - p_obstacle
-        norm = math.sqrt(separation.dot(separation))  # = np.linalg.norm (sqrt of x.x)
-        if norm > _MIN_WITNESS_SEPARATION_M:
-            n = np.sign(best_d) * separation / norm
-        else:  # touching: fall back to the direction from the sphere center
-            away = p_robot - d.geom_xpos[obstacle_geom]
-            n = away / max(math.sqrt(away.dot(away)), _MIN_WITNESS_SEPARATION_M)
-        body = int(m.geom_bodyid[best_geom])
-        mujoco.mj_jac(m, d, jac_p, None, p_robot, body)
-        results.append(
-            ObstacleDistance(
-                distance_m=float(best_d),
-                p_world_robot_m=p_robot,
-                p_world_obstacle_m=p_obstacle,
-                robot_geom=best_geom,
-                robot_body=body,
-                gradient_1_per_rad=n @ jac_p[:, ix.arm_dof],
-            )
-        )
-    return results
+        return results

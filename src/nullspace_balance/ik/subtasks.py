@@ -220,18 +220,26 @@ class CommandedFrameMotion:
     timeout_s: float
     mask: tuple[int, ...] = (0, 1, 2)
     name: str = "command"
+    # the rows of `mask`: a slice when they are one ascending run (a view, no gather), else a list
+    _rows: slice | list[int] = field(init=False, repr=False)
+
+    def __post_init__(self) -> None:
+        mask = list(self.mask)
+        run = bool(mask) and mask == list(range(mask[0], mask[0] + len(mask)))
+        object.__setattr__(self, "_rows", slice(mask[0], mask[0] + len(mask)) if run else mask)
 
     def reset(self) -> None:
         """Stateless (the device keeps its own state)."""
 
     def rows(self, ctx: SubtaskContext) -> LinearCondition:
-        J_m = ctx.kin.body_jacobian(self.body_id)[list(self.mask)]
+        rows = self._rows
+        J_m = ctx.kin.body_jacobian(self.body_id)[rows]  # of a new array: owned
         twist = fresh_value(self.device, ctx.t_s, self.timeout_s)
         if twist is None:
             dx = np.zeros(len(self.mask))
         else:
-            dx = np.asarray(twist, dtype=float)[list(self.mask)] * ctx.sample_time_s
-        return LinearCondition.from_owned_arrays(J_m, dx, self.weight, self.name)  # new arrays
+            dx = np.asarray(twist, dtype=float)[rows] * ctx.sample_time_s
+        return LinearCondition.from_owned_arrays(J_m, dx, self.weight, self.name)
 
 
 def deadband(values: np.ndarray, width: float) -> np.ndarray:
@@ -352,11 +360,9 @@ class YieldToAvoidance:
         self.last_factor = min(1.0, max(0.0, (d - self.floor * d0) / ((1.0 - self.floor) * d0)))
         if condition is None or self.last_factor == 1.0:
             return condition
+        # the inner condition's arrays are read-only: shared, not copied
         return LinearCondition.from_owned_arrays(
-            np.array(condition.A),
-            np.array(condition.a),
-            condition.weight * self.last_factor,
-            self.name,
+            condition.A, condition.a, condition.weight * self.last_factor, self.name
         )
 
 
