@@ -266,8 +266,11 @@ class SimulatedRobot:
         self._outside_xfrc[:] = self.data.xfrc_applied  # e.g. a viewer's mouse push, kept as is
         self._xfrc_dirty = False  # xfrc_applied = _outside_xfrc now
         self._cycle_start_s = float(self.data.time)
-        for _ in range(self._steps_per_cycle):
-            self._physics_step()
+        if self._kernel_state is not None:
+            self._physics_steps_compiled(self._kernel_state, self._steps_per_cycle)
+        else:
+            for _ in range(self._steps_per_cycle):
+                self._physics_step()
         self.data.xfrc_applied[:] = self._outside_xfrc  # scripted forces are re-added each step
         mujoco.mj_step1(self.model, self.data)
         self._stage1_current = True
@@ -492,46 +495,57 @@ class SimulatedRobot:
 
     def _physics_step_compiled(self, k: _KernelState) -> None:
         """`_physics_step` with its arithmetic in three numba kernels (the same operations)."""
+        self._physics_steps_compiled(k, 1)
+
+    def _physics_steps_compiled(self, k: _KernelState, count: int) -> None:
+        """`count` times `_physics_step_compiled`, the buffers and kernels looked up once."""
         m, d = self.model, self.data
-        if not self._stage1_current:
-            mujoco.mj_step1(m, d)
-        self._stage1_current = False
         fused = self._joint_noise_fused
-        if fused:
-            self._rng.standard_normal(out=self._qqd_meas)
-        else:
-            noise, rng = self._noise, self._rng
-            noisy_into(self._q_meas, self._encoder, noise.encoder_std_rad, rng)
-            noisy_into(self._qd_meas, self._velocity, noise.velocity_std_rad_s, rng)
-        self._cycle_step += 1
-        k.setpoint_and_acceleration(
-            self._qqd_meas, self._qqd_std, k.joints, fused, self._cycle_step,
-            self._steps_per_cycle, self._target_start, self._diff, self._q_d, self._qd_d,
-            self._q_meas, self._qd_meas, k.gains, k.velocity_feedforward, k.integral,
-            k.qpos_arm, k.qvel_arm, k.qacc, k.dof0,
+        rng, noise = self._rng, self._noise
+        qqd_meas, qqd_std = self._qqd_meas, self._qqd_std
+        q_meas, qd_meas = self._q_meas, self._qd_meas
+        steps_per_cycle = self._steps_per_cycle
+        target_start, diff = self._target_start, self._diff
+        q_d, qd_d, ctrl, link_nm = self._q_d, self._qd_d, self._ctrl, self._link_nm
+        tau, tau_cmd_sum, tau_sum = self._last_tau_nm, self._tau_cmd_sum_nm, self._tau_sum_nm
+        setpoint_and_acceleration, clip_and_sum, link_sum = (
+            k.setpoint_and_acceleration, k.clip_and_sum, k.link_sum
         )  # fmt: skip
-        mujoco.mj_inverse(k.model, k.data)
-        tau = self._last_tau_nm
-        k.clip_and_sum(k.qfrc_inverse_arm, k.tau_max, tau, self._ctrl, self._tau_cmd_sum_nm)
-        self._tau_steps += 1
-        self._apply_external_forces()
-        mujoco.mj_step2(m, d)
-        if self._realistic:  # the link-side sensor sits after the gearbox and the motor
-            ms = self._motor_side
-            nf = int(d.nf)
-            if k.motor_fast and (nf == k.friction_rows):
-                ne = int(d.ne)
-                friction = d.efc_force[ne : ne + nf] if nf else k.no_friction
-                k.link_sum(
-                    tau, k.armature, k.qacc_plant, k.damper, friction, self._link_nm,
-                    self._tau_sum_nm,
-                )  # fmt: skip
+        realistic, motor_fast, friction_rows = self._realistic, k.motor_fast, k.friction_rows
+        record, hinge_qpos = self._tilt_sensor.record, self._hinge_qpos
+        mj_step1, mj_step2, mj_inverse = mujoco.mj_step1, mujoco.mj_step2, mujoco.mj_inverse
+        for _ in range(count):
+            if not self._stage1_current:
+                mj_step1(m, d)
+            self._stage1_current = False
+            if fused:
+                rng.standard_normal(out=qqd_meas)
             else:
-                link = np.add(tau, ms(d), out=self._link_nm)
-                self._tau_sum_nm += link
-        else:
-            self._tau_sum_nm += tau
-        self._tilt_sensor.record(self._hinge_qpos)
+                noisy_into(q_meas, self._encoder, noise.encoder_std_rad, rng)
+                noisy_into(qd_meas, self._velocity, noise.velocity_std_rad_s, rng)
+            self._cycle_step += 1
+            setpoint_and_acceleration(
+                qqd_meas, qqd_std, k.joints, fused, self._cycle_step, steps_per_cycle,
+                target_start, diff, q_d, qd_d, q_meas, qd_meas, k.gains, k.velocity_feedforward,
+                k.integral, k.qpos_arm, k.qvel_arm, k.qacc, k.dof0,
+            )  # fmt: skip
+            mj_inverse(k.model, k.data)
+            clip_and_sum(k.qfrc_inverse_arm, k.tau_max, tau, ctrl, tau_cmd_sum)
+            self._tau_steps += 1
+            self._apply_external_forces()
+            mj_step2(m, d)
+            if realistic:  # the link-side sensor sits after the gearbox and the motor
+                nf = int(d.nf)
+                if motor_fast and (nf == friction_rows):
+                    ne = int(d.ne)
+                    friction = d.efc_force[ne : ne + nf] if nf else k.no_friction
+                    link_sum(tau, k.armature, k.qacc_plant, k.damper, friction, link_nm, tau_sum)
+                else:
+                    link = np.add(tau, self._motor_side(d), out=link_nm)
+                    tau_sum += link
+            else:
+                tau_sum += tau
+            record(hinge_qpos)
 
     def _total_wrenches(self, out: np.ndarray | None = None) -> np.ndarray:
         """(nbody, 6) body wrenches at the COMs: what came from outside (a viewer's mouse push)
