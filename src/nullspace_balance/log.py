@@ -34,8 +34,13 @@ def _csv_header(layout: tuple[tuple[str, int], ...]) -> str:
     return ",".join(names)
 
 
+def _csv_template(width: int) -> str:
+    """The %-format of a CSV row of `width` values: "%.9g" each (= f"{v:.9g}")."""
+    return ",".join(["%.9g"] * width)
+
+
 def _csv_line(values: np.ndarray) -> str:
-    return ",".join(f"{v:.9g}" for v in values.tolist())
+    return _csv_template(values.size) % tuple(values.tolist())
 
 
 class CsvLogStream:
@@ -49,20 +54,26 @@ class CsvLogStream:
         self._fh: TextIO | None = path.open("w", newline="")
         self._layout: tuple[tuple[str, int], ...] | None = None
         self._pending: list[str] = []
+        self._template = ""  # the row format of the layout (`_csv_template`)
         self._last_flush_s = time.monotonic()
 
     def append(self, sample: Mapping[str, np.ndarray]) -> None:
         """One row; every sample must carry the same signals with the same sizes as the first."""
         layout = tuple((name, int(value.size)) for name, value in sample.items())
+        self.append_values(layout, np.concatenate([v.reshape(-1) for v in sample.values()]))
+
+    def append_values(self, layout: tuple[tuple[str, int], ...], values: np.ndarray) -> None:
+        """One row of flat `values` with the signals and sizes `layout` (as `append` checks)."""
         if self._layout is None:
             self._layout = layout
+            self._template = _csv_template(sum(width for _, width in layout))
             self._pending.append(_csv_header(layout))
-        elif layout != self._layout:
+        elif layout is not self._layout and layout != self._layout:
             raise LogFormatError(
                 f"{self.path.name}: a sample with signals {[n for n, _ in layout]} after "
                 f"{[n for n, _ in self._layout]}"
             )
-        self._pending.append(_csv_line(np.concatenate([v.reshape(-1) for v in sample.values()])))
+        self._pending.append(self._template % tuple(values.tolist()))
         self.rows += 1
         if time.monotonic() - self._last_flush_s >= self.flush_interval_s:
             self.flush()
@@ -176,22 +187,34 @@ class TimeSeriesLog:
         self._critical = critical
         # the tables of `append_row`: one (rows x row width) column per LogRow, and the order in
         # which every signal first appeared (columns and rows' signals together)
-        self._tables: dict[int, tuple[LogRow, _Column]] = {}
+        self._tables: dict[int, tuple[LogRow, _Column, tuple[tuple[str, int], ...]]] = {}
         self._order: dict[str, tuple[_Column, int | slice] | None] = {}
 
     def append_row(self, row: LogRow, extra: Mapping[str, Any] | None = None) -> None:
         """Record `row.values` (one sample of each of its signals) and, in the same sample, the
         `extra` signals as `append` does. With a stream the sample goes through `append`."""
-        if self._stream is not None:
-            signals = row.signals()
-            if extra:
-                signals.update(extra)
-            self.append(**signals)
-            return
         entry = self._tables.get(id(row))
         if entry is None:
             entry = self._register(row)
         table = entry[1]
+        stream = self._stream
+        if stream is not None:  # the CSV row: the row's values, then the extra signals
+            layout = entry[2]
+            values = row.values
+            sample: dict[str, np.ndarray] = {}
+            if extra:
+                sample = {k: np.atleast_1d(np.asarray(v, dtype=float)) for k, v in extra.items()}
+                layout = layout + tuple((name, int(v.size)) for name, v in sample.items())
+                values = np.concatenate([values, *[v.reshape(-1) for v in sample.values()]])
+            with self._critical():
+                stream.append_values(layout, values)  # refuses a sample of other signals first
+                if table.rows == table.capacity:
+                    table.grow()
+                table.buffer[table.rows] = row.values
+                table.rows += 1
+                for name, value in sample.items():
+                    self._write(name, value)
+            return
         with self._critical():
             if table.rows == table.capacity:
                 table.grow()
@@ -200,12 +223,12 @@ class TimeSeriesLog:
         if extra:
             self.append(**extra)
 
-    def _register(self, row: LogRow) -> tuple[LogRow, _Column]:
+    def _register(self, row: LogRow) -> tuple[LogRow, _Column, tuple[tuple[str, int], ...]]:
         clash = [n for n in row.slots if n in self._order]
         if clash:
             raise LogFormatError(f"log signals {clash} are already logged elsewhere in this log")
         table = _Column(row.width, row.capacity)
-        entry = self._tables[id(row)] = (row, table)
+        entry = self._tables[id(row)] = (row, table, tuple(row.layout.items()))
         for name, where in row.slots.items():
             self._order[name] = (table, where)
         return entry
@@ -272,7 +295,7 @@ class TimeSeriesLog:
 
     def __len__(self) -> int:
         columns = [c.rows for c in self._columns.values()]
-        columns.extend(t.rows for _, t in self._tables.values())
+        columns.extend(entry[1].rows for entry in self._tables.values())
         return min(columns, default=0)
 
     def arrays(self) -> dict[str, np.ndarray]:
