@@ -11,6 +11,7 @@ x in the plane, horizontal; y its normal; z in the plane, up.
 from __future__ import annotations
 
 import math
+from collections.abc import Callable
 from dataclasses import dataclass
 from typing import Any
 
@@ -90,6 +91,22 @@ def obstacle_position(t_s: float, plane: ArmPlane) -> np.ndarray:
     return plane.p_world_elbow_m + plane.to_world(offset)
 
 
+def _last_sample(signal: Callable[[float], np.ndarray]) -> Callable[[float], np.ndarray]:
+    """`signal` remembering its last sample (read-only): a device publishing every 10 ms is read
+    for the same sample time on consecutive 6 ms control steps."""
+    last: list[tuple[float, np.ndarray]] = []
+
+    def sample(t_s: float) -> np.ndarray:
+        if last and last[0][0] == t_s:
+            return last[0][1]
+        value = np.array(signal(t_s), dtype=float)
+        value.setflags(write=False)
+        last[:] = [(t_s, value)]
+        return value
+
+    return sample
+
+
 @dataclass(frozen=True)
 class InteractionPlan:
     """Which interactions are on (the plant events and the subtasks)."""
@@ -108,10 +125,10 @@ def run_plan(request: RunRequest, plan: InteractionPlan) -> ClosedLoopResult:
     plane = arm_plane(config)
     push_force_n = plane.to_world(PUSH_FORCE_N)
     teach = ScriptedDevice(
-        "teach_device", lambda t: teach_twist(t, plane), period_s=0.01, start_s=0.0
+        "teach_device", _last_sample(lambda t: teach_twist(t, plane)), period_s=0.01, start_s=0.0
     )
     tracker = ScriptedDevice(
-        "tracker", lambda t: obstacle_position(t, plane), period_s=0.01, start_s=0.0
+        "tracker", _last_sample(lambda t: obstacle_position(t, plane)), period_s=0.01, start_s=0.0
     )
     # the controller estimates with `interaction.touch_estimator`; the other kind runs beside it on
     # the same frames, for the comparison of both with the truth
