@@ -87,8 +87,11 @@ class ObstacleDistanceQuery:
         self._best_fromto = np.zeros(6)
         self._jac_p = np.zeros((3, kin.model.nv))
 
-    def __call__(self, obstacle_positions_world_m: Sequence[np.ndarray]) -> list[ObstacleDistance]:
-        """The distances at the kinematics' last `update` (see `nearest_obstacle_distance`)."""
+    def __call__(
+        self, obstacle_positions_world_m: Sequence[np.ndarray] | np.ndarray
+    ) -> list[ObstacleDistance]:
+        """The distances at the kinematics' last `update` (see `nearest_obstacle_distance`);
+        the positions as a sequence of (3,) or a (k, 3) array (one row per obstacle)."""
         kin = self._kin
         m, d = kin.model, kin.data
         mocaps = self._obstacle_mocaps
