@@ -7,7 +7,7 @@ import numpy as np
 import pytest
 
 from nullspace_balance.config import Config
-from nullspace_balance.ik.distance import nearest_obstacle_distance
+from nullspace_balance.ik.distance import ObstacleDistanceQuery, nearest_obstacle_distance
 from nullspace_balance.ik.kinematics import ArmKinematics
 from nullspace_balance.model.build import build_model, home_qpos
 from nullspace_balance.sim.plant import SimulatedRobot
@@ -130,3 +130,28 @@ def test_robot_model_is_not_the_simulator(default_config: Config) -> None:
     np.testing.assert_array_equal(robot.data.qpos, qpos_before)
     np.testing.assert_array_equal(robot.data.mocap_pos, mocap_before)
     assert not np.array_equal(kin.data.mocap_pos, mocap_before)
+
+
+def test_reused_query_equals_fresh_one_along_a_sweep(kin: ArmKinematics) -> None:
+    """One `ObstacleDistanceQuery` called step after step (its buffers reused) gives what a fresh
+    query gives at each step, bit for bit, while the obstacle goes in and out of reach and the arm
+    moves: nothing of an earlier call leaks into a later one."""
+    geoms = kin.index.arm_geoms[1:]
+    query = ObstacleDistanceQuery(kin, geoms, distmax_m=0.15)
+    g4 = int(kin.index.arm_geoms[3])
+    q0 = kin.q_rad.copy()
+    center = kin.data.geom_xpos[g4].copy()
+    active = 0
+    for k in range(40):
+        kin.update(q0 + 0.02 * np.sin(0.3 * k + np.arange(q0.size)))
+        obstacle = center + np.array([0.0, 0.05 + 0.02 * (k % 20), 0.0])
+        reused = query(np.atleast_2d(obstacle))
+        (fresh,) = nearest_obstacle_distance(kin, [obstacle], geoms, 0.15)
+        (got,) = reused
+        assert got.active == fresh.active and got.distance_m == fresh.distance_m, k
+        assert got.robot_geom == fresh.robot_geom and got.robot_body == fresh.robot_body
+        np.testing.assert_array_equal(got.gradient_1_per_rad, fresh.gradient_1_per_rad)
+        np.testing.assert_array_equal(got.p_world_robot_m, fresh.p_world_robot_m)
+        np.testing.assert_array_equal(got.p_world_obstacle_m, fresh.p_world_obstacle_m)
+        active += got.active
+    assert 5 < active < 40  # in and out of the influence distance
