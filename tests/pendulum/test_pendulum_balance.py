@@ -222,3 +222,41 @@ def test_defaults_construct() -> None:
     assert ctrl.settings.sample_time_s == 0.006
     np.testing.assert_allclose(ctrl.lqr_alpha.k[[0, 1]], -ctrl.lqr_beta.k[[0, 1]])
     np.testing.assert_allclose(ctrl.lqr_alpha.k[[2, 3]], ctrl.lqr_beta.k[[2, 3]])
+
+
+def test_compiled_step_equals_the_numpy_step(kernels: str) -> None:
+    """The balance step on the `kernels` path against the numpy one, fed the same inputs (noise,
+    missing tilt samples, clipped inputs, an r0 change): every field of every command agrees to
+    round-off and the counters are equal."""
+    rng = np.random.default_rng(4)
+    settings = _settings(r0_xy_m=R0, max_accel_m_s2=1.0)
+    ref, ctrl = BalanceController(settings), BalanceController(settings, kernels=kernels)
+    assert (ctrl._kernel is not None) == (kernels == "numba")  # the path asked for runs
+    ee0 = R0 + np.array([0.01, -0.02])
+    for c in (ref, ctrl):
+        c.reset(ee0, np.array([0.02, -0.01]))
+    clipped = 0
+    for k in range(400):
+        tilt = np.array([0.05 * math.sin(0.05 * k), 0.04 * math.cos(0.07 * k)])
+        tilt += rng.normal(0.0, ANGLE_STD, 2)
+        if k % 37 in (5, 6):
+            tilt[k % 2] = math.nan  # a missing sample: that plane predicts only
+        ee = ee0 + rng.normal(0.0, POS_STD, 2)
+        if k == 200:
+            for c in (ref, ctrl):
+                c.set_equilibrium(R0 + np.array([0.003, 0.0]))
+        a, b = ref.step(tilt, ee), ctrl.step(tilt, ee)
+        clipped += int(np.any(a.clipped_xy))
+        for name in ("x_d_xy_m", "xd_dot_xy_m_s", "u_xy_m_s2", "u_unclipped_xy_m_s2",
+                     "state_alpha", "state_beta"):  # fmt: skip
+            # u = k^T x sums terms of ~1e2 m/s^2 to a few: its round-off is ~1e-14 absolute
+            np.testing.assert_allclose(
+                getattr(b, name), getattr(a, name), rtol=1e-10, atol=1e-12, err_msg=name
+            )
+        for name in ("clipped_xy", "measurement_used"):
+            np.testing.assert_array_equal(getattr(b, name), getattr(a, name))
+        assert (b.step_index, b.waiting) == (a.step_index, a.waiting)
+        b.x_d_xy_m[:] = 1e3  # a caller's change of the command never reaches the state
+    assert clipped > 10  # the clip was exercised
+    for name in ("clip_count", "non_finite_count", "consecutive_predict_only"):
+        assert getattr(ctrl, name) == getattr(ref, name)

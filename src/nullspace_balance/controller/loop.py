@@ -149,7 +149,9 @@ class NullspaceBalanceController:
     ) -> None:
         self._config = config
         self._description = description
-        self.balance = BalanceController(balance_settings_from_config(config))
+        self.balance = BalanceController(
+            balance_settings_from_config(config), kernels=config.performance.kernels
+        )
         self.ik = RedundantIk(config, description, subtasks)
         self._T = config.control.sample_time_s
         comp = compensator_settings_from_config(config)
@@ -203,7 +205,7 @@ class NullspaceBalanceController:
             raise ConfigError(f"control.lqr_q_u {q_u}: a finite number > 0 accepted")
         settings = replace(self.balance.settings, Q_x=np.diag(q), q_u=float(q_u))
         try:
-            designed = BalanceController(settings)
+            designed = BalanceController(settings)  # the design only (its gains are taken)
         except NullspaceBalanceError as exc:
             raise ConfigError(f"control.lqr_q_diag / lqr_q_u: {exc}") from None
         self.balance.lqr_alpha, self.balance.lqr_beta = designed.lqr_alpha, designed.lqr_beta

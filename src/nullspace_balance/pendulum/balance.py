@@ -22,10 +22,12 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass, field
+from typing import Any
 
 import numpy as np
 
 from nullspace_balance.errors import DesignError
+from nullspace_balance.kernels import use_numba
 from nullspace_balance.pendulum.lqr import (
     DEFAULT_Q_U,
     DEFAULT_Q_X,
@@ -115,6 +117,30 @@ class BalanceCommand:
     step_index: int
     waiting: bool = False
 
+    @classmethod
+    def of(
+        cls,
+        x_d_xy_m: np.ndarray,
+        xd_dot_xy_m_s: np.ndarray,
+        u_xy_m_s2: np.ndarray,
+        u_unclipped_xy_m_s2: np.ndarray,
+        clipped_xy: np.ndarray,
+        state_alpha: np.ndarray,
+        state_beta: np.ndarray,
+        measurement_used: np.ndarray,
+        step_index: int,
+    ) -> BalanceCommand:
+        """``BalanceCommand(...)`` of a running step (``waiting`` False), built without the
+        frozen dataclass's per-field ``object.__setattr__`` (the hot path)."""
+        cmd = object.__new__(cls)
+        cmd.__dict__.update(
+            x_d_xy_m=x_d_xy_m, xd_dot_xy_m_s=xd_dot_xy_m_s, u_xy_m_s2=u_xy_m_s2,
+            u_unclipped_xy_m_s2=u_unclipped_xy_m_s2, clipped_xy=clipped_xy,
+            state_alpha=state_alpha, state_beta=state_beta, measurement_used=measurement_used,
+            step_index=step_index, waiting=False,
+        )  # fmt: skip
+        return cmd
+
 
 def _finite_or(values: np.ndarray, fallback: np.ndarray) -> np.ndarray:
     return np.where(np.isfinite(values), values, fallback)
@@ -141,7 +167,9 @@ class BalanceController:
     a clipped axis); ``consecutive_predict_only`` (max over planes) for a supervisor.
     """
 
-    def __init__(self, settings: BalanceSettings | None = None) -> None:
+    def __init__(self, settings: BalanceSettings | None = None, kernels: str = "python") -> None:
+        """`kernels` is `[performance] kernels`: "numba" runs a finite step in one compiled
+        kernel (`pendulum.kernels.balance_step`, the same operations to round-off)."""
         s = BalanceSettings() if settings is None else settings
         if not isinstance(s, BalanceSettings):
             raise DesignError(f"settings must be a BalanceSettings, got {type(s).__name__}")
@@ -161,6 +189,16 @@ class BalanceController:
         self._step_index = 0
         self.non_finite_count = 0
         self.clip_count = 0
+        self._kernel: Any = None
+        self._kernel_layout: Any = None
+        if (
+            use_numba(kernels)
+            and self._obs_alpha.n_measurements == self._obs_beta.n_measurements == 2
+        ):
+            from nullspace_balance.pendulum import kernels as compiled
+
+            self._kernel = compiled.balance_step
+            self._kernel_layout = compiled
 
     def _design_plane(self, plane: PlaneModel) -> tuple[LqrDesign, KalmanDesign]:
         s = self._settings
@@ -276,6 +314,10 @@ class BalanceController:
         T = self._T
         r0_x, r0_y = self._r0.tolist()
         u_prev_x, u_prev_y = self._u_prev.tolist()
+        if self._kernel is not None and finite:
+            cmd = self._step_compiled(tilt_a, tilt_b, ee_x, ee_y, r0_x, r0_y, u_prev_x, u_prev_y)
+            if cmd is not None:
+                return cmd
         xa = self._obs_alpha.update_pair(tilt_a, ee_y - r0_y, u_prev_y)
         xb = self._obs_beta.update_pair(tilt_b, ee_x - r0_x, u_prev_x)
         u_raw_x = float(self.lqr_beta.k.dot(xb))
@@ -300,7 +342,7 @@ class BalanceController:
         self._x_d = np.array(x_d)
         self._xd_dot = np.array(xd_dot)
         self._u_prev = np.array(u)
-        cmd = BalanceCommand(
+        cmd = BalanceCommand.of(
             x_d_xy_m=np.array(x_d),
             xd_dot_xy_m_s=np.array(xd_dot),
             u_xy_m_s2=np.array(u),
@@ -311,6 +353,48 @@ class BalanceController:
             measurement_used=np.array(
                 [self._obs_alpha.last_measurement_used, self._obs_beta.last_measurement_used]
             ),
+            step_index=self._step_index,
+        )
+        self._step_index += 1
+        return cmd
+
+    def _step_compiled(
+        self, tilt_a: float, tilt_b: float, ee_x: float, ee_y: float,
+        r0_x: float, r0_y: float, u_prev_x: float, u_prev_y: float,
+    ) -> BalanceCommand | None:  # fmt: skip
+        """The finite step of :meth:`step` in the numba kernel (None: not finite, nothing
+        changed; the numpy path decides). The state and the command are views of one new array
+        (distinct entries: a caller may modify the command's)."""
+        k = self._kernel_layout
+        obs_a, obs_b = self._obs_alpha, self._obs_beta
+        out = np.empty(k.OUT_SIZE)
+        x_d_x, x_d_y = self._x_d.tolist()
+        v_x, v_y = self._xd_dot.tolist()
+        clipped = self._kernel(
+            obs_a._G, obs_b._G, self.lqr_alpha.k, self.lqr_beta.k, obs_a._x, obs_b._x,
+            tilt_a, tilt_b, ee_x, ee_y, r0_x, r0_y, u_prev_x, u_prev_y, x_d_x, x_d_y, v_x, v_y,
+            self._settings.max_accel_m_s2, self._T, out,
+        )  # fmt: skip
+        if clipped < 0:
+            return None
+        obs_a._x = out[k.X_ALPHA : k.X_ALPHA + 4]
+        obs_b._x = out[k.X_BETA : k.X_BETA + 4]
+        obs_a.last_measurement_used = obs_b.last_measurement_used = True
+        obs_a.consecutive_predict_only = obs_b.consecutive_predict_only = 0
+        self._x_d = out[k.X_D : k.X_D + 2]
+        self._xd_dot = out[k.XD_DOT : k.XD_DOT + 2]
+        self._u_prev = out[k.U : k.U + 2]
+        if clipped:
+            self.clip_count += 1
+        cmd = BalanceCommand.of(
+            x_d_xy_m=out[k.CMD_X_D : k.CMD_X_D + 2],
+            xd_dot_xy_m_s=out[k.CMD_XD_DOT : k.CMD_XD_DOT + 2],
+            u_xy_m_s2=out[k.CMD_U : k.CMD_U + 2],
+            u_unclipped_xy_m_s2=out[k.CMD_U_RAW : k.CMD_U_RAW + 2],
+            clipped_xy=np.array([clipped & 1 != 0, clipped & 2 != 0]),
+            state_alpha=out[k.CMD_ALPHA : k.CMD_ALPHA + 4],
+            state_beta=out[k.CMD_BETA : k.CMD_BETA + 4],
+            measurement_used=np.array([True, True]),
             step_index=self._step_index,
         )
         self._step_index += 1

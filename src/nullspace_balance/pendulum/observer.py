@@ -231,6 +231,11 @@ class PlaneObserver:
         self.reset(x0)
 
     @property
+    def n_measurements(self) -> int:
+        """Rows of the measurement ``y`` (2: ``[angle, r - r0]``)."""
+        return self._p
+
+    @property
     def design(self) -> KalmanDesign:
         """The Kalman design this observer runs."""
         return self._design
