@@ -105,6 +105,47 @@ def test_supervisor_never_passes_nan_or_limits() -> None:
     assert np.all(np.isfinite(out.command.q_target_rad))
 
 
+def test_compiled_check_decides_as_the_numpy_check(kernels: str) -> None:
+    """The supervisor on the `kernels` path against the numpy one on the same proposals: inside
+    and beyond the limits, NaN and inf entries, torques around the reflex limit (with and without
+    a torque), a fallen tilt, stale cycles: the same verdicts and the same commands, bit for bit."""
+    from nullspace_balance.robot import RobotDescription
+
+    d = RobotDescription(
+        name="arm", joint_names=tuple(f"j{i}" for i in range(7)),
+        q_min_rad=np.full(7, -2.0), q_max_rad=np.full(7, 2.0), qd_max_rad_s=np.full(7, 2.0),
+        tau_max_nm=np.full(7, 50.0), sample_time_s=0.006,
+    )  # fmt: skip
+    settings = SupervisorSettings(fall_threshold_rad=0.26, reflex_torque_nm=10.0)
+    rng = np.random.default_rng(7)
+    cases = []
+    for k in range(300):
+        q = rng.uniform(-2.5, 2.5, 7) if k % 3 else rng.uniform(-1.9, 1.9, 7)
+        if k % 41 == 3:
+            q[k % 7] = (np.nan, np.inf, -np.inf)[k % 3]
+        tau = rng.uniform(-10.5, 10.5, 7) if k % 5 == 0 else rng.uniform(-9.0, 9.0, 7)
+        if k % 53 == 7:
+            tau[2] = np.nan
+        tilt = np.array([0.3 if k % 97 == 50 else 0.01, 0.0])
+        cases.append((q, tilt, 6 if k % 89 == 60 else 0, None if k % 7 == 1 else tau))
+    ref = Supervisor(d, settings)
+    sup = Supervisor(d, settings, kernels=kernels)
+    assert (sup._kernel is not None) == (kernels == "numba")  # the path asked for runs
+    for s in (ref, sup):
+        s.reset(np.zeros(7))
+    reasons = set()
+    for q, tilt, stale, tau in cases:
+        if ref.stopped:
+            for s in (ref, sup):
+                s.reset(np.zeros(7))
+        a, b = ref.check(q, tilt, stale, tau), sup.check(q, tilt, stale, tau)
+        np.testing.assert_array_equal(b.command.q_target_rad, a.command.q_target_rad)
+        assert (b.stopped, b.reason, b.clipped) == (a.stopped, a.reason, a.clipped)
+        reasons.add(a.reason if a.stopped else ("clipped" if a.clipped else "passed"))
+    assert {"clipped", "passed", StopReason.EXCESSIVE_FORCE, StopReason.PENDULUM_FALLEN,
+            StopReason.TILT_SENSOR_STALE} <= reasons  # fmt: skip
+
+
 def test_diverging_simulation_raises_a_clear_error() -> None:
     robot = SimulatedRobot(
         load_config(overrides=[*EXACT_PLANT_OVERRIDES, "pendulum.locked=true"]), seed=0

@@ -164,6 +164,7 @@ class NullspaceBalanceController:
                 fall_threshold_rad=math.radians(config.control.fall_threshold_deg),
                 reflex_torque_nm=config.control.reflex_torque_nm,
             ),
+            kernels=config.performance.kernels,
         )
         # sensing (sec. 3.3): the touch subtask and the supervisor's reflex read the same estimate
         self.external_torque = external_torque_estimator_from_config(config)

@@ -9,10 +9,12 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass
 from enum import Enum
+from typing import Any
 
 import numpy as np
 
 from nullspace_balance.errors import NotResetError
+from nullspace_balance.kernels import use_numba
 from nullspace_balance.robot import JointCommand, RobotDescription
 
 
@@ -45,16 +47,38 @@ class SupervisedCommand:
     reason: StopReason
     clipped: bool
 
+    @classmethod
+    def of(
+        cls, command: JointCommand, stopped: bool, reason: StopReason, clipped: bool
+    ) -> SupervisedCommand:
+        """``SupervisedCommand(...)`` without the frozen dataclass's per-field
+        ``object.__setattr__`` (the hot path)."""
+        verdict = object.__new__(cls)
+        verdict.__dict__.update(command=command, stopped=stopped, reason=reason, clipped=clipped)
+        return verdict
+
 
 class Supervisor:
     """Checks each proposed joint command against the robot's limits and the pendulum's state."""
 
-    def __init__(self, description: RobotDescription, settings: SupervisorSettings) -> None:
+    def __init__(
+        self, description: RobotDescription, settings: SupervisorSettings, kernels: str = "python"
+    ) -> None:
+        """`kernels` is `[performance] kernels`: "numba" runs the reflex test and the clip of a
+        running step in one compiled kernel (`safety.kernels.check_command`, the same decisions)."""
         self._description = description
         self._settings = settings
         self._last_good: np.ndarray | None = None
         self._non_finite = 0
         self.reason = StopReason.NONE
+        self._kernel: Any = None
+        if use_numba(kernels):
+            from nullspace_balance.safety.kernels import check_command
+
+            self._kernel = check_command
+            self._no_torque = np.zeros(0)
+            self._q_min = np.ascontiguousarray(description.q_min_rad, dtype=np.float64)
+            self._q_max = np.ascontiguousarray(description.q_max_rad, dtype=np.float64)
 
     @property
     def description(self) -> RobotDescription:
@@ -83,6 +107,19 @@ class Supervisor:
         if self._last_good is None:
             raise NotResetError("Supervisor.check: call reset(q) first (it sets the held command)")
         d = self._description
+        if (
+            self._kernel is not None
+            and self.reason is StopReason.NONE
+            and type(q_proposed_rad) is np.ndarray
+            and q_proposed_rad.dtype == np.float64
+            and q_proposed_rad.shape == self._q_min.shape
+            and (tau_ext_nm is None or _is_vector(tau_ext_nm))
+        ):
+            verdict = self._check_compiled(
+                q_proposed_rad, tilt_estimate_rad, predict_only_cycles, tau_ext_nm
+            )
+            if verdict is not None:
+                return verdict
         if self.reason is StopReason.NONE:
             # NaN propagates through max (and then compares False), as with np.max
             if _abs_max(tilt_estimate_rad) > self._settings.fall_threshold_rad:
@@ -114,6 +151,34 @@ class Supervisor:
         clipped = bool((q_clipped != q).any())
         self._last_good = q_clipped
         return SupervisedCommand(JointCommand(q_clipped.copy()), False, self.reason, clipped)
+
+    def _check_compiled(
+        self,
+        q: np.ndarray,
+        tilt_estimate_rad: np.ndarray,
+        predict_only_cycles: int,
+        tau_ext_nm: np.ndarray | None,
+    ) -> SupervisedCommand | None:
+        """A running step of `check` with the reflex test and the clip in the kernel; None when
+        a stop condition fires or the command is not finite (`check` then decides, as always)."""
+        settings = self._settings
+        if (
+            _abs_max(tilt_estimate_rad) > settings.fall_threshold_rad
+            or predict_only_cycles > settings.max_predict_only_cycles
+        ):
+            return None
+        tau = self._no_torque if tau_ext_nm is None else tau_ext_nm
+        q_out = np.empty_like(q)
+        code = self._kernel(q, self._q_min, self._q_max, tau, settings.reflex_torque_nm, q_out)
+        if code < 0 or code > 1:  # non-finite command or reflex: the checked path decides
+            return None
+        self._non_finite = 0
+        self._last_good = q_out
+        return SupervisedCommand.of(JointCommand(q_out.copy()), False, self.reason, code == 1)
+
+
+def _is_vector(x: object) -> bool:
+    return type(x) is np.ndarray and x.dtype == np.float64 and x.ndim == 1
 
 
 def _abs_max(values: np.ndarray) -> float:
