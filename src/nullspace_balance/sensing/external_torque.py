@@ -62,7 +62,11 @@ def _finite_frame(frame: SensorFrame) -> bool:
     q, qd, tau = frame.q_rad, frame.qd_rad_s, frame.tau_sensed_nm
     vdot = np.vdot
     if type(q) is np.ndarray and type(qd) is np.ndarray and type(tau) is np.ndarray:
-        if math.isfinite(q.dot(q) + qd.dot(qd) + tau.dot(tau) + frame.t_s):
+        if q.ndim == qd.ndim == tau.ndim == 1:  # a sum of floats is finite iff all are (or
+            # it overflows: the entry-wise test below); tolist + sum beat three dots on 7 entries
+            if math.isfinite(sum(q.tolist()) + sum(qd.tolist()) + sum(tau.tolist()) + frame.t_s):
+                return True
+        elif math.isfinite(q.dot(q) + qd.dot(qd) + tau.dot(tau) + frame.t_s):
             return True
     elif math.isfinite(vdot(q, q) + vdot(qd, qd) + vdot(tau, tau) + frame.t_s):
         return True

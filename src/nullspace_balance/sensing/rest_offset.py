@@ -143,6 +143,10 @@ class RestOffsetEstimator:
 
     def _still(self, frame: SensorFrame) -> bool:
         qd = frame.qd_rad_s
+        if type(qd) is np.ndarray and qd.dtype == np.float64 and qd.ndim == 1:
+            values = qd.tolist()
+            if math.isfinite(sum(values)):  # finite iff every entry is (unless it overflows)
+                return max(map(abs, values), default=-math.inf) < self.settings.speed_rad_s
         if type(qd) is not np.ndarray or qd.dtype != np.float64:
             qd = np.asarray(qd, dtype=float)
         if not _all_finite(qd):
@@ -188,25 +192,34 @@ class RestOffsetEstimator:
     def update(self, frame: SensorFrame) -> np.ndarray:
         """tau_ext [Nm] (7,) = raw - offset; learns a new offset after `window_s` of rest."""
         raw = self.inner.update(frame)
-        if self.starting_up:
+        if self._startup_count < self._window_frames:  # starting_up
             self._estimate = self._startup(raw, frame)
             return self._estimate.copy()
+        window = self._window
         if self._still(frame) and _all_finite(frame.q_rad):
-            self._window.append(raw)
-        elif self._window:
-            self._window.clear()
-        if len(self._window) == self._window.maxlen:
+            window.append(raw)
+        elif window:
+            window.clear()
+        if len(window) == window.maxlen:
             q = np.asarray(frame.q_rad, dtype=float)
-            moved = (
-                self.q_learned_rad is None
-                or float(np.max(np.abs(q - self.q_learned_rad))) > self.settings.relearn_rad
-            )
-            if moved or self._provisional:
-                self._learn(np.mean(np.array(self._window), axis=0), q)
+            if self._provisional or self._moved(q):
+                self._learn(np.mean(np.array(window), axis=0), q)
                 self._provisional = False
         estimate = raw - self.offset_nm
         self._estimate = estimate
         return estimate.copy()
+
+    def _moved(self, q: np.ndarray) -> bool:
+        """The (finite) pose `q` is more than `relearn_rad` (largest joint) from the last rest
+        pose: `float(np.max(np.abs(q - q_learned))) > relearn_rad`, on Python floats for finite
+        values (abs and max are exact)."""
+        learned = self.q_learned_rad
+        if learned is None:
+            return True
+        diff = q - learned
+        if type(diff) is np.ndarray and diff.ndim == 1 and diff.size and _all_finite(diff):
+            return max(map(abs, diff.tolist())) > self.settings.relearn_rad
+        return float(np.max(np.abs(diff))) > self.settings.relearn_rad
 
 
 def _all_finite(x: np.ndarray) -> bool:
