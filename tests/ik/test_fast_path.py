@@ -356,3 +356,33 @@ def _main_rows(
 ) -> tuple[np.ndarray, np.ndarray]:
     rows = task.rows(kin, x_d, np.zeros(2))
     return rows.J_main, rows.dx_main
+
+
+def test_stepper_bounds_equal_joint_step_bounds_bitwise(kin: ArmKinematics, kernels: str) -> None:
+    """The bounds the preallocated step writes (numba's `step_bounds` on that path) are eq. 18's
+    `JointStepBounds.write`, bit for bit: inside the soft range, beyond both soft limits, beyond
+    the hard ones, and NaN joints (NaN bounds)."""
+    rng = np.random.default_rng(5)
+    stepper, bounds = _stepper(kin, IkSolverSettings(kernels=kernels))
+    assert (stepper._bounds_kernel is not None) == (kernels == "numba")  # the path asked for
+    lo_q, hi_q = kin.model.jnt_range[kin.index.arm_qpos].T
+    task = MainTask(np.eye(3), 0.5, T_S)
+    write = stepper.solver.solve_prepared
+    seen = []
+
+    def record(J, dx, H, g, lo, hi):  # type: ignore[no-untyped-def]
+        seen.append((lo.copy(), hi.copy()))
+        return write(J, dx, H, g, lo, hi)
+
+    stepper.solver.solve_prepared = record  # type: ignore[method-assign]
+    for i in range(60):
+        q = lo_q + (hi_q - lo_q) * rng.uniform(-0.1, 1.1, N)
+        if i % 10 == 3:
+            q[i % N] = np.nan
+        frame = SensorFrame(i * T_S, q, np.zeros(N), np.zeros(N), np.zeros(2), True)
+        stepper.step(q, task, [MinimumNorm(0.3)], frame, np.zeros(2), np.zeros(2))
+        lo, hi = np.empty(N), np.empty(N)
+        bounds.write(q, lo, hi)
+        np.testing.assert_array_equal(seen[-1][0], lo)
+        np.testing.assert_array_equal(seen[-1][1], hi)
+    assert len(seen) == 60 and np.isnan(seen[3][0]).any()

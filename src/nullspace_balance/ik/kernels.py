@@ -3,7 +3,8 @@
 `well_conditioned`: the Cholesky test of J J^T - t^2 I that `_well_conditioned_function` runs with
 LAPACK (the same decision except for sigma_min within round-off of the threshold);
 `clip_and_residual`: the HARD step's clip to the bounds, its bound check and max |J dq - dx|
-(NaN propagates as through np.maximum / np.minimum). Imported only when the kernels are selected.
+(NaN propagates as through np.maximum / np.minimum); `step_bounds`: eq. 18's joint-step bounds of
+`JointStepBounds.write` (bit for bit). Imported only when the kernels are selected.
 """
 
 from __future__ import annotations
@@ -84,3 +85,36 @@ def clip_and_residual(
         if abs(r) > residual:
             residual = abs(r)
     return residual
+
+
+@jit
+def step_bounds(
+    q: np.ndarray,
+    soft_lo: np.ndarray,
+    soft_hi: np.ndarray,
+    v: np.ndarray,
+    step_back: np.ndarray,
+    dq_min_out: np.ndarray,
+    dq_max_out: np.ndarray,
+) -> None:
+    """`JointStepBounds.write` (eq. 18): dq_min = min(max(-v, soft_lo - q), step_back), dq_max =
+    max(min(v, soft_hi - q), -step_back), NaN propagating as through np.maximum / np.minimum (the
+    same values, bit for bit: subtraction, negation, min and max are exact)."""
+    for i in range(q.shape[0]):
+        lo = soft_lo[i] - q[i]
+        hi = soft_hi[i] - q[i]
+        if lo == lo:  # not NaN (v and step_back are finite)
+            m = -v[i]
+            if m > lo:
+                lo = m
+            if step_back[i] < lo:
+                lo = step_back[i]
+        if hi == hi:
+            m = v[i]
+            if m < hi:
+                hi = m
+            m = -step_back[i]
+            if m > hi:
+                hi = m
+        dq_min_out[i] = lo
+        dq_max_out[i] = hi

@@ -19,6 +19,7 @@ from __future__ import annotations
 import math
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass
+from typing import Any
 
 import numpy as np
 
@@ -29,6 +30,7 @@ from nullspace_balance.ik.linear import IkStep
 from nullspace_balance.ik.main_task import MAIN_TASK_ROWS, MainTask
 from nullspace_balance.ik.solve import IkSolver
 from nullspace_balance.ik.subtasks import Subtask, SubtaskContext
+from nullspace_balance.kernels import use_numba
 from nullspace_balance.robot import SensorFrame
 
 __all__ = ["IkStepper"]
@@ -76,6 +78,12 @@ class IkStepper:
         self._stack: tuple[Subtask, ...] = ()  # keeps the planned subtasks alive: ids stay theirs
         self._stack_ids: tuple[int, ...] | None = None
         self._plan: _Plan | None = None
+        # `[performance] kernels`: eq. 18's bounds of a `JointStepBounds` in numba (bit for bit)
+        self._bounds_kernel: Any = None
+        if use_numba(solver.settings.kernels):
+            from nullspace_balance.ik.kernels import step_bounds
+
+            self._bounds_kernel = step_bounds
 
     def _plan_for(self, stack: tuple[Subtask, ...], ctx: SubtaskContext) -> _Plan | None:
         """The preallocated plan of `stack`, or None if one of its subtasks is not a RowWriter."""
@@ -156,7 +164,11 @@ class IkStepper:
         np.negative(g, out=g)  # -(sum) = sum of (-): the same bits as summing -w a
         lo = self._lo
         hi = self._hi
-        bounds.write(q_rad, lo, hi)
+        kernel = self._bounds_kernel
+        if kernel is not None:  # bounds is a JointStepBounds here
+            kernel(q_rad, bounds._soft_lo, bounds._soft_hi, bounds._v, bounds._step_back, lo, hi)
+        else:
+            bounds.write(q_rad, lo, hi)
         return self.solver.solve_prepared(J, dx, plan.H, g, lo, hi)
 
     def _context(
