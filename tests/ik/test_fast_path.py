@@ -386,3 +386,34 @@ def test_stepper_bounds_equal_joint_step_bounds_bitwise(kin: ArmKinematics, kern
         np.testing.assert_array_equal(seen[-1][0], lo)
         np.testing.assert_array_equal(seen[-1][1], hi)
     assert len(seen) == 60 and np.isnan(seen[3][0]).any()
+
+
+def test_main_task_rows_on_both_paths_equal_the_rotation_vector(
+    kin: ArmKinematics, kernels: str
+) -> None:
+    """MainTask.write_rows with the stepper's kernel (numba's `main_task_rows`) against `rows` on
+    the numpy path (MuJoCo's quaternion functions) and an independent oracle (scipy's rotation
+    vector of R_d R^T): small errors as in the loop and large ones up to near pi, which take each
+    of the quaternion's four branches."""
+    from scipy.spatial.transform import Rotation
+
+    rng = np.random.default_rng(9)
+    stepper, _ = _stepper(kin, IkSolverSettings(kernels=kernels))
+    assert (stepper._main_kernel is not None) == (kernels == "numba")  # the path asked for
+    lo_q, hi_q = kin.model.jnt_range[kin.index.arm_qpos].T
+    J, dx = np.empty((M, N)), np.empty(M)
+    for i in range(200):
+        q = lo_q + (hi_q - lo_q) * rng.uniform(0.05, 0.95, N)
+        kin.update(q)
+        axis = rng.standard_normal(3)
+        angle = (0.02 if i % 2 else 3.1) * rng.uniform(0.0, 1.0)
+        R_err = Rotation.from_rotvec(angle * axis / np.linalg.norm(axis)).as_matrix()
+        task = MainTask(R_err @ kin.flange.R_world, 0.5, T_S)
+        x_d, v = rng.standard_normal(2), rng.standard_normal(2)
+        ref = task.rows(kin, x_d, v)
+        e = task.write_rows(kin, x_d, v, J, dx, stepper._main_kernel)
+        np.testing.assert_allclose(dx, ref.dx_main, rtol=1e-12, atol=1e-14)
+        np.testing.assert_array_equal(J, ref.J_main)
+        assert e == tuple(ref.position_error_xy_m.tolist())
+        oracle = Rotation.from_matrix(task.R_desired @ kin.flange.R_world.T).as_rotvec()
+        np.testing.assert_allclose(dx[2:] / 0.5, oracle, atol=1e-10)

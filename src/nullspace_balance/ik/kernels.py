@@ -118,3 +118,85 @@ def step_bounds(
                 hi = m
         dq_min_out[i] = lo
         dq_max_out[i] = hi
+
+
+@jit
+def main_task_rows(
+    R_desired: np.ndarray,
+    R: np.ndarray,
+    p: np.ndarray,
+    J: np.ndarray,
+    x_d_x: float,
+    x_d_y: float,
+    v_x: float,
+    v_y: float,
+    gain: float,
+    T: float,
+    J_out: np.ndarray,
+    dx_out: np.ndarray,
+    rotvec_out: np.ndarray,
+) -> tuple[float, float]:
+    """`MainTask.write_rows` (eq. 21-22): rotvec_out = the rotation vector of R_d R^T (MuJoCo's
+    mju_mat2Quat then mju_quat2Vel, the same formulas: agrees to round-off), dx_out = [v T + k e;
+    k rotvec], J_out = rows 0, 1, 3, 4, 5 of J; returns the position error (x_d - x, y_d - y)."""
+    E = np.empty((3, 3))
+    for i in range(3):
+        for j in range(3):
+            E[i, j] = (
+                R_desired[i, 0] * R[j, 0] + R_desired[i, 1] * R[j, 1] + R_desired[i, 2] * R[j, 2]
+            )
+    # mju_mat2Quat: the largest of w, x, y, z first
+    tr = E[0, 0] + E[1, 1] + E[2, 2]
+    if tr > 0.0:
+        w = 0.5 * math.sqrt(1.0 + tr)
+        x = 0.25 * (E[2, 1] - E[1, 2]) / w
+        y = 0.25 * (E[0, 2] - E[2, 0]) / w
+        z = 0.25 * (E[1, 0] - E[0, 1]) / w
+    elif E[0, 0] > E[1, 1] and E[0, 0] > E[2, 2]:
+        x = 0.5 * math.sqrt(1.0 + E[0, 0] - E[1, 1] - E[2, 2])
+        w = 0.25 * (E[2, 1] - E[1, 2]) / x
+        y = 0.25 * (E[0, 1] + E[1, 0]) / x
+        z = 0.25 * (E[0, 2] + E[2, 0]) / x
+    elif E[1, 1] > E[2, 2]:
+        y = 0.5 * math.sqrt(1.0 - E[0, 0] + E[1, 1] - E[2, 2])
+        w = 0.25 * (E[0, 2] - E[2, 0]) / y
+        x = 0.25 * (E[0, 1] + E[1, 0]) / y
+        z = 0.25 * (E[1, 2] + E[2, 1]) / y
+    else:
+        z = 0.5 * math.sqrt(1.0 - E[0, 0] - E[1, 1] + E[2, 2])
+        w = 0.25 * (E[1, 0] - E[0, 1]) / z
+        x = 0.25 * (E[0, 2] + E[2, 0]) / z
+        y = 0.25 * (E[1, 2] + E[2, 1]) / z
+    norm = math.sqrt(w * w + x * x + y * y + z * z)  # mju_normalize4
+    if norm < 1e-15:  # mjMINVAL
+        w, x, y, z = 1.0, 0.0, 0.0, 0.0
+    else:
+        w, x, y, z = w / norm, x / norm, y / norm, z / norm
+    # mju_quat2Vel(quat, dt = 1)
+    sin_half = math.sqrt(x * x + y * y + z * z)  # mju_normalize3 of the axis
+    if sin_half < 1e-15:
+        ax, ay, az = 1.0, 0.0, 0.0
+    else:
+        ax, ay, az = x / sin_half, y / sin_half, z / sin_half
+    angle = 2.0 * math.atan2(sin_half, w)
+    if angle > math.pi:
+        angle -= 2.0 * math.pi
+    r_x, r_y, r_z = ax * angle, ay * angle, az * angle
+    rotvec_out[0] = r_x
+    rotvec_out[1] = r_y
+    rotvec_out[2] = r_z
+    e_x = x_d_x - p[0]
+    e_y = x_d_y - p[1]
+    dx_out[0] = v_x * T + gain * e_x
+    dx_out[1] = v_y * T + gain * e_y
+    dx_out[2] = gain * r_x
+    dx_out[3] = gain * r_y
+    dx_out[4] = gain * r_z
+    n = J.shape[1]
+    for j in range(n):
+        J_out[0, j] = J[0, j]
+        J_out[1, j] = J[1, j]
+        J_out[2, j] = J[3, j]
+        J_out[3, j] = J[4, j]
+        J_out[4, j] = J[5, j]
+    return e_x, e_y

@@ -8,6 +8,7 @@ cost (SOFT, `build_ik_problem(..., main_task_in_cost=True)`).
 from __future__ import annotations
 
 from dataclasses import dataclass
+from typing import Any
 
 import mujoco
 import numpy as np
@@ -52,12 +53,17 @@ class MainTask:
         self._rotvec = np.empty(3)
 
     def rows(
-        self, kin: ArmKinematics, x_d_xy_m: np.ndarray, xd_dot_xy_m_s: np.ndarray
+        self,
+        kin: ArmKinematics,
+        x_d_xy_m: np.ndarray,
+        xd_dot_xy_m_s: np.ndarray,
+        kernel: Any = None,
     ) -> MainTaskRows:
-        """Eq. 22: dx_mod = x_d_dot Ta + k (x_d - x) for x, y; k * orientation error for rx, ry, rz."""
+        """Eq. 22: dx_mod = x_d_dot Ta + k (x_d - x) for x, y; k * orientation error for rx, ry, rz
+        (`kernel` as in `write_rows`)."""
         J_main = np.empty((MAIN_TASK_ROWS.size, kin.flange_jacobian().shape[1]))
         dx = np.empty(MAIN_TASK_ROWS.size)
-        e_x, e_y = self.write_rows(kin, x_d_xy_m, xd_dot_xy_m_s, J_main, dx)
+        e_x, e_y = self.write_rows(kin, x_d_xy_m, xd_dot_xy_m_s, J_main, dx, kernel)
         return MainTaskRows(J_main, dx, np.array([e_x, e_y]), self._rotvec.copy())
 
     def write_rows(
@@ -67,10 +73,21 @@ class MainTask:
         xd_dot_xy_m_s: np.ndarray,
         J_out: np.ndarray,
         dx_out: np.ndarray,
+        kernel: Any = None,
     ) -> tuple[float, float]:
         """`rows` into preallocated J_out (5, n) and dx_out (5,) (the hot path); returns the
-        position error (x_d - x, y_d - y) [m]."""
+        position error (x_d - x, y_d - y) [m]. `kernel`: `ik.kernels.main_task_rows` (numba,
+        `[performance] kernels`; the same rows to round-off), or None for the numpy path."""
         pose = kin.flange
+        if kernel is not None:
+            x_d_x, x_d_y = _floats(x_d_xy_m)
+            v_x, v_y = _floats(xd_dot_xy_m_s)
+            e: tuple[float, float] = kernel(
+                self.R_desired, pose.R_world, pose.p_world_m, kin.flange_jacobian(),
+                x_d_x, x_d_y, v_x, v_y, self.gain, self.sample_time_s, J_out, dx_out,
+                self._rotvec,
+            )  # fmt: skip
+            return e
         # the orientation error rotvec(R_d R^T) [rad], in preallocated arrays
         np.dot(self.R_desired, pose.R_world.T, out=self._R_error)
         mujoco.mju_mat2Quat(self._quat, self._R_error_flat)

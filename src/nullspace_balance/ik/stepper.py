@@ -79,11 +79,14 @@ class IkStepper:
         self._stack_ids: tuple[int, ...] | None = None
         self._plan: _Plan | None = None
         # `[performance] kernels`: eq. 18's bounds of a `JointStepBounds` in numba (bit for bit)
+        # and the main task's rows (eq. 21-22, to round-off)
         self._bounds_kernel: Any = None
+        self._main_kernel: Any = None
         if use_numba(solver.settings.kernels):
-            from nullspace_balance.ik.kernels import step_bounds
+            from nullspace_balance.ik.kernels import main_task_rows, step_bounds
 
             self._bounds_kernel = step_bounds
+            self._main_kernel = main_task_rows
 
     def _plan_for(self, stack: tuple[Subtask, ...], ctx: SubtaskContext) -> _Plan | None:
         """The preallocated plan of `stack`, or None if one of its subtasks is not a RowWriter."""
@@ -145,7 +148,7 @@ class IkStepper:
             or q_rad.dtype != np.float64
             or q_rad.shape != (self._n,)
         ):
-            rows = main_task.rows(kin, x_d_xy_m, xd_dot_xy_m_s)
+            rows = main_task.rows(kin, x_d_xy_m, xd_dot_xy_m_s, self._main_kernel)
             ctx = self._context(frame, q_rad, tau_ext_nm, obstacles)
             conditions = [c for c in (s.rows(ctx) for s in stack) if c is not None]
             lo, hi = bounds(q_rad)
@@ -153,7 +156,7 @@ class IkStepper:
         # --- preallocated path: the same values as above, written in place ---
         J = self._J
         dx = self._dx
-        main_task.write_rows(kin, x_d_xy_m, xd_dot_xy_m_s, J, dx)
+        main_task.write_rows(kin, x_d_xy_m, xd_dot_xy_m_s, J, dx, self._main_kernel)
         ctx = self._context(frame, q_rad, tau_ext_nm, obstacles)
         for s, wA, wa in plan.writers:
             s.write_rows(ctx, wA, wa)  # type: ignore[attr-defined]
