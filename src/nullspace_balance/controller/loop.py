@@ -33,7 +33,7 @@ from nullspace_balance.pendulum.balance import BalanceCommand, BalanceController
 from nullspace_balance.pendulum.compensation import CartesianCompensator, CompensatorSettings
 from nullspace_balance.pendulum.model import RodParameters
 from nullspace_balance.pendulum.observer import NoiseParameters
-from nullspace_balance.pendulum.tilt import tilt_in_world
+from nullspace_balance.pendulum.tilt import tilt_in_world, tilt_in_world_floats
 from nullspace_balance.robot import JointCommand, RobotDescription, SensorFrame
 from nullspace_balance.safety.supervisor import StopReason, Supervisor, SupervisorSettings
 from nullspace_balance.sensing.external_torque import external_torque_estimator_from_config
@@ -251,7 +251,11 @@ class NullspaceBalanceController:
         if self._compensator is not None:
             x_next = self._compensator.step(x_next)
         x_d = self._x_d_now
-        xd_dot = (x_next - x_d) / self._T
+        if x_next.shape == (2,) and x_d.shape == (2,):  # (x_next - x_d) / T on the floats
+            (n0, n1), (d0, d1), T = x_next.tolist(), x_d.tolist(), self._T
+            xd_dot = np.array([(n0 - d0) / T, (n1 - d1) / T])
+        else:
+            xd_dot = (x_next - x_d) / self._T
         self._x_d_now = np.array(x_next, dtype=float)
         return self.ik.step(frame, x_d, xd_dot, tau_ext_nm), self._x_d_now.copy()
 
@@ -283,8 +287,15 @@ class NullspaceBalanceController:
         t0 = time.perf_counter()
         ee_xy = self.ik.flange_position(frame.q_rad)[:2]  # kinematics at the measured q
         kin = self.kinematics
-        R_world_flange = kin.data.site_xmat[kin.index.flange_site].reshape(3, 3)  # = flange.R_world
-        tilt_world = tilt_in_world(self._usable_tilt(frame), R_world_flange)
+        xmat = kin.data.site_xmat[kin.index.flange_site]  # = flange.R_world, row by row
+        tilt = self._usable_tilt(frame)
+        a, b = 0.0, math.nan  # anything but a float64 pair: tilt_in_world converts it
+        if type(tilt) is np.ndarray and tilt.shape == (2,) and tilt.dtype == np.float64:
+            a, b = tilt.tolist()
+        if math.isfinite(a) and math.isfinite(b):  # tilt_in_world on the floats
+            tilt_world = np.array(tilt_in_world_floats(a, b, xmat.tolist()))
+        else:
+            tilt_world = tilt_in_world(tilt, xmat.reshape(3, 3))
         bal = self.balance.step(tilt_world, ee_xy)  # its x_d is due at t_{k+1}
         tau_ext = self.external_torque.update(frame)  # eq. 25's tau_sens - tau_nom
         ik, x_target = self.follow(frame, bal.x_d_xy_m, tau_ext)

@@ -10,6 +10,7 @@ rod's axis in the frame they are measured in is (sin b, -sin a cos b, cos a cos 
 from __future__ import annotations
 
 import math
+from collections.abc import Sequence
 
 import numpy as np
 
@@ -25,7 +26,7 @@ def tilt_from_axis(axis: np.ndarray) -> np.ndarray:
     """The two-hinge angles (alpha, beta) [rad] of a rod along `axis` (the inverse of `rod_axis`)."""
     x, y, z = float(axis[0]), float(axis[1]), float(axis[2])
     norm = math.sqrt(x * x + y * y + z * z)
-    return np.array([math.atan2(-y, z), math.asin(max(-1.0, min(1.0, x / norm)))])
+    return math.atan2(-y, z), math.asin(max(-1.0, min(1.0, x / norm)))
 
 
 def tilt_in_world(tilt_flange_rad: np.ndarray, R_world_flange: np.ndarray) -> np.ndarray:
@@ -36,13 +37,20 @@ def tilt_in_world(tilt_flange_rad: np.ndarray, R_world_flange: np.ndarray) -> np
     if not (math.isfinite(a) and math.isfinite(b)):
         return np.full(2, np.nan)
     if type(R_world_flange) is np.ndarray and R_world_flange.shape == (3, 3):
-        r00, r01, r02, r10, r11, r12, r20, r21, r22 = R_world_flange.ravel().tolist()
-    else:
-        return tilt_from_axis(np.asarray(R_world_flange, dtype=float) @ rod_axis(np.array([a, b])))
+        return np.array(tilt_in_world_floats(a, b, R_world_flange.ravel().tolist()))
+    return tilt_from_axis(np.asarray(R_world_flange, dtype=float) @ rod_axis(np.array([a, b])))
+
+
+def tilt_in_world_floats(
+    a: float, b: float, R_world_flange: Sequence[float]
+) -> tuple[float, float]:
+    """`tilt_in_world` of a finite reading (a, b) [rad] with the rotation given as its 9 entries,
+    row by row (e.g. MuJoCo's `site_xmat` row as a list): (alpha, beta) in world axes [rad]."""
+    r00, r01, r02, r10, r11, r12, r20, r21, r22 = R_world_flange
     cb = math.cos(b)
     u0, u1, u2 = math.sin(b), -math.sin(a) * cb, math.cos(a) * cb
     x = r00 * u0 + r01 * u1 + r02 * u2
     y = r10 * u0 + r11 * u1 + r12 * u2
     z = r20 * u0 + r21 * u1 + r22 * u2
     norm = math.sqrt(x * x + y * y + z * z)
-    return np.array([math.atan2(-y, z), math.asin(max(-1.0, min(1.0, x / norm)))])
+    return math.atan2(-y, z), math.asin(max(-1.0, min(1.0, x / norm)))
