@@ -167,17 +167,20 @@ def main_task_rows(
         w = 0.25 * (E[1, 0] - E[0, 1]) / z
         x = 0.25 * (E[0, 2] + E[2, 0]) / z
         y = 0.25 * (E[1, 2] + E[2, 1]) / z
-    norm = math.sqrt(w * w + x * x + y * y + z * z)  # mju_normalize4
+    norm = math.sqrt((w * w + x * x) + (y * y + z * z))  # mju_normalize4
     if norm < 1e-15:  # mjMINVAL
         w, x, y, z = 1.0, 0.0, 0.0, 0.0
-    else:
-        w, x, y, z = w / norm, x / norm, y / norm, z / norm
+    elif abs(norm - 1.0) > 1e-15:
+        inv = 1.0 / norm
+        w, x, y, z = w * inv, x * inv, y * inv, z * inv
     # mju_quat2Vel(quat, dt = 1)
     sin_half = math.sqrt(x * x + y * y + z * z)  # mju_normalize3 of the axis
+    ax, ay, az = x, y, z
     if sin_half < 1e-15:
         ax, ay, az = 1.0, 0.0, 0.0
-    else:
-        ax, ay, az = x / sin_half, y / sin_half, z / sin_half
+    elif abs(sin_half - 1.0) > 1e-15:
+        inv = 1.0 / sin_half
+        ax, ay, az = x * inv, y * inv, z * inv
     angle = 2.0 * math.atan2(sin_half, w)
     if angle > math.pi:
         angle -= 2.0 * math.pi
