@@ -26,7 +26,7 @@ def tilt_from_axis(axis: np.ndarray) -> np.ndarray:
     """The two-hinge angles (alpha, beta) [rad] of a rod along `axis` (the inverse of `rod_axis`)."""
     x, y, z = float(axis[0]), float(axis[1]), float(axis[2])
     norm = math.sqrt(x * x + y * y + z * z)
-    return math.atan2(-y, z), math.asin(max(-1.0, min(1.0, x / norm)))
+    return np.array([math.atan2(-y, z), math.asin(max(-1.0, min(1.0, x / norm)))])
 
 
 def tilt_in_world(tilt_flange_rad: np.ndarray, R_world_flange: np.ndarray) -> np.ndarray:
