@@ -13,12 +13,14 @@ from nullspace_balance.scenarios.closed_loop import run_closed_loop
 
 def _dispatchers() -> dict[str, object]:
     from nullspace_balance.ik import kernels as ik
+    from nullspace_balance.pendulum import kernels as pendulum
+    from nullspace_balance.safety import kernels as safety
     from nullspace_balance.sensing import kernels as sensing
     from nullspace_balance.sim import kernels as sim
 
     return {
         f"{module.__name__}.{name}": value
-        for module in (sim, sensing, ik)
+        for module in (sim, sensing, ik, pendulum, safety)
         for name, value in vars(module).items()
         if hasattr(value, "signatures")
     }

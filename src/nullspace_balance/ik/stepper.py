@@ -30,7 +30,7 @@ from nullspace_balance.ik.linear import IkStep
 from nullspace_balance.ik.main_task import MAIN_TASK_ROWS, MainTask
 from nullspace_balance.ik.solve import IkSolver
 from nullspace_balance.ik.subtasks import Subtask, SubtaskContext
-from nullspace_balance.kernels import use_numba
+from nullspace_balance.kernels import use_numba, warm_up
 from nullspace_balance.robot import SensorFrame
 
 __all__ = ["IkStepper"]
@@ -87,6 +87,17 @@ class IkStepper:
 
             self._bounds_kernel = step_bounds
             self._main_kernel = main_task_rows
+            q = np.zeros(n)  # q_cmd: owned float64
+            if type(bounds) is JointStepBounds:
+                b = bounds
+                warm_up(step_bounds, q, b._soft_lo, b._soft_hi, b._v, b._step_back, q, q)
+            # the flange's pose and Jacobian (`ArmKinematics.flange`): read-only C arrays
+            R, p, J = np.zeros((3, 3)), np.zeros(3), np.zeros((6, n))
+            for a in (R, p, J):
+                a.setflags(write=False)
+            f = 0.0  # x_d, v, gain, T: Python floats
+            warm_up(main_task_rows, np.zeros((3, 3)), R, p, J, f, f, f, f, f, f, self._J,
+                    self._dx, np.empty(3))  # fmt: skip
 
     def _plan_for(self, stack: tuple[Subtask, ...], ctx: SubtaskContext) -> _Plan | None:
         """The preallocated plan of `stack`, or None if one of its subtasks is not a RowWriter."""

@@ -27,7 +27,7 @@ from typing import Any
 import numpy as np
 
 from nullspace_balance.errors import DesignError
-from nullspace_balance.kernels import use_numba
+from nullspace_balance.kernels import use_numba, warm_up
 from nullspace_balance.pendulum.lqr import (
     DEFAULT_Q_U,
     DEFAULT_Q_X,
@@ -199,6 +199,12 @@ class BalanceController:
 
             self._kernel = compiled.balance_step
             self._kernel_layout = compiled
+            f = 0.0  # the real call's floats come from tolist: Python floats, float64
+            warm_up(
+                compiled.balance_step, self._obs_alpha._G, self._obs_beta._G, self.lqr_alpha.k,
+                self.lqr_beta.k, self._obs_alpha._x, self._obs_beta._x, *([f] * 14),
+                np.empty(compiled.OUT_SIZE),
+            )  # fmt: skip
 
     def _design_plane(self, plane: PlaneModel) -> tuple[LqrDesign, KalmanDesign]:
         s = self._settings

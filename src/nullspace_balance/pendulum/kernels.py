@@ -25,26 +25,6 @@ OUT_SIZE = 30
 
 
 @jit
-def _plane(
-    G: np.ndarray, x: np.ndarray, u: float, y0: float, y1: float, out: np.ndarray, at: int
-) -> bool:
-    """out[at:at+4] = G [x; u; y0; y1] (the filter form of `PlaneObserver.update_pair`); True
-    iff the new state is finite."""
-    n = x.shape[0]
-    ss = 0.0
-    for i in range(n):
-        s = 0.0
-        for j in range(n):
-            s += G[i, j] * x[j]
-        s += G[i, n] * u
-        s += G[i, n + 1] * y0
-        s += G[i, n + 2] * y1
-        out[at + i] = s
-        ss += s * s
-    return math.isfinite(ss)
-
-
-@jit
 def balance_step(
     G_alpha: np.ndarray,
     G_beta: np.ndarray,
@@ -78,10 +58,24 @@ def balance_step(
         and isfinite(u_prev_x) and isfinite(u_prev_y)
     ):  # fmt: skip
         return -1
-    if not _plane(G_alpha, x_alpha, u_prev_y, tilt_a, ee_y - r0_y, out, X_ALPHA):
-        return -1
-    if not _plane(G_beta, x_beta, u_prev_x, tilt_b, ee_x - r0_x, out, X_BETA):
-        return -1
+    for plane in range(2):  # out[at:at+4] = G [x; u; y0; y1] (`PlaneObserver.update_pair`)
+        if plane == 0:
+            G, x, u, y0, y1, at = G_alpha, x_alpha, u_prev_y, tilt_a, ee_y - r0_y, X_ALPHA
+        else:
+            G, x, u, y0, y1, at = G_beta, x_beta, u_prev_x, tilt_b, ee_x - r0_x, X_BETA
+        n = x.shape[0]
+        ss = 0.0
+        for i in range(n):
+            s = 0.0
+            for j in range(n):
+                s += G[i, j] * x[j]
+            s += G[i, n] * u
+            s += G[i, n + 1] * y0
+            s += G[i, n + 2] * y1
+            out[at + i] = s
+            ss += s * s
+        if not isfinite(ss):  # the new estimate is not finite
+            return -1
     u_raw_x = 0.0
     u_raw_y = 0.0
     for j in range(k_beta.shape[0]):

@@ -14,7 +14,7 @@ from typing import Any
 import numpy as np
 
 from nullspace_balance.errors import NotResetError
-from nullspace_balance.kernels import use_numba
+from nullspace_balance.kernels import use_numba, warm_up
 from nullspace_balance.robot import JointCommand, RobotDescription
 
 
@@ -79,6 +79,8 @@ class Supervisor:
             self._no_torque = np.zeros(0)
             self._q_min = np.ascontiguousarray(description.q_min_rad, dtype=np.float64)
             self._q_max = np.ascontiguousarray(description.q_max_rad, dtype=np.float64)
+            q = np.zeros(self._q_min.shape)  # the loop's q_cmd + dq and tau_ext: owned float64
+            warm_up(check_command, q, self._q_min, self._q_max, q, 0.0, q)
 
     @property
     def description(self) -> RobotDescription:
