@@ -356,3 +356,64 @@ def _main_rows(
 ) -> tuple[np.ndarray, np.ndarray]:
     rows = task.rows(kin, x_d, np.zeros(2))
     return rows.J_main, rows.dx_main
+
+
+def test_stepper_bounds_equal_joint_step_bounds_bitwise(kin: ArmKinematics, kernels: str) -> None:
+    """The bounds the preallocated step writes (numba's `step_bounds` on that path) are eq. 18's
+    `JointStepBounds.write`, bit for bit: inside the soft range, beyond both soft limits, beyond
+    the hard ones, and NaN joints (NaN bounds)."""
+    rng = np.random.default_rng(5)
+    stepper, bounds = _stepper(kin, IkSolverSettings(kernels=kernels))
+    assert (stepper._bounds_kernel is not None) == (kernels == "numba")  # the path asked for
+    lo_q, hi_q = kin.model.jnt_range[kin.index.arm_qpos].T
+    task = MainTask(np.eye(3), 0.5, T_S)
+    write = stepper.solver.solve_prepared
+    seen = []
+
+    def record(J, dx, H, g, lo, hi):  # type: ignore[no-untyped-def]
+        seen.append((lo.copy(), hi.copy()))
+        return write(J, dx, H, g, lo, hi)
+
+    stepper.solver.solve_prepared = record  # type: ignore[method-assign]
+    for i in range(60):
+        q = lo_q + (hi_q - lo_q) * rng.uniform(-0.1, 1.1, N)
+        if i % 10 == 3:
+            q[i % N] = np.nan
+        frame = SensorFrame(i * T_S, q, np.zeros(N), np.zeros(N), np.zeros(2), True)
+        stepper.step(q, task, [MinimumNorm(0.3)], frame, np.zeros(2), np.zeros(2))
+        lo, hi = np.empty(N), np.empty(N)
+        bounds.write(q, lo, hi)
+        np.testing.assert_array_equal(seen[-1][0], lo)
+        np.testing.assert_array_equal(seen[-1][1], hi)
+    assert len(seen) == 60 and np.isnan(seen[3][0]).any()
+
+
+def test_main_task_rows_on_both_paths_equal_the_rotation_vector(
+    kin: ArmKinematics, kernels: str
+) -> None:
+    """MainTask.write_rows with the stepper's kernel (numba's `main_task_rows`) against `rows` on
+    the numpy path (MuJoCo's quaternion functions) and an independent oracle (scipy's rotation
+    vector of R_d R^T): small errors as in the loop and large ones up to near pi, which take each
+    of the quaternion's four branches."""
+    from scipy.spatial.transform import Rotation
+
+    rng = np.random.default_rng(9)
+    stepper, _ = _stepper(kin, IkSolverSettings(kernels=kernels))
+    assert (stepper._main_kernel is not None) == (kernels == "numba")  # the path asked for
+    lo_q, hi_q = kin.model.jnt_range[kin.index.arm_qpos].T
+    J, dx = np.empty((M, N)), np.empty(M)
+    for i in range(200):
+        q = lo_q + (hi_q - lo_q) * rng.uniform(0.05, 0.95, N)
+        kin.update(q)
+        axis = rng.standard_normal(3)
+        angle = (0.02 if i % 2 else 3.1) * rng.uniform(0.0, 1.0)
+        R_err = Rotation.from_rotvec(angle * axis / np.linalg.norm(axis)).as_matrix()
+        task = MainTask(R_err @ kin.flange.R_world, 0.5, T_S)
+        x_d, v = rng.standard_normal(2), rng.standard_normal(2)
+        ref = task.rows(kin, x_d, v)
+        e = task.write_rows(kin, x_d, v, J, dx, stepper._main_kernel)
+        np.testing.assert_allclose(dx, ref.dx_main, rtol=1e-12, atol=1e-14)
+        np.testing.assert_array_equal(J, ref.J_main)
+        assert e == tuple(ref.position_error_xy_m.tolist())
+        oracle = Rotation.from_matrix(task.R_desired @ kin.flange.R_world.T).as_rotvec()
+        np.testing.assert_allclose(dx[2:] / 0.5, oracle, atol=1e-10)

@@ -19,6 +19,7 @@ from __future__ import annotations
 import math
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass
+from typing import Any
 
 import numpy as np
 
@@ -29,6 +30,7 @@ from nullspace_balance.ik.linear import IkStep
 from nullspace_balance.ik.main_task import MAIN_TASK_ROWS, MainTask
 from nullspace_balance.ik.solve import IkSolver
 from nullspace_balance.ik.subtasks import Subtask, SubtaskContext
+from nullspace_balance.kernels import use_numba, warm_up
 from nullspace_balance.robot import SensorFrame
 
 __all__ = ["IkStepper"]
@@ -76,6 +78,26 @@ class IkStepper:
         self._stack: tuple[Subtask, ...] = ()  # keeps the planned subtasks alive: ids stay theirs
         self._stack_ids: tuple[int, ...] | None = None
         self._plan: _Plan | None = None
+        # `[performance] kernels`: eq. 18's bounds of a `JointStepBounds` in numba (bit for bit)
+        # and the main task's rows (eq. 21-22, to round-off)
+        self._bounds_kernel: Any = None
+        self._main_kernel: Any = None
+        if use_numba(solver.settings.kernels):
+            from nullspace_balance.ik.kernels import main_task_rows, step_bounds
+
+            self._bounds_kernel = step_bounds
+            self._main_kernel = main_task_rows
+            q = np.zeros(n)  # q_cmd: owned float64
+            if type(bounds) is JointStepBounds:
+                b = bounds
+                warm_up(step_bounds, q, b._soft_lo, b._soft_hi, b._v, b._step_back, q, q)
+            # the flange's pose and Jacobian (`ArmKinematics.flange`): read-only C arrays
+            R, p, J = np.zeros((3, 3)), np.zeros(3), np.zeros((6, n))
+            for a in (R, p, J):
+                a.setflags(write=False)
+            f = 0.0  # x_d, v, gain, T: Python floats
+            warm_up(main_task_rows, np.zeros((3, 3)), R, p, J, f, f, f, f, f, f, self._J,
+                    self._dx, np.empty(3))  # fmt: skip
 
     def _plan_for(self, stack: tuple[Subtask, ...], ctx: SubtaskContext) -> _Plan | None:
         """The preallocated plan of `stack`, or None if one of its subtasks is not a RowWriter."""
@@ -137,7 +159,7 @@ class IkStepper:
             or q_rad.dtype != np.float64
             or q_rad.shape != (self._n,)
         ):
-            rows = main_task.rows(kin, x_d_xy_m, xd_dot_xy_m_s)
+            rows = main_task.rows(kin, x_d_xy_m, xd_dot_xy_m_s, self._main_kernel)
             ctx = self._context(frame, q_rad, tau_ext_nm, obstacles)
             conditions = [c for c in (s.rows(ctx) for s in stack) if c is not None]
             lo, hi = bounds(q_rad)
@@ -145,7 +167,7 @@ class IkStepper:
         # --- preallocated path: the same values as above, written in place ---
         J = self._J
         dx = self._dx
-        main_task.write_rows(kin, x_d_xy_m, xd_dot_xy_m_s, J, dx)
+        main_task.write_rows(kin, x_d_xy_m, xd_dot_xy_m_s, J, dx, self._main_kernel)
         ctx = self._context(frame, q_rad, tau_ext_nm, obstacles)
         for s, wA, wa in plan.writers:
             s.write_rows(ctx, wA, wa)  # type: ignore[attr-defined]
@@ -156,7 +178,11 @@ class IkStepper:
         np.negative(g, out=g)  # -(sum) = sum of (-): the same bits as summing -w a
         lo = self._lo
         hi = self._hi
-        bounds.write(q_rad, lo, hi)
+        kernel = self._bounds_kernel
+        if kernel is not None:  # bounds is a JointStepBounds here
+            kernel(q_rad, bounds._soft_lo, bounds._soft_hi, bounds._v, bounds._step_back, lo, hi)
+        else:
+            bounds.write(q_rad, lo, hi)
         return self.solver.solve_prepared(J, dx, plan.H, g, lo, hi)
 
     def _context(
