@@ -94,8 +94,11 @@ def main(n_steps: int) -> None:
         task = c.ik._main_task
         assert task is not None
         x_d, xd_dot = bal.x_d_xy_m, bal.xd_dot_xy_m_s
+        kernel = getattr(
+            c.ik._stepper, "_main_kernel", None
+        )  # the step's own rows (numba or numpy)
         stages["main task rows"].append(
-            timed(lambda task=task, kin=kin, x_d=x_d, v=xd_dot: task.rows(kin, x_d, v))
+            timed(lambda task=task, kin=kin, x_d=x_d, v=xd_dot, k=kernel: task.rows(kin, x_d, v, k))
         )
         ctx = SubtaskContext(f.t_s, c.ik.q_cmd_rad, kin, f, 0.006)
         stages["subtask rows"].append(timed(lambda ctx=ctx: [s.rows(ctx) for s in c.subtasks]))
