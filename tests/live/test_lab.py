@@ -9,7 +9,6 @@ import http.client
 import os
 import threading
 import time
-from collections.abc import Iterator
 
 import numpy as np
 import pytest
@@ -20,18 +19,6 @@ from nullspace_balance.config import load_config
 from nullspace_balance.errors import ConfigError
 from nullspace_balance.ik.subtasks import CommandedFrameMotion, HeightHold, TouchYield
 from nullspace_balance.live.lab import GizmoTeachDevice, LabApp, install_weights, refusal
-
-
-@pytest.fixture(scope="module")
-def lab() -> Iterator[LabApp]:
-    app = LabApp(load_config(), port=0, real_time=True)
-    stop = threading.Event()
-    thread = threading.Thread(target=app.run, kwargs={"stop": stop}, daemon=True)
-    thread.start()
-    yield app
-    stop.set()
-    thread.join(timeout=10)
-    app.close()
 
 
 def _request(port: int, headers: dict[str, str], path: str = "/") -> int:

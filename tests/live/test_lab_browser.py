@@ -10,7 +10,6 @@ import io
 import itertools
 import os
 import shutil
-import threading
 import time
 from collections.abc import Callable, Iterator
 from pathlib import Path
@@ -24,7 +23,6 @@ webdriver = pytest.importorskip("selenium.webdriver")
 from selenium.webdriver.common.by import By  # noqa: E402
 from selenium.webdriver.common.keys import Keys  # noqa: E402
 
-from nullspace_balance.config import load_config  # noqa: E402
 from nullspace_balance.ik.subtasks import CommandedFrameMotion  # noqa: E402
 from nullspace_balance.live.lab import LabApp  # noqa: E402
 
@@ -66,18 +64,6 @@ def browser() -> Iterator[object]:
     driver = webdriver.Chrome(options=options, service=Service(CHROMEDRIVER))
     yield driver
     driver.quit()
-
-
-@pytest.fixture(scope="module")
-def lab() -> Iterator[LabApp]:
-    app = LabApp(load_config(), port=0)
-    stop = threading.Event()
-    thread = threading.Thread(target=app.run, kwargs={"stop": stop}, daemon=True)
-    thread.start()
-    yield app
-    stop.set()
-    thread.join(timeout=10)
-    app.close()
 
 
 def _scene_pixels(png: bytes) -> np.ndarray:
