@@ -13,8 +13,9 @@ Every path follows the same horizontal circle of the flange (radius 2 cm, 1 Hz) 
   compensator when `compensation.enabled`, `RedundantIk.step`) and the update of q; with the
   compensator on, the flange follows the compensated target, so its final error against the
   circle is not zero;
-- ours, whole control step: Kalman + LQR + IK + supervisor (`NullspaceBalanceController.step`) on a
-  frame whose tilt is zero, so the balance controller is exercised but the circle is commanded;
+- ours, whole control step: the default stack (minimum norm + height hold) on frames recorded from
+  a balancing closed loop (noisy sensors; pushed sideways in its second half), replayed into a fresh
+  controller: observer, LQR, compensation, tau_ext, IK, supervisor (`NullspaceBalanceController.step`);
 - ours, whole control step, every subtask: the step on frames recorded from a balancing closed loop,
   replayed into a controller with every subtask active (minimum norm, height hold, joint-limit
   gradient, avoidance of a tracked obstacle 12 cm from the elbow with its distance query, a teach
@@ -41,6 +42,7 @@ from __future__ import annotations
 import math
 import sys
 import time
+from collections.abc import Callable
 
 import numpy as np
 
@@ -181,22 +183,22 @@ def ours_ik(n: int, extra: tuple[str, ...] = ()) -> tuple[list[float], float]:
     return times, float(error)
 
 
-def ours_whole_step(n: int, extra: tuple[str, ...] = ()) -> list[float]:
-    config = load_config(overrides=["pendulum.locked=true", *extra])
-    robot = SimulatedRobot(config, seed=0)
+def _default_stack_controller(
+    robot: SimulatedRobot, frame: SensorFrame, extra: tuple[str, ...] = ()
+) -> NullspaceBalanceController:
+    """A controller reset at `frame` with the default stack (minimum norm + height hold)."""
+    config = load_config(overrides=list(extra))
     controller = NullspaceBalanceController(config, robot.description)
-    frame = robot.read()
     controller.reset(frame)
     controller.install(StackRequest())
-    times = []
-    q = frame.q_rad
-    for k in range(n):
-        f = SensorFrame(k * T_S, q, np.zeros(7), frame.tau_sensed_nm, np.zeros(2), True)
-        t0 = CLOCK_NS()
-        step = controller.step(f)
-        times.append((CLOCK_NS() - t0) / 1e3)
-        q = step.command.q_target_rad
-    return times
+    return controller
+
+
+def ours_whole_step(n: int, extra: tuple[str, ...] = ()) -> list[float]:
+    """The whole step with the default stack on `n` frames recorded from a balancing closed loop
+    (noisy sensors, pushed sideways at the flange in its second half), replayed into a fresh
+    controller: observer, LQR, compensation, tau_ext, IK, supervisor."""
+    return _replayed_step_times(n, _default_stack_controller, extra)[0]
 
 
 def _full_stack_controller(
@@ -222,10 +224,21 @@ def _full_stack_controller(
 def ours_full_step(n: int, extra: tuple[str, ...] = ()) -> tuple[list[float], int]:
     """The whole step with every subtask, on `n` frames recorded from a balancing closed loop
     (pushed sideways at the flange in its second half), replayed into a fresh controller."""
+    return _replayed_step_times(n, _full_stack_controller, extra)
+
+
+def _replayed_step_times(
+    n: int,
+    make: Callable[[SimulatedRobot, SensorFrame, tuple[str, ...]], NullspaceBalanceController],
+    extra: tuple[str, ...],
+) -> tuple[list[float], int]:
+    """Step times of a controller made by `make`, on `n` frames recorded while a controller made
+    the same way balanced the rod (recorded with the default settings; `extra` configures the
+    timed one)."""
     config = load_config(overrides=list(extra))
     robot = SimulatedRobot(config, seed=0)
     frame = robot.read()
-    recorder = _full_stack_controller(robot, frame)
+    recorder = make(robot, frame, ())
     frames = [frame]
     for k in range(n):
         if k == n // 2:
@@ -235,7 +248,7 @@ def ours_full_step(n: int, extra: tuple[str, ...] = ()) -> tuple[list[float], in
         frames.append(f)
         robot.write(recorder.step(f).command)
         robot.wait_for_next_cycle()
-    controller = _full_stack_controller(robot, frames[0], extra)
+    controller = make(robot, frames[0], extra)
     times = []
     for f in frames[1:]:
         t0 = CLOCK_NS()

@@ -282,20 +282,36 @@ class NullspaceBalanceController:
             return tilt
         return np.full(2, np.nan)
 
+    def _tilt_world(self, frame: SensorFrame, xmat: np.ndarray) -> np.ndarray:
+        """The usable inclination (`_usable_tilt`) in world axes (`tilt_in_world`); for a pair of
+        float64, on the floats (the same operations), else through the arrays."""
+        tilt = frame.tilt_rad
+        last = self._last_tilt
+        if (
+            type(tilt) is np.ndarray
+            and tilt.dtype == np.float64
+            and tilt.shape == (2,)
+            and last is not None
+            and last.shape == (2,)
+        ):
+            a, b = tilt.tolist()
+            a0, b0 = last.tolist()
+            last[0] = a  # = np.array(tilt) of `_usable_tilt`, in the array it owns
+            last[1] = b
+            if not frame.tilt_fresh or (a == a0 and b == b0):
+                return np.full(2, np.nan)  # = tilt_in_world of the NaN pair
+            if math.isfinite(a) and math.isfinite(b):
+                return np.array(tilt_in_world_floats(a, b, xmat.tolist()))
+            return tilt_in_world(tilt, xmat.reshape(3, 3))
+        return tilt_in_world(self._usable_tilt(frame), xmat.reshape(3, 3))
+
     def step(self, frame: SensorFrame) -> ControlStep:
         """One control period Ta."""
         t0 = time.perf_counter()
         ee_xy = self.ik.flange_position(frame.q_rad)[:2]  # kinematics at the measured q
         kin = self.kinematics
         xmat = kin.data.site_xmat[kin.index.flange_site]  # = flange.R_world, row by row
-        tilt = self._usable_tilt(frame)
-        a, b = 0.0, math.nan  # anything but a float64 pair: tilt_in_world converts it
-        if type(tilt) is np.ndarray and tilt.shape == (2,) and tilt.dtype == np.float64:
-            a, b = tilt.tolist()
-        if math.isfinite(a) and math.isfinite(b):  # tilt_in_world on the floats
-            tilt_world = np.array(tilt_in_world_floats(a, b, xmat.tolist()))
-        else:
-            tilt_world = tilt_in_world(tilt, xmat.reshape(3, 3))
+        tilt_world = self._tilt_world(frame, xmat)
         bal = self.balance.step(tilt_world, ee_xy)  # its x_d is due at t_{k+1}
         tau_ext = self.external_torque.update(frame)  # eq. 25's tau_sens - tau_nom
         ik, x_target = self.follow(frame, bal.x_d_xy_m, tau_ext)
