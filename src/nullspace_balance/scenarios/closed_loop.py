@@ -125,6 +125,9 @@ def run_closed_loop(
     rod_axis, R_world_flange = views.rod_axis_world, views.R_world_flange
     p_flange, q_true, p_elbow = views.p_world_flange_m, views.q_rad, views.p_world_elbow_m
     z0 = float(p0[2])
+    # R0 @ R_world_flange.T through np.dot into a buffer: the same BLAS call as the matmul, and the
+    # trace as np.trace adds the diagonal ((d0 + d1) + d2), without two temporaries per step
+    R_flange_T, rot_err = R_world_flange.T, np.empty((3, 3))
     deg = _DEG_PER_RAD
     mode_codes: dict[object, int] = {}
     wall0 = time.perf_counter()
@@ -149,8 +152,9 @@ def run_closed_loop(
             x, y, z = rod_axis.tolist()
             norm = math.sqrt(x * x + y * y + z * z)
             alpha, beta = math.atan2(-y, z), math.asin(max(-1.0, min(1.0, x / norm)))
-            rot_err = R0 @ R_world_flange.T
-            angle = math.acos(max(-1.0, min(1.0, (np.trace(rot_err) - 1.0) / 2.0)))
+            np.dot(R0, R_flange_T, out=rot_err)
+            trace = rot_err[0, 0] + rot_err[1, 1] + rot_err[2, 2]
+            angle = math.acos(max(-1.0, min(1.0, (trace - 1.0) / 2.0)))
             bal = step.balance
             tilt_measured = frame.tilt_rad
             values[i_t] = robot.time_s
