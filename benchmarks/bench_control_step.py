@@ -7,7 +7,8 @@ sensor frames into a fresh controller (the same inputs for every variant); then 
 period (`SimulatedRobot.wait_for_next_cycle`: 6 physics steps with the joint controller, sensor
 models and interpolation) next to MuJoCo's own calls in it (mj_step1 + mj_step2 of the plant and
 mj_inverse of the joint controller, 6 times), whose difference is the Python of the 1 kHz loop.
-The machine is noisy: compare medians and ratios, not single numbers.
+The machine is noisy: compare medians and ratios, not single numbers. Everything runs with the
+cyclic garbage collector paused when `[performance] pause_gc_in_loop` (as the scenario loops run).
 """
 
 from __future__ import annotations
@@ -23,6 +24,7 @@ from nullspace_balance.config import load_config
 from nullspace_balance.controller.loop import NullspaceBalanceController
 from nullspace_balance.controller.stack import StackRequest
 from nullspace_balance.ik.subtasks import SubtaskContext
+from nullspace_balance.realtime import paused_gc
 from nullspace_balance.robot import JointCommand, SensorFrame
 from nullspace_balance.sim.plant import SimulatedRobot
 
@@ -162,6 +164,8 @@ if __name__ == "__main__":
         OVERRIDES.append(f"performance.kernels={args[i + 1]}")
         del args[i : i + 2]
     n = int(args[0]) if args else 1000
-    main(n)
-    locked = load_config(overrides=["pendulum.locked=true", *OVERRIDES])
-    plant_period(SimulatedRobot(locked, seed=0), n)
+    pause = load_config(overrides=OVERRIDES).performance.pause_gc_in_loop
+    with paused_gc(pause):  # as the scenario loops run (`[performance] pause_gc_in_loop`)
+        main(n)
+        locked = load_config(overrides=["pendulum.locked=true", *OVERRIDES])
+        plant_period(SimulatedRobot(locked, seed=0), n)

@@ -34,7 +34,9 @@ IK step also with `ik.priorities = "strict"` (the subtask levels in sequence, is
 `ik.method = "pseudoinverse"` (the eq. 11 baseline). Medians and p99 in microseconds, each path's median as a ratio to mink's (< 1: faster) and mink's
 median over the path's ("x faster"). Then the closed-loop real-time factor of `stabilize` and
 `interact` (1 kHz physics, 6 ms control, truth and log per step; no rendering, the figures are drawn
-after the timed loop), as the scenarios report it. The machine is noisy: run it more than once.
+after the timed loop), as the scenarios report it. Every path (ours, mink, pink, lean) is timed with
+Python's cyclic garbage collector paused, as the scenario loops run (`[performance]
+pause_gc_in_loop`, `realtime.paused_gc`). The machine is noisy: run it more than once.
 """
 
 from __future__ import annotations
@@ -52,6 +54,7 @@ from nullspace_balance.controller.loop import NullspaceBalanceController
 from nullspace_balance.controller.stack import StackRequest
 from nullspace_balance.model.build import build_model
 from nullspace_balance.model.spec import load_robot_spec
+from nullspace_balance.realtime import paused_gc
 from nullspace_balance.robot import SensorFrame
 from nullspace_balance.sim.plant import SimulatedRobot
 
@@ -409,4 +412,5 @@ if __name__ == "__main__":
     args = [a for a in sys.argv[1:] if a != "--cpu"]
     if "--cpu" in sys.argv[1:]:
         CLOCK_NS = time.thread_time_ns
-    main(int(args[0]) if args else 1000)
+    with paused_gc():  # every path, ours and the peers', as the scenario loops run
+        main(int(args[0]) if args else 1000)

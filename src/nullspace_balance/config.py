@@ -46,10 +46,12 @@ class SimConfig(BaseModel):
 
 
 class PerformanceConfig(BaseModel):
-    """Which implementation runs the hot paths (`kernels.py`): numpy, or the numba kernels."""
+    """Which implementation runs the hot paths (`kernels.py`): numpy, or the numba kernels; and
+    whether the closed loops pause Python's cyclic garbage collector (`realtime.paused_gc`)."""
 
     model_config = _FROZEN
     kernels: Literal["auto", "python", "numba"]
+    pause_gc_in_loop: bool
 
 
 class SensorsConfig(BaseModel):

@@ -19,6 +19,7 @@ from nullspace_balance.controller.loop import ControlStep, NullspaceBalanceContr
 from nullspace_balance.controller.stack import StackRequest
 from nullspace_balance.errors import SimulationError
 from nullspace_balance.log import LogRow, TimeSeries
+from nullspace_balance.realtime import paused_gc
 from nullspace_balance.robot import RobotInterface, SensorFrame
 from nullspace_balance.scenarios.base import RunRequest
 from nullspace_balance.sim.plant import SimulatedRobot
@@ -136,64 +137,65 @@ def run_closed_loop(
     if video is not None:
         video.begin(robot)
     T = config.control.sample_time_s
-    try:
-        for k in range(n_cycles):
-            if events is not None:
-                events(k * T, robot, controller)
-            frame = io.read()
-            step = controller.step(frame)
-            io.write(step.command)
-            try:
-                io.wait_for_next_cycle()
-            except SimulationError as exc:  # keep what was logged, say why it ended
-                simulation_error = str(exc)
-                break
-            # = truth().tilt_rad (pendulum.tilt.tilt_from_axis on the rod's axis), on floats
-            x, y, z = rod_axis.tolist()
-            norm = math.sqrt(x * x + y * y + z * z)
-            alpha, beta = math.atan2(-y, z), math.asin(max(-1.0, min(1.0, x / norm)))
-            np.dot(R0, R_flange_T, out=rot_err)
-            trace = rot_err[0, 0] + rot_err[1, 1] + rot_err[2, 2]
-            angle = math.acos(max(-1.0, min(1.0, (trace - 1.0) / 2.0)))
-            bal = step.balance
-            tilt_measured = frame.tilt_rad
-            values[i_t] = robot.time_s
-            values[i_tilt] = alpha * deg  # = np.degrees
-            values[i_tilt + 1] = beta * deg
-            values[i_meas] = tilt_measured[0] * deg
-            values[i_meas + 1] = tilt_measured[1] * deg
-            values[i_est] = bal.state_alpha[0] * deg
-            values[i_est + 1] = bal.state_beta[0] * deg
-            v_flange[:] = p_flange
-            v_x_d[:] = step.x_d_xy_m
-            v_x_d_unc[:] = bal.x_d_xy_m
-            v_r0[:] = controller.balance.r0_xy_m
-            v_u[:] = bal.u_xy_m_s2
-            values[i_ori] = math.degrees(angle)
-            values[i_height] = p_flange[2] - z0
-            v_q[:] = q_true
-            v_q_cmd[:] = step.command.q_target_rad
-            mode = step.ik.mode
-            code = mode_codes.get(mode)
-            if code is None:  # once per mode: Enum.name is slow
-                code = mode_codes[mode] = _MODE_CODE[mode.name.lower()]
-            values[i_mode] = code
-            values[i_step_us] = step.step_time_us
-            v_elbow[:] = p_elbow
-            robot.external_joint_torque_into(v_tau_ext)
-            values[i_stopped] = float(step.stopped)
-            log.append_row(
-                row, None if extra_log is None else extra_log(robot, controller, frame, step)
-            )
+    with paused_gc(config.performance.pause_gc_in_loop):  # no collector pauses in the loop
+        try:
+            for k in range(n_cycles):
+                if events is not None:
+                    events(k * T, robot, controller)
+                frame = io.read()
+                step = controller.step(frame)
+                io.write(step.command)
+                try:
+                    io.wait_for_next_cycle()
+                except SimulationError as exc:  # keep what was logged, say why it ended
+                    simulation_error = str(exc)
+                    break
+                # = truth().tilt_rad (pendulum.tilt.tilt_from_axis on the rod's axis), on floats
+                x, y, z = rod_axis.tolist()
+                norm = math.sqrt(x * x + y * y + z * z)
+                alpha, beta = math.atan2(-y, z), math.asin(max(-1.0, min(1.0, x / norm)))
+                np.dot(R0, R_flange_T, out=rot_err)
+                trace = rot_err[0, 0] + rot_err[1, 1] + rot_err[2, 2]
+                angle = math.acos(max(-1.0, min(1.0, (trace - 1.0) / 2.0)))
+                bal = step.balance
+                tilt_measured = frame.tilt_rad
+                values[i_t] = robot.time_s
+                values[i_tilt] = alpha * deg  # = np.degrees
+                values[i_tilt + 1] = beta * deg
+                values[i_meas] = tilt_measured[0] * deg
+                values[i_meas + 1] = tilt_measured[1] * deg
+                values[i_est] = bal.state_alpha[0] * deg
+                values[i_est + 1] = bal.state_beta[0] * deg
+                v_flange[:] = p_flange
+                v_x_d[:] = step.x_d_xy_m
+                v_x_d_unc[:] = bal.x_d_xy_m
+                v_r0[:] = controller.balance.r0_xy_m
+                v_u[:] = bal.u_xy_m_s2
+                values[i_ori] = math.degrees(angle)
+                values[i_height] = p_flange[2] - z0
+                v_q[:] = q_true
+                v_q_cmd[:] = step.command.q_target_rad
+                mode = step.ik.mode
+                code = mode_codes.get(mode)
+                if code is None:  # once per mode: Enum.name is slow
+                    code = mode_codes[mode] = _MODE_CODE[mode.name.lower()]
+                values[i_mode] = code
+                values[i_step_us] = step.step_time_us
+                v_elbow[:] = p_elbow
+                robot.external_joint_torque_into(v_tau_ext)
+                values[i_stopped] = float(step.stopped)
+                log.append_row(
+                    row, None if extra_log is None else extra_log(robot, controller, frame, step)
+                )
+                if video is not None:
+                    video.observe(robot, robot.truth(), T)
+                if fallen_at is None and (abs(alpha) > fall_rad or abs(beta) > fall_rad):
+                    fallen_at = k
+                if fallen_at is not None and k - fallen_at > stop_after_fall:
+                    break
+        finally:
             if video is not None:
-                video.observe(robot, robot.truth(), T)
-            if fallen_at is None and (abs(alpha) > fall_rad or abs(beta) > fall_rad):
-                fallen_at = k
-            if fallen_at is not None and k - fallen_at > stop_after_fall:
-                break
-    finally:
-        if video is not None:
-            video.end(robot)
+                video.end(robot)
     wall = time.perf_counter() - wall0
     if simulation_error is not None and len(log) == 0:
         raise SimulationError(simulation_error)  # nothing was logged that could be kept
