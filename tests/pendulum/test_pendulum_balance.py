@@ -7,12 +7,14 @@ import math
 import numpy as np
 import pytest
 from scipy.integrate import solve_ivp
+from scipy.spatial.transform import Rotation
 
 from nullspace_balance.errors import DesignError
 from nullspace_balance.pendulum.balance import BalanceController, BalanceSettings
 from nullspace_balance.pendulum.lqr import zoh_discretize
 from nullspace_balance.pendulum.model import RodParameters, alpha_plane, beta_plane
 from nullspace_balance.pendulum.observer import NoiseParameters
+from nullspace_balance.pendulum.tilt import tilt_in_world
 
 T_S = 0.006
 ROD = RodParameters(length_m=0.5, mass_kg=0.11)
@@ -260,3 +262,44 @@ def test_compiled_step_equals_the_numpy_step(kernels: str) -> None:
     assert clipped > 10  # the clip was exercised
     for name in ("clip_count", "non_finite_count", "consecutive_predict_only"):
         assert getattr(ctrl, name) == getattr(ref, name)
+
+
+@pytest.mark.parametrize("kernels", ["python", "numba"])
+def test_step_reading_equals_step_of_the_rotated_reading(kernels: str) -> None:
+    """`step_reading` (one compiled call) against `step(tilt_in_world(reading))` of a twin
+    controller: the same commands bit for bit for fresh readings; None (nothing changed, `last`
+    kept) for a stale, repeated or non-finite reading, and always on the numpy path."""
+    ref = BalanceController(kernels=kernels)
+    fused = BalanceController(kernels=kernels)
+    rng = np.random.default_rng(3)
+    R = Rotation.from_euler("xyz", [0.02, -0.03, 1.1]).as_matrix()
+    for c in (ref, fused):
+        c.reset(np.array([0.5, 0.1]), np.zeros(2))
+    last = np.array([0.0, 0.0])
+    used = 0
+    for k in range(400):
+        reading = rng.normal(0.0, 0.01, 2)
+        fresh = k % 37 != 5
+        if k % 53 == 9:
+            reading = last.copy()  # a hung sensor
+        if k % 71 == 20:
+            reading[1] = np.nan
+        p = np.array([0.5, 0.1, 0.8]) + rng.normal(0.0, 1e-3, 3)
+        before = last.copy()
+        got = fused.step_reading(reading, fresh, last, R.reshape(9), p)
+        usable = fresh and not np.array_equal(reading, before) and np.all(np.isfinite(reading))
+        if kernels == "python" or not usable:
+            assert got is None
+            np.testing.assert_array_equal(last, before)
+            tilt = tilt_in_world(reading if usable else np.full(2, np.nan), R)
+            got = fused.step(tilt, p[:2])
+            last[:] = reading
+        else:
+            used += 1
+            np.testing.assert_array_equal(last, reading)
+        want = ref.step(tilt_in_world(reading if usable else np.full(2, np.nan), R), p[:2])
+        for field in ("x_d_xy_m", "xd_dot_xy_m_s", "u_xy_m_s2", "u_unclipped_xy_m_s2",
+                      "clipped_xy", "state_alpha", "state_beta", "measurement_used"):  # fmt: skip
+            np.testing.assert_array_equal(getattr(got, field), getattr(want, field), err_msg=field)
+        assert got.step_index == want.step_index
+    assert (used > 300) == (kernels == "numba")

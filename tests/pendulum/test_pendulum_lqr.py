@@ -61,7 +61,9 @@ def _plant() -> tuple[np.ndarray, np.ndarray]:
         (np.diag([100.0, 1, 10, math.nan]), QU, "finite"),
         (np.eye(3), QU, "shape"),
         (np.zeros((4, 4)), QU, "stabilising|stable"),
-        (np.diag([100.0, 1, 0, 0]), QU, "not stable"),  # position modes unweighted: marginal
+        # position modes unweighted: marginal; on some CPUs' LAPACK rounding the Riccati solver
+        # already refuses (eigenvalues on the unit circle), on others the closed loop is unstable
+        (np.diag([100.0, 1, 0, 0]), QU, "not stable|stabilising"),
     ],
 )
 def test_design_refusals(Q_x: np.ndarray, q_u: float, match: str) -> None:

@@ -130,17 +130,26 @@ def test_compiled_check_decides_as_the_numpy_check(kernels: str) -> None:
         cases.append((q, tilt, 6 if k % 89 == 60 else 0, None if k % 7 == 1 else tau))
     ref = Supervisor(d, settings)
     sup = Supervisor(d, settings, kernels=kernels)
+    by_step = Supervisor(d, settings, kernels=kernels)  # check_step: q_cmd + dq, plane states
     assert (sup._kernel is not None) == (kernels == "numba")  # the path asked for runs
-    for s in (ref, sup):
+    for s in (ref, sup, by_step):
         s.reset(np.zeros(7))
     reasons = set()
     for q, tilt, stale, tau in cases:
         if ref.stopped:
-            for s in (ref, sup):
+            for s in (ref, sup, by_step):
                 s.reset(np.zeros(7))
+        dq = rng.uniform(-0.05, 0.05, 7)
+        q_cmd = q - dq
+        q = q_cmd + dq  # what check_step proposes
         a, b = ref.check(q, tilt, stale, tau), sup.check(q, tilt, stale, tau)
-        np.testing.assert_array_equal(b.command.q_target_rad, a.command.q_target_rad)
-        assert (b.stopped, b.reason, b.clipped) == (a.stopped, a.reason, a.clipped)
+        c = by_step.check_step(
+            q_cmd, dq, np.array([tilt[0], 0.1, 0.0, 0.0]), np.array([tilt[1], -0.1, 0.0, 0.0]),
+            stale, np.zeros(7) if tau is None else tau,
+        )  # fmt: skip
+        for other in (b, c):
+            np.testing.assert_array_equal(other.command.q_target_rad, a.command.q_target_rad)
+            assert (other.stopped, other.reason, other.clipped) == (a.stopped, a.reason, a.clipped)
         reasons.add(a.reason if a.stopped else ("clipped" if a.clipped else "passed"))
     assert {"clipped", "passed", StopReason.EXCESSIVE_FORCE, StopReason.PENDULUM_FALLEN,
             StopReason.TILT_SENSOR_STALE} <= reasons  # fmt: skip

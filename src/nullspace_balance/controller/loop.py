@@ -308,17 +308,23 @@ class NullspaceBalanceController:
     def step(self, frame: SensorFrame) -> ControlStep:
         """One control period Ta."""
         t0 = time.perf_counter()
-        ee_xy = self.ik.flange_position(frame.q_rad)[:2]  # kinematics at the measured q
+        p_flange = self.ik.flange_position(frame.q_rad)  # kinematics at the measured q
         kin = self.kinematics
         xmat = kin.data.site_xmat[kin.index.flange_site]  # = flange.R_world, row by row
-        tilt_world = self._tilt_world(frame, xmat)
-        bal = self.balance.step(tilt_world, ee_xy)  # its x_d is due at t_{k+1}
+        last = self._last_tilt
+        bal = None
+        if last is not None:  # a usable reading in one compiled call (None: the general path)
+            bal = self.balance.step_reading(frame.tilt_rad, frame.tilt_fresh, last, xmat, p_flange)
+        if bal is None:
+            tilt_world = self._tilt_world(frame, xmat)
+            bal = self.balance.step(tilt_world, p_flange[:2])  # its x_d is due at t_{k+1}
         tau_ext = self.external_torque.update(frame)  # eq. 25's tau_sens - tau_nom
         ik, x_target = self.follow(frame, bal.x_d_xy_m, tau_ext)
-        tilt_est = np.array([bal.state_alpha[0], bal.state_beta[0]])
-        verdict = self.supervisor.check(
-            self.ik.q_cmd_rad + ik.dq_rad,
-            tilt_est,
+        verdict = self.supervisor.check_step(
+            self.ik.q_cmd_rad,
+            ik.dq_rad,
+            bal.state_alpha,
+            bal.state_beta,
             self.balance.consecutive_predict_only,
             tau_ext,
         )

@@ -146,6 +146,10 @@ def _finite_or(values: np.ndarray, fallback: np.ndarray) -> np.ndarray:
     return np.where(np.isfinite(values), values, fallback)
 
 
+_FLANGE_ROWS = np.eye(3).reshape(9)  # the argument types of `step_reading`'s kernel (warm-up)
+_FLANGE_POSITION = np.zeros(3)
+
+
 def _as_pair(name: str, value: object) -> np.ndarray:
     if type(value) is np.ndarray and value.dtype == np.float64 and value.shape == (2,):
         return value  # already what the conversion below would give (it is only read)
@@ -204,6 +208,13 @@ class BalanceController:
                 compiled.balance_step, self._obs_alpha._G, self._obs_beta._G, self.lqr_alpha.k,
                 self.lqr_beta.k, self._obs_alpha._x, self._obs_beta._x, *([f] * 14),
                 np.empty(compiled.OUT_SIZE),
+            )  # fmt: skip
+            pair = np.zeros(2)
+            warm_up(
+                compiled.balance_step_reading, self._obs_alpha._G, self._obs_beta._G,
+                self.lqr_alpha.k, self.lqr_beta.k, self._obs_alpha._x, self._obs_beta._x, pair,
+                pair, pair, pair, pair, pair, True, _FLANGE_ROWS, _FLANGE_POSITION, f, f,
+                np.empty(compiled.OUT_SIZE), np.empty(2, dtype=bool),
             )  # fmt: skip
 
     def _design_plane(self, plane: PlaneModel) -> tuple[LqrDesign, KalmanDesign]:
@@ -364,6 +375,75 @@ class BalanceController:
         self._step_index += 1
         return cmd
 
+    def step_reading(
+        self,
+        reading_rad: np.ndarray,
+        fresh: bool,
+        last_rad: np.ndarray,
+        R_rows_world_flange: np.ndarray,
+        p_world_flange_m: np.ndarray,
+    ) -> BalanceCommand | None:
+        """`step(tilt_in_world(reading), p_world_flange_m[:2])` of a running controller in one
+        compiled kernel, for a usable reading: flagged `fresh`, not bit-identical to `last_rad`
+        (a hung sensor repeats its value) and finite; `R_rows_world_flange` is the flange's
+        rotation (9 entries, row by row: MuJoCo's `site_xmat` row), the reading in flange axes.
+        Then `last_rad` becomes the reading. None (nothing changed) when the kernels are off,
+        the controller has not started, an input is not a float64 array of its shape, or the
+        reading or the step is not usable: the caller then takes the general path."""
+        kernel = self._kernel
+        if (
+            kernel is None
+            or not self._initialized
+            or type(reading_rad) is not np.ndarray
+            or reading_rad.dtype != np.float64
+            or reading_rad.shape != (2,)
+            or type(fresh) is not bool
+        ):
+            return None
+        k = self._kernel_layout
+        obs_a, obs_b = self._obs_alpha, self._obs_beta
+        out = np.empty(k.OUT_SIZE)
+        clipped_xy = np.empty(2, dtype=bool)
+        clipped = k.balance_step_reading(
+            obs_a._G, obs_b._G, self.lqr_alpha.k, self.lqr_beta.k, obs_a._x, obs_b._x, self._r0,
+            self._u_prev, self._x_d, self._xd_dot, reading_rad, last_rad, fresh,
+            R_rows_world_flange, p_world_flange_m, self._settings.max_accel_m_s2, self._T, out,
+            clipped_xy,
+        )  # fmt: skip
+        if clipped < 0:
+            return None
+        return self._commit_compiled(out, clipped, clipped_xy)
+
+    def _commit_compiled(
+        self, out: np.ndarray, clipped: int, clipped_xy: np.ndarray
+    ) -> BalanceCommand:
+        """The state and the command of a compiled step from its `out` (layout in
+        `pendulum.kernels`): views of that one new array (distinct entries)."""
+        k = self._kernel_layout
+        obs_a, obs_b = self._obs_alpha, self._obs_beta
+        obs_a._x = out[k.X_ALPHA : k.X_ALPHA + 4]
+        obs_b._x = out[k.X_BETA : k.X_BETA + 4]
+        obs_a.last_measurement_used = obs_b.last_measurement_used = True
+        obs_a.consecutive_predict_only = obs_b.consecutive_predict_only = 0
+        self._x_d = out[k.X_D : k.X_D + 2]
+        self._xd_dot = out[k.XD_DOT : k.XD_DOT + 2]
+        self._u_prev = out[k.U : k.U + 2]
+        if clipped:
+            self.clip_count += 1
+        cmd = BalanceCommand.of(
+            x_d_xy_m=out[k.CMD_X_D : k.CMD_X_D + 2],
+            xd_dot_xy_m_s=out[k.CMD_XD_DOT : k.CMD_XD_DOT + 2],
+            u_xy_m_s2=out[k.CMD_U : k.CMD_U + 2],
+            u_unclipped_xy_m_s2=out[k.CMD_U_RAW : k.CMD_U_RAW + 2],
+            clipped_xy=clipped_xy,
+            state_alpha=out[k.CMD_ALPHA : k.CMD_ALPHA + 4],
+            state_beta=out[k.CMD_BETA : k.CMD_BETA + 4],
+            measurement_used=np.ones(2, dtype=bool),
+            step_index=self._step_index,
+        )
+        self._step_index += 1
+        return cmd
+
     def _step_compiled(
         self, tilt_a: float, tilt_b: float, ee_x: float, ee_y: float,
         r0_x: float, r0_y: float, u_prev_x: float, u_prev_y: float,
@@ -383,25 +463,4 @@ class BalanceController:
         )  # fmt: skip
         if clipped < 0:
             return None
-        obs_a._x = out[k.X_ALPHA : k.X_ALPHA + 4]
-        obs_b._x = out[k.X_BETA : k.X_BETA + 4]
-        obs_a.last_measurement_used = obs_b.last_measurement_used = True
-        obs_a.consecutive_predict_only = obs_b.consecutive_predict_only = 0
-        self._x_d = out[k.X_D : k.X_D + 2]
-        self._xd_dot = out[k.XD_DOT : k.XD_DOT + 2]
-        self._u_prev = out[k.U : k.U + 2]
-        if clipped:
-            self.clip_count += 1
-        cmd = BalanceCommand.of(
-            x_d_xy_m=out[k.CMD_X_D : k.CMD_X_D + 2],
-            xd_dot_xy_m_s=out[k.CMD_XD_DOT : k.CMD_XD_DOT + 2],
-            u_xy_m_s2=out[k.CMD_U : k.CMD_U + 2],
-            u_unclipped_xy_m_s2=out[k.CMD_U_RAW : k.CMD_U_RAW + 2],
-            clipped_xy=np.array([clipped & 1 != 0, clipped & 2 != 0]),
-            state_alpha=out[k.CMD_ALPHA : k.CMD_ALPHA + 4],
-            state_beta=out[k.CMD_BETA : k.CMD_BETA + 4],
-            measurement_used=np.array([True, True]),
-            step_index=self._step_index,
-        )
-        self._step_index += 1
-        return cmd
+        return self._commit_compiled(out, clipped, np.array([clipped & 1 != 0, clipped & 2 != 0]))

@@ -102,3 +102,57 @@ def balance_step(
     for i in range(8):
         out[CMD_ALPHA + i] = out[X_ALPHA + i]
     return clipped
+
+
+@jit
+def balance_step_reading(
+    G_alpha: np.ndarray,
+    G_beta: np.ndarray,
+    k_alpha: np.ndarray,
+    k_beta: np.ndarray,
+    x_alpha: np.ndarray,
+    x_beta: np.ndarray,
+    r0: np.ndarray,
+    u_prev: np.ndarray,
+    x_d: np.ndarray,
+    xd_dot: np.ndarray,
+    reading: np.ndarray,
+    last: np.ndarray,
+    fresh: bool,
+    R_rows: np.ndarray,
+    p_flange: np.ndarray,
+    lim: float,
+    T: float,
+    out: np.ndarray,
+    clipped_xy: np.ndarray,
+) -> int:
+    """`balance_step` from the inclination as the sensor reports it: a fresh reading (flagged
+    fresh, not bit-identical to `last`) and finite is rotated into world axes with the flange's
+    rotation `R_rows` (9 entries, row by row: `tilt.tilt_in_world_floats`' operations), then one
+    finite step with the flange position p_flange[:2]. On success `last` = the reading and
+    clipped_xy = the clipped axes; -1 when anything is unusable or not finite (nothing written but
+    `out`: the caller's general path decides)."""
+    a = reading[0]
+    b = reading[1]
+    if not fresh or (a == last[0] and b == last[1]) or not (math.isfinite(a) and math.isfinite(b)):
+        return -1
+    cb = math.cos(b)
+    u0, u1, u2 = math.sin(b), -math.sin(a) * cb, math.cos(a) * cb
+    x = R_rows[0] * u0 + R_rows[1] * u1 + R_rows[2] * u2
+    y = R_rows[3] * u0 + R_rows[4] * u1 + R_rows[5] * u2
+    z = R_rows[6] * u0 + R_rows[7] * u1 + R_rows[8] * u2
+    norm = math.sqrt(x * x + y * y + z * z)
+    tilt_a = math.atan2(-y, z)
+    tilt_b = math.asin(max(-1.0, min(1.0, x / norm)))
+    clipped = balance_step(
+        G_alpha, G_beta, k_alpha, k_beta, x_alpha, x_beta, tilt_a, tilt_b, p_flange[0],
+        p_flange[1], r0[0], r0[1], u_prev[0], u_prev[1], x_d[0], x_d[1], xd_dot[0], xd_dot[1],
+        lim, T, out,
+    )  # fmt: skip
+    if clipped < 0:
+        return -1
+    last[0] = a
+    last[1] = b
+    clipped_xy[0] = clipped & 1 != 0
+    clipped_xy[1] = clipped & 2 != 0
+    return clipped

@@ -18,6 +18,8 @@ REFLEX = 2  # max |tau_ext| > reflex limit (nothing else decided)
 NON_FINITE = -1  # the proposed command has a NaN or inf entry (q_out not written)
 CLIPPED = 1  # q_out = the command clipped to the limits, and an entry changed
 PASSED = 0  # q_out = the command, unchanged by the clip
+FALLEN = -3  # the tilt estimate is past the fall threshold (`check_step`)
+STALE = -4  # too many steps without a usable tilt reading (`check_step`)
 
 
 @jit
@@ -59,3 +61,34 @@ def check_command(
         if c2 != v:
             clipped = CLIPPED
     return clipped
+
+
+@jit
+def check_step(
+    q_cmd: np.ndarray,
+    dq: np.ndarray,
+    q_min: np.ndarray,
+    q_max: np.ndarray,
+    tau_ext: np.ndarray,
+    reflex_nm: float,
+    state_alpha: np.ndarray,
+    state_beta: np.ndarray,
+    fall_rad: float,
+    predict_only: int,
+    max_predict_only: int,
+    q_proposed: np.ndarray,
+    q_out: np.ndarray,
+) -> int:
+    """`check_command` of q_cmd + dq (into `q_proposed`) after the two tests a running step
+    makes first: FALLEN (-3) when the worst tilt estimate |state[0]| exceeds fall_rad (a NaN
+    estimate compares False, as `_abs_max(...) > limit`), STALE (-4) when predict_only >
+    max_predict_only; else `check_command`'s code."""
+    a = abs(state_alpha[0])
+    b = abs(state_beta[0])
+    if not (a != a or b != b) and max(a, b) > fall_rad:
+        return FALLEN
+    if predict_only > max_predict_only:
+        return STALE
+    for i in range(q_cmd.shape[0]):
+        q_proposed[i] = q_cmd[i] + dq[i]
+    return check_command(q_proposed, q_min, q_max, tau_ext, reflex_nm, q_out)

@@ -72,15 +72,20 @@ class Supervisor:
         self._non_finite = 0
         self.reason = StopReason.NONE
         self._kernel: Any = None
+        self._step_kernel: Any = None
         if use_numba(kernels):
-            from nullspace_balance.safety.kernels import check_command
+            from nullspace_balance.safety.kernels import check_command, check_step
 
             self._kernel = check_command
+            self._step_kernel = check_step
             self._no_torque = np.zeros(0)
             self._q_min = np.ascontiguousarray(description.q_min_rad, dtype=np.float64)
             self._q_max = np.ascontiguousarray(description.q_max_rad, dtype=np.float64)
             q = np.zeros(self._q_min.shape)  # the loop's q_cmd + dq and tau_ext: owned float64
+            self._q_proposed = np.zeros(self._q_min.shape)
             warm_up(check_command, q, self._q_min, self._q_max, q, 0.0, q)
+            x = np.zeros(4)  # the balance command's state views (float64, contiguous)
+            warm_up(check_step, q, q, self._q_min, self._q_max, q, 0.0, x, x, 0.0, 0, 0, q, q)
 
     @property
     def description(self) -> RobotDescription:
@@ -153,6 +158,49 @@ class Supervisor:
         clipped = bool((q_clipped != q).any())
         self._last_good = q_clipped
         return SupervisedCommand(JointCommand(q_clipped.copy()), False, self.reason, clipped)
+
+    def check_step(
+        self,
+        q_cmd_rad: np.ndarray,
+        dq_rad: np.ndarray,
+        state_alpha: np.ndarray,
+        state_beta: np.ndarray,
+        predict_only_cycles: int,
+        tau_ext_nm: np.ndarray,
+    ) -> SupervisedCommand:
+        """`check(q_cmd + dq, [state_alpha[0], state_beta[0]], predict_only_cycles, tau_ext)`:
+        the proposed command of an IK step and the tilt estimates of the balance command's
+        plane states; a running step that passes or is clipped in one compiled call."""
+        kernel = self._step_kernel if self._kernel is not None else None
+        if (
+            kernel is not None
+            and self.reason is StopReason.NONE
+            and _is_vector(q_cmd_rad)
+            and _is_vector(dq_rad)
+            and _is_vector(state_alpha)
+            and _is_vector(state_beta)
+            and _is_vector(tau_ext_nm)
+            and q_cmd_rad.shape == dq_rad.shape == self._q_min.shape
+        ):
+            settings = self._settings
+            q_out = np.empty(q_cmd_rad.shape[0])
+            code = kernel(
+                q_cmd_rad, dq_rad, self._q_min, self._q_max, tau_ext_nm,
+                settings.reflex_torque_nm, state_alpha, state_beta, settings.fall_threshold_rad,
+                predict_only_cycles, settings.max_predict_only_cycles, self._q_proposed, q_out,
+            )  # fmt: skip
+            if code == 0 or code == 1:  # passed or clipped; anything else: `check` decides
+                self._non_finite = 0
+                self._last_good = q_out
+                return SupervisedCommand.of(
+                    JointCommand(q_out.copy()), False, self.reason, code == 1
+                )
+        return self.check(
+            q_cmd_rad + dq_rad,
+            np.array([state_alpha[0], state_beta[0]]),
+            predict_only_cycles,
+            tau_ext_nm,
+        )
 
     def _check_compiled(
         self,
