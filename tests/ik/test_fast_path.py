@@ -33,6 +33,7 @@ from nullspace_balance.ik.subtasks import (
     SubtaskContext,
 )
 from nullspace_balance.model.build import build_model
+from nullspace_balance.native import mujoco_c
 from nullspace_balance.robot import SensorFrame
 
 N, M = 7, 5
@@ -175,6 +176,8 @@ def test_preallocated_stack_equals_general_path_bitwise_and_reference(
     settings = IkSolverSettings(kernels=kernels)
     fast, bounds = _stepper(kin, settings)
     general, _ = _stepper(kin, settings)
+    native = fast._native is not None  # the native step (numba kernels calling libmujoco)
+    assert native == (kernels == "numba" and mujoco_c() is not None)
     lo_q, hi_q = kin.model.jnt_range[kin.index.arm_qpos].T
     stack: list[Subtask] = [
         MinimumNorm(0.3),
@@ -192,7 +195,11 @@ def test_preallocated_stack_equals_general_path_bitwise_and_reference(
         a = fast.step(q, task, stack[: 1 + i % 3], frame, x_d, v)
         b = general.step(q, task, opaque[: 1 + i % 3], frame, x_d, v)
         assert fast._plan is not None and general._plan is None  # the two paths ran
-        assert a.mode is b.mode and np.array_equal(a.dq_rad, b.dq_rad)
+        assert a.mode is b.mode
+        if native:  # H, g summed in the kernel's order, not BLAS's: equal to round-off
+            np.testing.assert_allclose(a.dq_rad, b.dq_rad, rtol=1e-10, atol=1e-15)
+        else:
+            assert np.array_equal(a.dq_rad, b.dq_rad)
         kin.update(q)
         rows = task.rows(kin, x_d, v)
         ctx = SubtaskContext(frame.t_s, q, kin, frame, T_S, None)
@@ -367,20 +374,15 @@ def test_stepper_bounds_equal_joint_step_bounds_bitwise(kin: ArmKinematics, kern
     assert (stepper._bounds_kernel is not None) == (kernels == "numba")  # the path asked for
     lo_q, hi_q = kin.model.jnt_range[kin.index.arm_qpos].T
     task = MainTask(np.eye(3), 0.5, T_S)
-    write = stepper.solver.solve_prepared
     seen = []
-
-    def record(J, dx, H, g, lo, hi):  # type: ignore[no-untyped-def]
-        seen.append((lo.copy(), hi.copy()))
-        return write(J, dx, H, g, lo, hi)
-
-    stepper.solver.solve_prepared = record  # type: ignore[method-assign]
     for i in range(60):
         q = lo_q + (hi_q - lo_q) * rng.uniform(-0.1, 1.1, N)
         if i % 10 == 3:
             q[i % N] = np.nan
         frame = SensorFrame(i * T_S, q, np.zeros(N), np.zeros(N), np.zeros(2), True)
         stepper.step(q, task, [MinimumNorm(0.3)], frame, np.zeros(2), np.zeros(2))
+        assert stepper._plan is not None  # the preallocated path: its bounds are these arrays
+        seen.append((stepper._lo.copy(), stepper._hi.copy()))
         lo, hi = np.empty(N), np.empty(N)
         bounds.write(q, lo, hi)
         np.testing.assert_array_equal(seen[-1][0], lo)
@@ -417,3 +419,83 @@ def test_main_task_rows_on_both_paths_equal_the_rotation_vector(
         assert e == tuple(ref.position_error_xy_m.tolist())
         oracle = Rotation.from_matrix(task.R_desired @ kin.flange.R_world.T).as_rotvec()
         np.testing.assert_allclose(dx[2:] / 0.5, oracle, atol=1e-10)
+
+
+def test_native_kinematics_update_is_the_bindings_bitwise(kin: ArmKinematics) -> None:
+    """`ArmKinematics.use_native`: the update's MuJoCo calls from a kernel give the bindings'
+    data, pose and Jacobian bit for bit (a NaN joint included)."""
+    pytest.importorskip("numba")
+    if mujoco_c() is None:
+        pytest.skip("libmujoco's functions are not found")
+    native = ArmKinematics(kin.model)
+    assert native.use_native()
+    plain = ArmKinematics(kin.model)
+    rng = np.random.default_rng(11)
+    lo_q, hi_q = kin.model.jnt_range[kin.index.arm_qpos].T
+    for i in range(40):
+        q = lo_q + (hi_q - lo_q) * rng.uniform(0.0, 1.0, N)
+        if i == 7:
+            q[3] = np.nan
+        native.update(q)
+        plain.update(q)
+        for field in ("qpos", "xpos", "xmat", "site_xpos", "site_xmat", "cdof", "subtree_com"):
+            np.testing.assert_array_equal(getattr(native.data, field), getattr(plain.data, field))
+        np.testing.assert_array_equal(native.flange_jacobian(), plain.flange_jacobian())
+        np.testing.assert_array_equal(native.flange.R_world, plain.flange.R_world)
+        assert native.q_rad is not q and np.array_equal(native.q_rad, q, equal_nan=True)
+
+
+def test_native_step_equals_the_numpy_preallocated_step(kin: ArmKinematics) -> None:
+    """The native step (`IkStepper._native_step`: kinematics, rows, cost and bounds in numba
+    kernels calling libmujoco; a stack partly written by Python too) against the numpy path's
+    preallocated step: J_main, the subtask rows and the bounds bit for bit, dx_main, H, g and
+    the step to round-off (1e-12 rad); HARD, SOFT and HOLD (a NaN joint) alike."""
+    pytest.importorskip("numba")
+    if mujoco_c() is None:
+        pytest.skip("libmujoco's functions are not found")
+    kin_native = ArmKinematics(kin.model)
+    kin_plain = ArmKinematics(kin.model)
+    lo_q, hi_q = kin.model.jnt_range[kin.index.arm_qpos].T
+    bounds = JointStepBounds(lo_q, hi_q, np.full(N, 1.5), T_S)
+    fast = IkStepper(kin_native, IkSolver(N, M, IkSolverSettings(kernels="numba")), bounds, T_S)
+    plain = IkStepper(kin_plain, IkSolver(N, M, IkSolverSettings()), bounds, T_S)
+    assert fast._native is not None and plain._native is None
+    rng = np.random.default_rng(12)
+    stacks: list[list[Subtask]] = [
+        [MinimumNorm(0.3), HeightHold(z0_m=1.0, weight=0.5, gain=0.2)],  # fused
+        [MinimumNorm(0.3), HeightHold(z0_m=0.9, weight=0.3), JointLimitAvoidance(lo_q, hi_q)],
+        [HeightHold(z0_m=1.1, weight=0.4), MinimumNorm(1.0), HeightHold(z0_m=0.8, weight=0.2)],
+    ]
+    modes = {m: 0 for m in IkMode}
+    for i in range(120):
+        q = lo_q + (hi_q - lo_q) * rng.uniform(0.03, 0.97, N)
+        if i % 40 == 5:
+            q[i % N] = np.nan
+        kin.update(q)
+        R = kin.flange.R_world if np.isfinite(q).all() else np.eye(3)
+        task = MainTask(R @ _small_rotation(rng), 0.5, T_S)
+        far = i % 9 == 4  # an unreachable target: SOFT
+        x_d = np.nan_to_num(kin.flange.p_world_m[:2]) + (
+            0.3 if far else 0.01
+        ) * rng.standard_normal(2)
+        v = 0.3 * rng.standard_normal(2)
+        frame = SensorFrame(i * T_S, q, np.zeros(N), np.zeros(N), np.zeros(2), True)
+        stack = stacks[(i // 10) % 3]
+        a = fast.step(q, task, stack, frame, x_d, v)
+        b = plain.step(q, task, stack, frame, x_d, v)
+        assert fast._plan is not None and plain._plan is not None
+        assert fast._fused == (stack is not stacks[1])  # joint-limit rows: Python writes them
+        np.testing.assert_array_equal(fast._J, plain._J)
+        np.testing.assert_allclose(fast._dx, plain._dx, rtol=1e-12, atol=1e-15)
+        np.testing.assert_array_equal(fast._lo, plain._lo)
+        np.testing.assert_array_equal(fast._hi, plain._hi)
+        np.testing.assert_array_equal(fast._plan.W, plain._plan.W)
+        np.testing.assert_array_equal(fast._plan.Ws, plain._plan.Ws)
+        np.testing.assert_allclose(fast._plan.H, plain._plan.H, rtol=1e-13, atol=1e-15)
+        np.testing.assert_allclose(fast._plan.g, plain._plan.g, rtol=1e-13, atol=1e-18)
+        assert a.mode is b.mode, (a.solver_status, b.solver_status)
+        # |dq| <= 9e-3 rad; SOFT's w_main^2 = 1e6 amplifies dx's round-off to about 1e-13
+        np.testing.assert_allclose(a.dq_rad, b.dq_rad, rtol=0, atol=1e-12)
+        assert a.solver_status == b.solver_status or a.mode is not IkMode.HARD
+        modes[a.mode] += 1
+    assert min(modes.values()) > 0, modes

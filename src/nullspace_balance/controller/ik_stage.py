@@ -50,6 +50,8 @@ class RedundantIk:
         self._description = description
         self._T = config.control.sample_time_s
         self.kinematics = ArmKinematics(build_model(config))
+        kin = self.kinematics
+        self._flange_xpos = kin.data.site_xpos[kin.index.flange_site]  # a view into the data
         self.subtasks: list[Subtask] = list(subtasks)
         # eq. 26-28's obstacles: measured once per step for every subtask (SubtaskContext.obstacles)
         self.tracker: Device | None = None
@@ -119,9 +121,8 @@ class RedundantIk:
 
     def flange_position(self, q_rad: np.ndarray) -> np.ndarray:
         """World flange position at `q_rad` (forward kinematics, eq. 8)."""
-        kin = self.kinematics
-        kin.update(q_rad)
-        return kin.data.site_xpos[kin.index.flange_site].copy()  # = kin.flange.p_world_m
+        self.kinematics.update(q_rad)
+        return self._flange_xpos.copy()  # = kin.flange.p_world_m
 
     def _obstacles(self, t_s: float) -> tuple[ObstacleDistance, ...] | None:
         """Distances from the arm at q_cmd to the tracked obstacles (None: no tracker, or its data is

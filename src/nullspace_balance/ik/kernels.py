@@ -14,6 +14,7 @@ import math
 import numpy as np
 
 from nullspace_balance.kernels import jit
+from nullspace_balance.native.calls import c_call, float_array, float_matrix
 
 
 @jit
@@ -203,3 +204,179 @@ def main_task_rows(
         J_out[3, j] = J[4, j]
         J_out[4, j] = J[5, j]
     return e_x, e_y
+
+
+# --- the native IK step (`ik.stepper`, `native.mujoco_c()`): libmujoco called from the kernels ---
+# Integer workspace `iw` (int64): addresses of the arrays and C objects the kernels read and write
+# (their owners keep them alive) and the plan's shape; float workspace `fw` (float64): settings
+# and the height-hold parameters. Indices:
+IW_MODEL = 0  # mjModel*
+IW_DATA = 1  # mjData*
+IW_FN_KINEMATICS = 2  # mj_kinematics
+IW_FN_COM_POS = 3  # mj_comPos
+IW_FN_JAC_SITE = 4  # mj_jacSite
+IW_QPOS = 5  # &data.qpos[first arm joint] (the arm's qpos addresses are one ascending run)
+IW_N = 6  # n joints
+# the kinematics update (`kinematics_update`) uses the entries above only
+IW_SITE = 7  # the flange site id
+IW_NV = 8  # model.nv
+IW_DOF = 9  # first arm dof (one ascending run)
+IW_JAC = 10  # [J_p; J_r] buffer (6, nv) of `ArmKinematics`
+IW_SITE_XPOS = 11  # &data.site_xpos[site]
+IW_SITE_XMAT = 12  # &data.site_xmat[site]
+IW_J_MAIN = 13  # J_main (5, n)
+IW_DX = 14  # dx_main (5,)
+IW_LO = 15  # dq_min (n,)
+IW_HI = 16  # dq_max (n,)
+IW_SOFT_LO = 17  # `JointStepBounds` arrays (n,) each
+IW_SOFT_HI = 18
+IW_V = 19
+IW_STEP_BACK = 20
+IW_GRAM = 21  # (5, 5) work array of the conditioning test
+IW_BU = 22  # daqp's upper bounds (n + 5,), 0: not written (another backend)
+IW_BL = 23  # daqp's lower bounds (n + 5,)
+IW_W = 24  # the plan's W (rows, n)
+IW_WS = 25  # the plan's Ws (rows,)
+IW_H = 26  # the plan's H (n, n)
+IW_G = 27  # the plan's g (n,)
+IW_ROWS = 28  # rows of W
+IW_FUSED = 29  # 1: `native_rows` also forms the cost and the bounds (no subtask left to Python)
+IW_N_HEIGHT = 30  # number of height-hold row writers
+IW_HEIGHT = 31  # then per writer: its row in W, the offset of (z0, weight, gain) in fw
+IW_SIZE = IW_HEIGHT + 2 * 8  # up to 8 height-hold writers
+
+FW_SV_ON = 0  # 1.0: the conditioning test is on (threshold > 0)
+FW_SV_SQ = 1  # threshold^2
+FW_BOUND_TOL_SQ = 2  # bound_tolerance^2
+FW_HEIGHT = 3  # (z0, weight, gain) per height-hold writer
+FW_SIZE = FW_HEIGHT + 3 * 8
+
+
+@jit
+def kinematics_update(q: np.ndarray, iw: np.ndarray) -> None:
+    """`ArmKinematics.update`'s MuJoCo part: the arm's qpos = q, mj_kinematics, mj_comPos (the
+    bindings' calls, bit for bit)."""
+    qpos = float_array(iw[IW_QPOS], iw[IW_N])
+    for i in range(q.shape[0]):
+        qpos[i] = q[i]
+    c_call(iw[IW_FN_KINEMATICS], (iw[IW_MODEL], iw[IW_DATA]))  # type: ignore[call-arg]
+    c_call(iw[IW_FN_COM_POS], (iw[IW_MODEL], iw[IW_DATA]))
+
+
+@jit
+def _cost_and_bounds(q: np.ndarray, iw: np.ndarray, fw: np.ndarray) -> bool:
+    """H = W'W, g = -(Ws W), eq. 18's bounds (`step_bounds`), daqp's bound arrays (bounds first,
+    then dx_main for the equality rows) and the conditioning test of J_main."""
+    n = iw[IW_N]
+    rows = iw[IW_ROWS]
+    W = float_matrix(iw[IW_W], rows, n)
+    Ws = float_array(iw[IW_WS], rows)
+    H = float_matrix(iw[IW_H], n, n)
+    g = float_array(iw[IW_G], n)
+    for i in range(n):
+        for j in range(i, n):
+            s = 0.0
+            for k in range(rows):
+                s += W[k, i] * W[k, j]
+            H[i, j] = s
+            H[j, i] = s
+        s = 0.0
+        for k in range(rows):
+            s += Ws[k] * W[k, i]
+        g[i] = -s
+    lo = float_array(iw[IW_LO], n)
+    hi = float_array(iw[IW_HI], n)
+    step_bounds(
+        q,
+        float_array(iw[IW_SOFT_LO], n),
+        float_array(iw[IW_SOFT_HI], n),
+        float_array(iw[IW_V], n),
+        float_array(iw[IW_STEP_BACK], n),
+        lo,
+        hi,
+    )
+    dx = float_array(iw[IW_DX], 5)
+    if iw[IW_BU] != 0:
+        bu = float_array(iw[IW_BU], n + 5)
+        bl = float_array(iw[IW_BL], n + 5)
+        for i in range(n):
+            bu[i] = hi[i]
+            bl[i] = lo[i]
+        for i in range(5):
+            bu[n + i] = dx[i]
+            bl[n + i] = dx[i]
+    if fw[FW_SV_ON] != 0.0:
+        return well_conditioned(
+            float_matrix(iw[IW_J_MAIN], 5, n), fw[FW_SV_SQ], float_matrix(iw[IW_GRAM], 5, 5)
+        )
+    return True
+
+
+@jit
+def native_rows(
+    q: np.ndarray,
+    R_desired: np.ndarray,
+    rotvec_out: np.ndarray,
+    iw: np.ndarray,
+    fw: np.ndarray,
+    x_d_x: float,
+    x_d_y: float,
+    v_x: float,
+    v_y: float,
+    gain: float,
+    T: float,
+) -> bool:
+    """One IK step's rows at q in one call: `kinematics_update`, mj_jacSite of the flange,
+    `main_task_rows` on the flange's pose and Jacobian columns, the height-hold rows
+    (`HeightHold.write_rows`: w J_z, gain (z0 - z) w); with `IW_FUSED` also `_cost_and_bounds`
+    (its conditioning test is the result; True otherwise)."""
+    kinematics_update(q, iw)
+    n = iw[IW_N]
+    nv = iw[IW_NV]
+    jac = iw[IW_JAC]
+    site = np.int32(iw[IW_SITE])
+    c_call(iw[IW_FN_JAC_SITE], (iw[IW_MODEL], iw[IW_DATA], jac, jac + 24 * nv, site))  # type: ignore[call-arg]
+    d0 = iw[IW_DOF]
+    J = float_matrix(jac, 6, nv)[:, d0 : d0 + n]
+    p = float_array(iw[IW_SITE_XPOS], 3)
+    R = float_matrix(iw[IW_SITE_XMAT], 3, 3)
+    main_task_rows(
+        R_desired, R, p, J, x_d_x, x_d_y, v_x, v_y, gain, T,
+        float_matrix(iw[IW_J_MAIN], 5, n), float_array(iw[IW_DX], 5), rotvec_out,
+    )  # fmt: skip
+    W = float_matrix(iw[IW_W], iw[IW_ROWS], n)
+    Ws = float_array(iw[IW_WS], iw[IW_ROWS])
+    for k in range(iw[IW_N_HEIGHT]):
+        r = iw[IW_HEIGHT + 2 * k]
+        f = iw[IW_HEIGHT + 2 * k + 1]
+        z0 = fw[f]
+        w = fw[f + 1]
+        gain = fw[f + 2]
+        for j in range(n):
+            W[r, j] = J[2, j] * w
+        Ws[r] = gain * (z0 - p[2]) * w
+    if iw[IW_FUSED] != 0:
+        return _cost_and_bounds(q, iw, fw)
+    return True
+
+
+@jit
+def native_cost(q: np.ndarray, iw: np.ndarray, fw: np.ndarray) -> bool:
+    """`_cost_and_bounds` after the subtasks that Python writes (`native_rows` without
+    `IW_FUSED`)."""
+    return _cost_and_bounds(q, iw, fw)
+
+
+@jit
+def native_finish(x: np.ndarray, dq_out: np.ndarray, iw: np.ndarray, fw: np.ndarray) -> float:
+    """`clip_and_residual` of daqp's x on the workspace's bounds and main-task rows."""
+    n = iw[IW_N]
+    return clip_and_residual(
+        x,
+        float_array(iw[IW_LO], n),
+        float_array(iw[IW_HI], n),
+        float_matrix(iw[IW_J_MAIN], 5, n),
+        float_array(iw[IW_DX], 5),
+        dq_out,
+        fw[FW_BOUND_TOL_SQ],
+    )

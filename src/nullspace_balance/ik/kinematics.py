@@ -7,6 +7,7 @@ it, so it never touches the simulator's state: the same code runs against a real
 from __future__ import annotations
 
 from dataclasses import dataclass
+from typing import Any
 
 import mujoco
 import numpy as np
@@ -45,13 +46,71 @@ class ArmKinematics:
         self._dof_index = _as_slice(self.index.arm_dof)
         self._flange_pose: FramePose | None = None
         self._flange_jacobian: np.ndarray | None = None
+        # `use_native`: (ik.kernels.kinematics_update, its int64 workspace), or None
+        self._native: tuple[Any, np.ndarray] | None = None
+        self._q_shape = (self.index.n_joints,)
+
+    def use_native(self) -> bool:
+        """Run `update`'s MuJoCo calls in a numba kernel that calls libmujoco directly
+        (`native.mujoco_c()`: the same functions on the same data, bit for bit; numba must be
+        importable). False, and the bindings stay, where libmujoco's functions cannot be found
+        or the arm's qpos addresses are not one ascending run."""
+        from nullspace_balance import native
+
+        mj = native.mujoco_c()
+        if mj is None or not isinstance(self._qpos_index, slice):
+            return False
+        from nullspace_balance.ik import kernels
+        from nullspace_balance.kernels import warm_up
+
+        iw = np.zeros(kernels.IW_SIZE, dtype=np.int64)
+        self.native_workspace(iw)
+        warm_up(kernels.kinematics_update, np.zeros(self.index.n_joints), iw)
+        self._native = (kernels.kinematics_update, iw)
+        return True
+
+    def native_workspace(self, iw: np.ndarray) -> None:
+        """Write this instance's entries of an `ik.kernels` int workspace (IW_MODEL to IW_JAC,
+        IW_SITE_XPOS, IW_SITE_XMAT: addresses valid while this instance lives)."""
+        from nullspace_balance import native
+        from nullspace_balance.ik import kernels as k
+
+        mj = native.mujoco_c()
+        assert mj is not None and isinstance(self._qpos_index, slice)
+        d = self.data
+        site = self.index.flange_site
+        iw[k.IW_MODEL] = native.address(self.model)
+        iw[k.IW_DATA] = native.address(d)
+        iw[k.IW_FN_KINEMATICS] = mj.kinematics
+        iw[k.IW_FN_COM_POS] = mj.com_pos
+        iw[k.IW_FN_JAC_SITE] = mj.jac_site
+        iw[k.IW_QPOS] = d.qpos.ctypes.data + 8 * int(self._qpos_index.start)
+        iw[k.IW_N] = self.index.n_joints
+        iw[k.IW_SITE] = site
+        iw[k.IW_NV] = self.model.nv
+        iw[k.IW_DOF] = self._dof_index.start if isinstance(self._dof_index, slice) else -1
+        iw[k.IW_JAC] = self._jac.ctypes.data
+        iw[k.IW_SITE_XPOS] = d.site_xpos.ctypes.data + 8 * 3 * site
+        iw[k.IW_SITE_XMAT] = d.site_xmat.ctypes.data + 8 * 9 * site
 
     def update(self, q_rad: np.ndarray) -> None:
         """Set the arm joints (pendulum hinges stay upright) and compute kinematics."""
-        self.q_rad = np.array(q_rad, dtype=float)
-        self.data.qpos[self._qpos_index] = self.q_rad
-        mujoco.mj_kinematics(self.model, self.data)
-        mujoco.mj_comPos(self.model, self.data)
+        q = np.array(q_rad, dtype=float)
+        self.q_rad = q
+        native = self._native
+        if native is not None and q.shape == self._q_shape:
+            native[0](q, native[1])  # the same calls, without the bindings' overhead
+        else:
+            self.data.qpos[self._qpos_index] = q
+            mujoco.mj_kinematics(self.model, self.data)
+            mujoco.mj_comPos(self.model, self.data)
+        self._flange_pose = None
+        self._flange_jacobian = None
+
+    def updated_natively(self, q_copy: np.ndarray) -> None:
+        """Record an update that a kernel did on `data` (`ik.kernels.native_rows`): q_copy is
+        this update's own copy of q."""
+        self.q_rad = q_copy
         self._flange_pose = None
         self._flange_jacobian = None
 

@@ -396,6 +396,46 @@ class IkSolver:
             return self._policy(J_main, dx_main, (), (H, g), dq_min_rad, dq_max_rad, fast=False)
         return step
 
+    def solve_native(
+        self,
+        J_main: np.ndarray,
+        dx_main: np.ndarray,
+        H: np.ndarray,
+        g: np.ndarray,
+        dq_min_rad: np.ndarray,
+        dq_max_rad: np.ndarray,
+        conditioned: bool,
+        bounds_written: bool,
+        finish: Any,
+        iw: np.ndarray,
+        fw: np.ndarray,
+    ) -> IkStep:
+        """`solve_prepared` after `ik.kernels.native_rows` / `native_cost` (`ik.stepper`): they
+        ran the conditioning test (`conditioned`) and, with `bounds_written`, wrote daqp's bound
+        arrays; `finish` (`ik.kernels.native_finish`) clips and checks daqp's x on the workspaces
+        `iw`, `fw`. The same step as `solve_prepared`: anything but an accepted HARD step goes
+        through it. Never raises."""
+        step = None
+        if conditioned:
+            try:
+                backend = self._backend
+                if bounds_written:
+                    x, status, iterations = backend.solve_hard_written(H, g, J_main)  # type: ignore[attr-defined]
+                else:
+                    x, status, iterations = backend.solve_hard(
+                        H, g, J_main, dx_main, dq_min_rad, dq_max_rad
+                    )
+                if type(x) is np.ndarray and x.dtype == _FLOAT64 and x.shape == dq_min_rad.shape:
+                    dq = np.empty(self.n_joints)
+                    residual = finish(x, dq, iw, fw)
+                    if 0.0 <= residual <= self._eq_tol:  # -1: bound violation; NaN: non-finite
+                        step = IkStep.of(dq, IkMode.HARD, residual, status, iterations)
+            except Exception:
+                step = None
+        if step is None:
+            return self.solve_prepared(J_main, dx_main, H, g, dq_min_rad, dq_max_rad)
+        return step
+
     def _solve(
         self,
         J_main: np.ndarray,

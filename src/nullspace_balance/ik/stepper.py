@@ -27,7 +27,7 @@ from nullspace_balance.ik.bounds import JointStepBounds
 from nullspace_balance.ik.distance import ObstacleDistance
 from nullspace_balance.ik.kinematics import ArmKinematics
 from nullspace_balance.ik.linear import IkStep
-from nullspace_balance.ik.main_task import MAIN_TASK_ROWS, MainTask
+from nullspace_balance.ik.main_task import MAIN_TASK_ROWS, MainTask, _floats
 from nullspace_balance.ik.solve import IkSolver
 from nullspace_balance.ik.subtasks import Subtask, SubtaskContext
 from nullspace_balance.kernels import use_numba, warm_up
@@ -82,6 +82,15 @@ class IkStepper:
         # and the main task's rows (eq. 21-22, to round-off)
         self._bounds_kernel: Any = None
         self._main_kernel: Any = None
+        # the native step (`_setup_native`): kinematics, rows, cost and bounds in numba kernels
+        # that call libmujoco directly; None: the path above
+        self._native: tuple[Any, Any, Any, np.ndarray, np.ndarray] | None = None
+        self._native_bounds: object = None
+        self._bounds_written = False
+        self._fused = False
+        self._py_writers: tuple[tuple[object, np.ndarray, np.ndarray], ...] = ()
+        self._task: object = None
+        self._task_arrays: tuple[object, object] = (None, None)
         if use_numba(solver.settings.kernels):
             from nullspace_balance.ik.kernels import main_task_rows, step_bounds
 
@@ -98,6 +107,7 @@ class IkStepper:
             f = 0.0  # x_d, v, gain, T: Python floats
             warm_up(main_task_rows, np.zeros((3, 3)), R, p, J, f, f, f, f, f, f, self._J,
                     self._dx, np.empty(3))  # fmt: skip
+            self._setup_native()
 
     def _plan_for(self, stack: tuple[Subtask, ...], ctx: SubtaskContext) -> _Plan | None:
         """The preallocated plan of `stack`, or None if one of its subtasks is not a RowWriter."""
@@ -123,7 +133,95 @@ class IkStepper:
             else:
                 writers.append(block)
             r0 += k
-        return _Plan(W, W.T, Ws, np.empty((n, n)), np.empty(n), tuple(writers))
+        plan = _Plan(W, W.T, Ws, np.empty((n, n)), np.empty(n), tuple(writers))
+        if self._native is not None:
+            self._plan_native(plan)
+        return plan
+
+    def _setup_native(self) -> None:
+        """The native step, where it applies: an `IkSolver` (the QP of eq. 14-20) with eq. 18's
+        `JointStepBounds`, the 5 main-task rows, libmujoco's functions found (`native`) and the
+        arm's qpos and dof addresses one ascending run each."""
+        from nullspace_balance import native
+        from nullspace_balance.ik import kernels as k
+        from nullspace_balance.ik.backends.daqp import DaqpWorkspace
+
+        solver = self.solver
+        bounds = self.bounds
+        kin = self.kinematics
+        if (
+            type(solver) is not IkSolver
+            or type(bounds) is not JointStepBounds
+            or not self._fast_main
+            or native.mujoco_c() is None
+            or not isinstance(kin._dof_index, slice)
+            or not kin.use_native()
+        ):
+            return
+        n = self._n
+        iw = np.zeros(k.IW_SIZE, dtype=np.int64)
+        fw = np.zeros(k.FW_SIZE)
+        kin.native_workspace(iw)
+        self._gram = np.empty((MAIN_TASK_ROWS.size, MAIN_TASK_ROWS.size))
+        for index, array in (
+            (k.IW_J_MAIN, self._J), (k.IW_DX, self._dx), (k.IW_LO, self._lo),
+            (k.IW_HI, self._hi), (k.IW_SOFT_LO, bounds._soft_lo),
+            (k.IW_SOFT_HI, bounds._soft_hi), (k.IW_V, bounds._v),
+            (k.IW_STEP_BACK, bounds._step_back), (k.IW_GRAM, self._gram),
+        ):  # fmt: skip
+            assert array.dtype == np.float64 and array.flags.c_contiguous
+            iw[index] = array.ctypes.data
+        backend = solver._backend
+        if type(backend) is DaqpWorkspace and backend._m == MAIN_TASK_ROWS.size:
+            bu, bl = backend.hard_bounds
+            iw[k.IW_BU] = bu.ctypes.data
+            iw[k.IW_BL] = bl.ctypes.data
+            self._bounds_written = True
+        threshold = float(solver.settings.singular_value_threshold)
+        fw[k.FW_SV_ON] = 1.0 if threshold > 0.0 else 0.0
+        fw[k.FW_SV_SQ] = threshold * threshold
+        fw[k.FW_BOUND_TOL_SQ] = float(solver.settings.bound_tolerance) ** 2
+        self._native_bounds = bounds  # the arrays in iw are this object's
+        self._native = (k.native_rows, k.native_cost, k.native_finish, iw, fw)
+        # a plan of one row (height hold), fused and not: loaded outside any timed loop
+        W, Ws, H, g = np.zeros((n + 1, n)), np.zeros(n + 1), np.empty((n, n)), np.empty(n)
+        self._plan_native(_Plan(W, W.T, Ws, H, g, ()))
+        q = np.zeros(n)
+        f = 0.0
+        warm_up(k.native_rows, q, np.eye(3), np.zeros(3), iw, fw, f, f, f, f, f, f)
+        warm_up(k.native_cost, q, iw, fw)
+        warm_up(k.native_finish, q, q, iw, fw)
+
+    def _plan_native(self, plan: _Plan) -> None:
+        """The native workspace's entries of `plan`: its arrays, the height-hold rows that the
+        kernel writes (`HeightHold.write_rows`' arithmetic) and the subtasks left to Python."""
+        from nullspace_balance.ik import kernels as k
+        from nullspace_balance.ik.subtasks import HeightHold
+
+        assert self._native is not None
+        iw, fw = self._native[3], self._native[4]
+        iw[k.IW_W] = plan.W.ctypes.data
+        iw[k.IW_WS] = plan.Ws.ctypes.data
+        iw[k.IW_H] = plan.H.ctypes.data
+        iw[k.IW_G] = plan.g.ctypes.data
+        iw[k.IW_ROWS] = plan.W.shape[0]
+        heights = 0
+        python = []
+        W_base = plan.W.ctypes.data
+        for s, wA, wa in plan.writers:
+            if type(s) is HeightHold and heights < 8 and wA.shape[0] == 1:
+                row = (wA.ctypes.data - W_base) // (8 * self._n)
+                f = k.FW_HEIGHT + 3 * heights
+                iw[k.IW_HEIGHT + 2 * heights] = row
+                iw[k.IW_HEIGHT + 2 * heights + 1] = f
+                fw[f : f + 3] = (float(s.z0_m), float(s.weight), float(s.gain))
+                heights += 1
+            else:
+                python.append((s, wA, wa))
+        iw[k.IW_N_HEIGHT] = heights
+        self._py_writers = tuple(python)
+        self._fused = not python
+        iw[k.IW_FUSED] = 1 if self._fused else 0
 
     def step(
         self,
@@ -141,16 +239,39 @@ class IkStepper:
         `obstacles(t_s)` measures the obstacle distances at `q_rad` for `SubtaskContext.obstacles`
         (called once, after the kinematics update and the main-task rows)."""
         kin = self.kinematics
-        kin.update(q_rad)
         stack = tuple(subtasks)
         ids = tuple(map(id, stack))  # identity, not ==: a subtask may define __eq__ on arrays
-        if ids != self._stack_ids:
+        updated = ids != self._stack_ids
+        if updated:
+            kin.update(q_rad)
             self._stack = stack
             self._stack_ids = ids
             # constant rows (e.g. minimum norm) are written once, here
             self._plan = self._plan_for(stack, self._context(frame, q_rad, tau_ext_nm, None))
         plan = self._plan
         bounds = self.bounds
+        native = self._native
+        if (
+            native is not None
+            and plan is not None
+            and bounds is self._native_bounds
+            and type(q_rad) is np.ndarray
+            and q_rad.dtype == np.float64
+            and q_rad.shape == (self._n,)
+        ):
+            R, rotvec = main_task.R_desired, main_task._rotvec
+            known = self._task_arrays
+            if main_task is not self._task or R is not known[0] or rotvec is not known[1]:
+                if not _native_task_arrays(R, rotvec):
+                    native = None
+                else:
+                    self._task = main_task
+                    self._task_arrays = (R, rotvec)
+            if native is not None:
+                return self._native_step(native, plan, q_rad, main_task, frame, x_d_xy_m,
+                                         xd_dot_xy_m_s, tau_ext_nm, obstacles)  # fmt: skip
+        if not updated:
+            kin.update(q_rad)
         if (
             plan is None
             or not self._fast_main
@@ -185,6 +306,42 @@ class IkStepper:
             bounds.write(q_rad, lo, hi)
         return self.solver.solve_prepared(J, dx, plan.H, g, lo, hi)
 
+    def _native_step(
+        self,
+        native: tuple[Any, Any, Any, np.ndarray, np.ndarray],
+        plan: _Plan,
+        q_rad: np.ndarray,
+        main_task: MainTask,
+        frame: SensorFrame,
+        x_d_xy_m: np.ndarray,
+        xd_dot_xy_m_s: np.ndarray,
+        tau_ext_nm: np.ndarray | None,
+        obstacles: ObstaclesFunction | None,
+    ) -> IkStep:
+        """The preallocated path's step in (at most) two kernel calls and daqp: `native_rows`
+        (kinematics, flange Jacobian, main-task rows, height-hold rows, and without subtasks
+        left to Python the cost, bounds and conditioning test), the Python subtasks and
+        `native_cost` otherwise, then `IkSolver.solve_native`."""
+        rows, cost, finish, iw, fw = native
+        q = np.array(q_rad)  # this update's own copy (`ArmKinematics.q_rad`)
+        x_d_x, x_d_y = _floats(x_d_xy_m)
+        v_x, v_y = _floats(xd_dot_xy_m_s)
+        conditioned = rows(q, main_task.R_desired, main_task._rotvec, iw, fw, x_d_x, x_d_y,
+                           v_x, v_y, float(main_task.gain), float(main_task.sample_time_s))  # fmt: skip
+        self.kinematics.updated_natively(q)
+        if self._fused:
+            if obstacles is not None:  # measured once per step, as on the other paths
+                obstacles(frame.t_s)
+        else:
+            ctx = self._context(frame, q_rad, tau_ext_nm, obstacles)
+            for s, wA, wa in self._py_writers:
+                s.write_rows(ctx, wA, wa)  # type: ignore[attr-defined]
+            conditioned = cost(q, iw, fw)
+        return self.solver.solve_native(
+            self._J, self._dx, plan.H, plan.g, self._lo, self._hi, conditioned,
+            self._bounds_written, finish, iw, fw,
+        )  # fmt: skip
+
     def _context(
         self,
         frame: SensorFrame,
@@ -196,3 +353,17 @@ class IkStepper:
         return SubtaskContext(
             frame.t_s, q_rad, self.kinematics, frame, self.sample_time_s, tau_ext_nm, measured
         )
+
+
+def _native_task_arrays(R: object, rotvec: object) -> bool:
+    """Whether a main task's R_desired and rotation-vector work array are what the kernel
+    indexes: float64 (3, 3) and (3,) ndarrays (the rotation vector written in place)."""
+    return (
+        type(R) is np.ndarray
+        and type(rotvec) is np.ndarray
+        and R.dtype == np.float64
+        and rotvec.dtype == np.float64
+        and R.shape == (3, 3)
+        and rotvec.shape == (3,)
+        and rotvec.flags.writeable
+    )

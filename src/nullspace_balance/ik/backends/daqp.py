@@ -88,6 +88,16 @@ class DaqpWorkspace:
         bl[n:] = d
         return self._run(H, g, C, bu, bl, self._sense_hard)
 
+    def solve_hard_written(self, H: np.ndarray, g: np.ndarray, C: np.ndarray) -> RawResult:
+        """`solve_hard` where the caller has written the bound arrays `hard_bounds` itself
+        (bounds first, then the equality rows' d in both; `ik.kernels.native_rows`)."""
+        return self._run(H, g, C, self._bu_hard, self._bl_hard, self._sense_hard)
+
+    @property
+    def hard_bounds(self) -> tuple[np.ndarray, np.ndarray]:
+        """(bupper, blower) of the HARD problem, (n + m,) each: [ub; d] and [lb; d]."""
+        return self._bu_hard, self._bl_hard
+
     def solve_soft(self, H: np.ndarray, g: np.ndarray, lb: np.ndarray, ub: np.ndarray) -> RawResult:
         self._bu_soft[:] = ub
         self._bl_soft[:] = lb
