@@ -18,6 +18,7 @@ import pytest
 from nullspace_balance.config import load_config
 from nullspace_balance.controller.ik_stage import ik_solver_settings_from_config
 from nullspace_balance.errors import IkInputError
+from nullspace_balance.ik.backends.daqp import quadprog_c
 from nullspace_balance.ik.bounds import JointStepBounds
 from nullspace_balance.ik.kinematics import ArmKinematics
 from nullspace_balance.ik.linear import IkMode, IkStep, LinearCondition
@@ -460,6 +461,7 @@ def test_native_step_equals_the_numpy_preallocated_step(kin: ArmKinematics) -> N
     fast = IkStepper(kin_native, IkSolver(N, M, IkSolverSettings(kernels="numba")), bounds, T_S)
     plain = IkStepper(kin_plain, IkSolver(N, M, IkSolverSettings()), bounds, T_S)
     assert fast._native is not None and plain._native is None
+    assert (fast._direct is not None) == (quadprog_c() is not None)  # daqp_quadprog directly
     rng = np.random.default_rng(12)
     stacks: list[list[Subtask]] = [
         [MinimumNorm(0.3), HeightHold(z0_m=1.0, weight=0.5, gain=0.2)],  # fused
@@ -497,5 +499,11 @@ def test_native_step_equals_the_numpy_preallocated_step(kin: ArmKinematics) -> N
         # |dq| <= 9e-3 rad; SOFT's w_main^2 = 1e6 amplifies dx's round-off to about 1e-13
         np.testing.assert_allclose(a.dq_rad, b.dq_rad, rtol=0, atol=1e-12)
         assert a.solver_status == b.solver_status or a.mode is not IkMode.HARD
+        if a.mode is IkMode.HARD:  # daqp (called directly where offered) on the step's own QP
+            bu, bl = fast.solver._backend.hard_bounds  # type: ignore[attr-defined]
+            sense = fast.solver._backend.hard_sense  # type: ignore[attr-defined]
+            x, _f, flag, info = daqp.solve(fast._plan.H, fast._plan.g, fast._J, bu, bl, sense)
+            assert flag == 1 and a.iterations == info["iterations"]
+            assert np.array_equal(a.dq_rad, np.minimum(np.maximum(x, fast._lo), fast._hi))
         modes[a.mode] += 1
     assert min(modes.values()) > 0, modes

@@ -243,7 +243,14 @@ IW_ROWS = 28  # rows of W
 IW_FUSED = 29  # 1: `native_rows` also forms the cost and the bounds (no subtask left to Python)
 IW_N_HEIGHT = 30  # number of height-hold row writers
 IW_HEIGHT = 31  # then per writer: its row in W, the offset of (z0, weight, gain) in fw
-IW_SIZE = IW_HEIGHT + 2 * 8  # up to 8 height-hold writers
+IW_QP_FN = IW_HEIGHT + 2 * 8  # (up to 8 height-hold writers) daqp_quadprog, 0: not called here
+IW_QP_PROBLEM = IW_QP_FN + 1  # the DAQPProblem (`backends.daqp.problem_words`), 10 words
+IW_QP_SETTINGS = IW_QP_FN + 2  # the DAQPSettings (`QuadprogC.settings`), 17 words
+IW_QP_WORK = IW_QP_FN + 3  # their copies that daqp gets (27 words; as fresh as daqp.solve's)
+IW_QP_RESULT = IW_QP_FN + 4  # the DAQPResult (`backends.daqp.result_words`), 8 words
+IW_QP_X = IW_QP_FN + 5  # its x (n,)
+IW_QP_ITER = IW_QP_FN + 6  # out: daqp's iterations
+IW_SIZE = IW_QP_FN + 7
 
 FW_SV_ON = 0  # 1.0: the conditioning test is on (threshold > 0)
 FW_SV_SQ = 1  # threshold^2
@@ -380,3 +387,48 @@ def native_finish(x: np.ndarray, dq_out: np.ndarray, iw: np.ndarray, fw: np.ndar
         dq_out,
         fw[FW_BOUND_TOL_SQ],
     )
+
+
+NOT_CONDITIONED = -2.0  # `native_step`: J_main failed the conditioning test
+NOT_OPTIMAL = -3.0  # daqp's exit flag was not 1
+
+
+@jit
+def native_step(
+    q: np.ndarray,
+    R_desired: np.ndarray,
+    rotvec_out: np.ndarray,
+    dq_out: np.ndarray,
+    iw: np.ndarray,
+    fw: np.ndarray,
+    x_d_x: float,
+    x_d_y: float,
+    v_x: float,
+    v_y: float,
+    gain: float,
+    T: float,
+) -> float:
+    """The whole HARD step in one call (`IW_FUSED`, `IW_QP_FN` set): `native_rows`, then
+    daqp_quadprog on the HARD problem exactly as `daqp.solve(H, g, J_main, bu, bl, sense)` calls
+    it (fresh copies of its problem and settings structs, a zeroed result), then `native_finish`
+    into dq_out. Returns the residual (>= 0), -1.0 (bound violation), NaN (non-finite),
+    `NOT_CONDITIONED` or `NOT_OPTIMAL`; daqp's iterations in iw[IW_QP_ITER]."""
+    if not native_rows(q, R_desired, rotvec_out, iw, fw, x_d_x, x_d_y, v_x, v_y, gain, T):
+        return NOT_CONDITIONED
+    work = float_array(iw[IW_QP_WORK], 27).view(np.int64)
+    problem = float_array(iw[IW_QP_PROBLEM], 10).view(np.int64)
+    settings = float_array(iw[IW_QP_SETTINGS], 17).view(np.int64)
+    for i in range(10):
+        work[i] = problem[i]
+    for i in range(17):
+        work[10 + i] = settings[i]
+    result = float_array(iw[IW_QP_RESULT], 8).view(np.int64)
+    for i in range(2, 8):  # fval, soft_slack, exitflag, iter, nodes, times: 0
+        result[i] = 0
+    w = iw[IW_QP_WORK]
+    c_call(iw[IW_QP_FN], (iw[IW_QP_RESULT], w, w + 80))  # type: ignore[call-arg]
+    flags = result.view(np.int32)
+    iw[IW_QP_ITER] = flags[9]  # DAQPResult.iter
+    if flags[8] != 1:  # DAQPResult.exitflag
+        return NOT_OPTIMAL
+    return native_finish(float_array(iw[IW_QP_X], iw[IW_N]), dq_out, iw, fw)

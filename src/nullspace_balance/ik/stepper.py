@@ -26,7 +26,7 @@ import numpy as np
 from nullspace_balance.ik.bounds import JointStepBounds
 from nullspace_balance.ik.distance import ObstacleDistance
 from nullspace_balance.ik.kinematics import ArmKinematics
-from nullspace_balance.ik.linear import IkStep
+from nullspace_balance.ik.linear import IkMode, IkStep
 from nullspace_balance.ik.main_task import MAIN_TASK_ROWS, MainTask, _floats
 from nullspace_balance.ik.solve import IkSolver
 from nullspace_balance.ik.subtasks import Subtask, SubtaskContext
@@ -34,6 +34,8 @@ from nullspace_balance.kernels import use_numba, warm_up
 from nullspace_balance.robot import SensorFrame
 
 __all__ = ["IkStepper"]
+
+_IW_QP_ITER = 53  # ik.kernels.IW_QP_ITER (that module imports numba: checked where it is used)
 
 BoundsFunction = Callable[[np.ndarray], tuple[np.ndarray, np.ndarray]]
 ObstaclesFunction = Callable[[float], tuple[ObstacleDistance, ...] | None]
@@ -90,6 +92,11 @@ class IkStepper:
         self._fused = False
         self._py_writers: tuple[tuple[object, np.ndarray, np.ndarray], ...] = ()
         self._task: object = None
+        # daqp_quadprog called by the kernel (`_setup_direct`): the kernel and what its
+        # workspace points to (kept alive here), or None
+        self._direct: tuple[Any, ...] | None = None
+        self._problem: np.ndarray | None = None
+        self._eq_tol = float(solver.settings.equality_tolerance)
         self._task_arrays: tuple[object, object] = (None, None)
         if use_numba(solver.settings.kernels):
             from nullspace_balance.ik.kernels import main_task_rows, step_bounds
@@ -177,6 +184,7 @@ class IkStepper:
             iw[k.IW_BU] = bu.ctypes.data
             iw[k.IW_BL] = bl.ctypes.data
             self._bounds_written = True
+            self._setup_direct(backend, iw)
         threshold = float(solver.settings.singular_value_threshold)
         fw[k.FW_SV_ON] = 1.0 if threshold > 0.0 else 0.0
         fw[k.FW_SV_SQ] = threshold * threshold
@@ -191,6 +199,30 @@ class IkStepper:
         warm_up(k.native_rows, q, np.eye(3), np.zeros(3), iw, fw, f, f, f, f, f, f)
         warm_up(k.native_cost, q, iw, fw)
         warm_up(k.native_finish, q, q, iw, fw)
+        if self._direct is not None:
+            warm_up(k.native_step, q, np.eye(3), np.zeros(3), q, iw, fw, f, f, f, f, f, f)
+
+    def _setup_direct(self, backend: Any, iw: np.ndarray) -> None:
+        """daqp_quadprog from the kernel (`backends.daqp.quadprog_c`: daqp 0.11.0 only): its
+        settings, result and work structs, and x and the multipliers' arrays."""
+        from nullspace_balance.ik import kernels as k
+        from nullspace_balance.ik.backends.daqp import quadprog_c, result_words
+
+        assert k.IW_QP_ITER == _IW_QP_ITER
+        c = quadprog_c()
+        if c is None:
+            return
+        n = self._n
+        x = np.empty(n)
+        lam = np.empty(n + MAIN_TASK_ROWS.size)
+        result = result_words(x, lam)
+        work = np.zeros(27, dtype=np.int64)
+        iw[k.IW_QP_SETTINGS] = c.settings.ctypes.data
+        iw[k.IW_QP_WORK] = work.ctypes.data
+        iw[k.IW_QP_RESULT] = result.ctypes.data
+        iw[k.IW_QP_X] = x.ctypes.data
+        iw[k.IW_QP_FN] = c.function
+        self._direct = (k.native_step, backend, c, x, lam, result, work)
 
     def _plan_native(self, plan: _Plan) -> None:
         """The native workspace's entries of `plan`: its arrays, the height-hold rows that the
@@ -222,6 +254,13 @@ class IkStepper:
         self._py_writers = tuple(python)
         self._fused = not python
         iw[k.IW_FUSED] = 1 if self._fused else 0
+        if self._direct is not None:  # the HARD problem on this plan's H, g
+            from nullspace_balance.ik.backends.daqp import problem_words
+
+            backend = self._direct[1]
+            bu, bl = backend.hard_bounds
+            self._problem = problem_words(plan.H, plan.g, self._J, bu, bl, backend.hard_sense)
+            iw[k.IW_QP_PROBLEM] = self._problem.ctypes.data
 
     def step(
         self,
@@ -326,6 +365,20 @@ class IkStepper:
         q = np.array(q_rad)  # this update's own copy (`ArmKinematics.q_rad`)
         x_d_x, x_d_y = _floats(x_d_xy_m)
         v_x, v_y = _floats(xd_dot_xy_m_s)
+        direct = self._direct
+        if direct is not None and self._fused:  # everything in one call, daqp included
+            dq = np.empty(self._n)
+            residual = direct[0](q, main_task.R_desired, main_task._rotvec, dq, iw, fw, x_d_x,
+                                 x_d_y, v_x, v_y, float(main_task.gain),
+                                 float(main_task.sample_time_s))  # fmt: skip
+            self.kinematics.updated_natively(q)
+            if obstacles is not None:  # measured once per step, as on the other paths
+                obstacles(frame.t_s)
+            if 0.0 <= residual <= self._eq_tol:  # -1: bound violation; NaN: non-finite
+                return IkStep.of(dq, IkMode.HARD, residual, "daqp: optimal", int(iw[_IW_QP_ITER]))
+            # anything else: the checked path decides (it solves again with daqp.solve)
+            return self.solver.solve_prepared(self._J, self._dx, plan.H, plan.g, self._lo,
+                                              self._hi)  # fmt: skip
         conditioned = rows(q, main_task.R_desired, main_task._rotvec, iw, fw, x_d_x, x_d_y,
                            v_x, v_y, float(main_task.gain), float(main_task.sample_time_s))  # fmt: skip
         self.kinematics.updated_natively(q)
