@@ -105,3 +105,33 @@ def test_settings_are_daqp_solve_defaults() -> None:
     assert (ints[10], ints[11]) == (10, 10000)  # cycle_tol, iter_limit
     assert doubles[6] == 1e30 and doubles[7] == -1e-6  # fval_bound, eps_prox
     assert (ints[32], ints[33]) == (0, 1)  # eq_reduction, presolve
+
+
+def test_solver_direct_path_equals_daqp_solve_path_bitwise() -> None:
+    """`IkSolver` with numba kernels: the HARD solve in `kernels.hard_direct` (daqp_quadprog
+    from the kernel) gives the step of the `daqp.solve` path bit for bit (HARD, SOFT, HOLD;
+    status, iterations, residual), on random problems of test_fast_path's kinds."""
+    pytest.importorskip("numba")
+    if quadprog_c() is None:
+        pytest.skip("daqp_quadprog is offered for daqp 0.11.0 only")
+    from nullspace_balance.ik.solve import IkSolver, IkSolverSettings
+
+    direct = IkSolver(N, M, IkSolverSettings(kernels="numba"))
+    plain = IkSolver(N, M, IkSolverSettings(kernels="numba"))
+    assert direct._direct is not None
+    plain._direct = None  # the daqp.solve path
+    rng = np.random.default_rng(3)
+    modes: dict[str, int] = {}
+    for trial in range(1500):
+        H, g, J, bu, bl, _sense = _problem(rng, trial)
+        if trial % 97 == 0:
+            H = -H  # back to convex: the solver's cost is
+        lo, hi = bl[:N], bu[:N]
+        dx = bu[N:]
+        a = direct.solve_cost(J, dx, H, g, lo, hi)
+        b = plain.solve_cost(J, dx, H, g, lo, hi)
+        assert a.mode is b.mode and a.solver_status == b.solver_status, trial
+        assert np.array_equal(a.dq_rad, b.dq_rad) and a.iterations == b.iterations, trial
+        assert a.main_task_residual == b.main_task_residual, trial
+        modes[a.mode.name] = modes.get(a.mode.name, 0) + 1
+    assert min(modes.get(k, 0) for k in ("HARD", "SOFT", "HOLD")) > 0, modes

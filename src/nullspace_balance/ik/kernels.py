@@ -432,3 +432,57 @@ def native_step(
     if flags[8] != 1:  # DAQPResult.exitflag
         return NOT_OPTIMAL
     return native_finish(float_array(iw[IW_QP_X], iw[IW_N]), dq_out, iw, fw)
+
+
+@jit
+def hard_direct(
+    J: np.ndarray,
+    dx: np.ndarray,
+    H: np.ndarray,
+    g: np.ndarray,
+    lo: np.ndarray,
+    hi: np.ndarray,
+    dq_out: np.ndarray,
+    iw: np.ndarray,
+    fw: np.ndarray,
+) -> float:
+    """`IkSolver._solve_prepared_compiled` in one call, daqp called directly: the conditioning
+    test (`well_conditioned`, with fw[FW_SV_ON]), daqp's bound arrays [hi; dx], [lo; dx]
+    (`DaqpWorkspace.solve_hard`), daqp_quadprog on (H, g, J) as `daqp.solve` calls it (the
+    problem struct of iw[IW_QP_PROBLEM] with these arrays' addresses), `clip_and_residual` into
+    dq_out. Returns what `native_step` returns. J, H, g: C-contiguous (daqp reads them so)."""
+    m, n = J.shape
+    if fw[FW_SV_ON] != 0.0 and not well_conditioned(
+        J, fw[FW_SV_SQ], float_matrix(iw[IW_GRAM], m, m)
+    ):
+        return NOT_CONDITIONED
+    bu = float_array(iw[IW_BU], n + m)
+    bl = float_array(iw[IW_BL], n + m)
+    for i in range(n):
+        bu[i] = hi[i]
+        bl[i] = lo[i]
+    for i in range(m):
+        bu[n + i] = dx[i]
+        bl[n + i] = dx[i]
+    work = float_array(iw[IW_QP_WORK], 27).view(np.int64)
+    problem = float_array(iw[IW_QP_PROBLEM], 10).view(np.int64)
+    settings = float_array(iw[IW_QP_SETTINGS], 17).view(np.int64)
+    for i in range(10):
+        work[i] = problem[i]
+    work[2] = H.ctypes.data  # DAQPProblem.H, .f, .A
+    work[3] = g.ctypes.data
+    work[4] = J.ctypes.data
+    for i in range(17):
+        work[10 + i] = settings[i]
+    result = float_array(iw[IW_QP_RESULT], 8).view(np.int64)
+    for i in range(2, 8):
+        result[i] = 0
+    w = iw[IW_QP_WORK]
+    c_call(iw[IW_QP_FN], (iw[IW_QP_RESULT], w, w + 80))  # type: ignore[call-arg]
+    flags = result.view(np.int32)
+    iw[IW_QP_ITER] = flags[9]
+    if flags[8] != 1:
+        return NOT_OPTIMAL
+    return clip_and_residual(
+        float_array(iw[IW_QP_X], n), lo, hi, J, dx, dq_out, fw[FW_BOUND_TOL_SQ]
+    )

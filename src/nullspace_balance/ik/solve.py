@@ -38,6 +38,7 @@ from nullspace_balance.ik.problem import IkProblem, ProblemWorkspace, build_ik_p
 from nullspace_balance.kernels import use_numba, warm_up
 
 _FLOAT64 = np.dtype(np.float64)
+_IW_QP_ITER = 53  # ik.kernels.IW_QP_ITER (that module imports numba)
 
 __all__ = [
     "SOLVER_NAMES",
@@ -189,6 +190,7 @@ class IkSolver:
         self._well_conditioned = _well_conditioned_function(m, self._sv_threshold)
         # `[performance] kernels`: the prepared path's checks in numba (ik/kernels.py), or None
         self._kernels: tuple[Any, Any] | None = None
+        self._direct: tuple[Any, ...] | None = None  # `_setup_direct`
         if use_numba(s.kernels):
             from nullspace_balance.ik import kernels
 
@@ -198,6 +200,50 @@ class IkSolver:
             warm_up(kernels.well_conditioned, self._J, self._sv_threshold_sq, self._gram)
             v = self._tmp
             warm_up(kernels.clip_and_residual, v, v, v, self._J, self._r, v, self._bound_tol_sq)
+            self._setup_direct()
+
+    def _setup_direct(self) -> None:
+        """The HARD solve in one kernel with daqp_quadprog called directly (`kernels.hard_direct`;
+        daqp 0.11.0's structs, `backends.daqp.quadprog_c`), for the daqp backend."""
+        from nullspace_balance.ik import kernels
+        from nullspace_balance.ik.backends.daqp import (
+            DaqpWorkspace,
+            problem_words,
+            quadprog_c,
+            result_words,
+        )
+
+        backend = self._backend
+        c = quadprog_c()
+        if c is None or type(backend) is not DaqpWorkspace:
+            return
+        n, m = self.n_joints, self.n_main_rows
+        bu, bl = backend.hard_bounds
+        # H, f, A: the addresses of each call's arrays (the kernel writes them)
+        problem = problem_words(np.empty((n, n)), np.empty(n), self._J, bu, bl, backend.hard_sense)
+        problem[2:5] = 0
+        x, lam = np.empty(n), np.empty(n + m)
+        result = result_words(x, lam)
+        work = np.zeros(27, dtype=np.int64)
+        iw = np.zeros(kernels.IW_SIZE, dtype=np.int64)
+        fw = np.zeros(kernels.FW_SIZE)
+        iw[kernels.IW_GRAM] = self._gram.ctypes.data
+        iw[kernels.IW_BU] = bu.ctypes.data
+        iw[kernels.IW_BL] = bl.ctypes.data
+        iw[kernels.IW_QP_FN] = c.function
+        iw[kernels.IW_QP_PROBLEM] = problem.ctypes.data
+        iw[kernels.IW_QP_SETTINGS] = c.settings.ctypes.data
+        iw[kernels.IW_QP_WORK] = work.ctypes.data
+        iw[kernels.IW_QP_RESULT] = result.ctypes.data
+        iw[kernels.IW_QP_X] = x.ctypes.data
+        fw[kernels.FW_SV_ON] = 1.0 if self._sv_threshold > 0.0 else 0.0
+        fw[kernels.FW_SV_SQ] = self._sv_threshold_sq
+        fw[kernels.FW_BOUND_TOL_SQ] = self._bound_tol_sq
+        v = self._tmp
+        H = np.empty((n, n))
+        warm_up(kernels.hard_direct, self._J, self._r, H, v, v, v, v, iw, fw)
+        # the kernel and everything its workspace points to (kept alive here)
+        self._direct = (kernels.hard_direct, iw, fw, c, problem, x, lam, result, work)
 
     # ------------------------------------------------------------------------------------------
     def problem(
@@ -361,6 +407,28 @@ class IkSolver:
         hi: np.ndarray,
     ) -> IkStep | None:
         """`_solve_prepared` with the conditioning test and the HARD checks in numba."""
+        direct = self._direct
+        n = self.n_joints
+        if (
+            direct is not None
+            and type(H) is np.ndarray
+            and type(g) is np.ndarray
+            and H.dtype == _FLOAT64
+            and g.dtype == _FLOAT64
+            and H.shape == (n, n)
+            and g.shape == (n,)
+            and H.flags.c_contiguous
+            and g.flags.c_contiguous
+        ):  # the same in one call, daqp_quadprog called directly (it reads H, g as C arrays)
+            if not J.flags.writeable:  # (daqp.solve takes writable buffers only)
+                np.copyto(self._J, J)
+                J = self._J
+            dq = np.empty(n)
+            iw = direct[1]
+            residual = direct[0](J, dx, H, g, lo, hi, dq, iw, direct[2])
+            if not 0.0 <= residual <= self._eq_tol:  # not conditioned, not optimal, violated
+                return None
+            return IkStep.of(dq, IkMode.HARD, residual, "daqp: optimal", int(iw[_IW_QP_ITER]))
         well_conditioned, clip_and_residual = kernels
         if self._sv_threshold > 0.0 and not well_conditioned(J, self._sv_threshold_sq, self._gram):
             return None

@@ -322,7 +322,20 @@ class IkStepper:
             rows = main_task.rows(kin, x_d_xy_m, xd_dot_xy_m_s, self._main_kernel)
             ctx = self._context(frame, q_rad, tau_ext_nm, obstacles)
             conditions = [c for c in (s.rows(ctx) for s in stack) if c is not None]
-            lo, hi = bounds(q_rad)
+            kernel = self._bounds_kernel
+            if (
+                kernel is not None
+                and type(bounds) is JointStepBounds
+                and type(q_rad) is np.ndarray
+                and q_rad.dtype == np.float64
+                and q_rad.shape == (self._n,)
+            ):  # `bounds(q_rad)`'s new arrays, in numba (bit for bit)
+                lo, hi = np.empty(self._n), np.empty(self._n)
+                kernel(
+                    q_rad, bounds._soft_lo, bounds._soft_hi, bounds._v, bounds._step_back, lo, hi
+                )
+            else:
+                lo, hi = bounds(q_rad)
             return self.solver.solve(rows.J_main, rows.dx_main, conditions, lo, hi)
         # --- preallocated path: the same values as above, written in place ---
         J = self._J
