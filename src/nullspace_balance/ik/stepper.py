@@ -88,6 +88,7 @@ class IkStepper:
         # that call libmujoco directly; None: the path above
         self._native: tuple[Any, Any, Any, np.ndarray, np.ndarray] | None = None
         self._native_bounds: object = None
+        self._native_owners: tuple[object, object] = (None, None)
         self._bounds_written = False
         self._fused = False
         self._py_writers: tuple[tuple[object, np.ndarray, np.ndarray], ...] = ()
@@ -162,6 +163,7 @@ class IkStepper:
             or not self._fast_main
             or native.mujoco_c() is None
             or not isinstance(kin._dof_index, slice)
+            or kin.index.n_joints != self._n
             or not kin.use_native()
         ):
             return
@@ -189,7 +191,9 @@ class IkStepper:
         fw[k.FW_SV_ON] = 1.0 if threshold > 0.0 else 0.0
         fw[k.FW_SV_SQ] = threshold * threshold
         fw[k.FW_BOUND_TOL_SQ] = float(solver.settings.bound_tolerance) ** 2
-        self._native_bounds = bounds  # the arrays in iw are this object's
+        # the arrays in iw are these objects': the native step runs while they are the ones
+        self._native_bounds = bounds
+        self._native_owners = (solver, kin)
         self._native = (k.native_rows, k.native_cost, k.native_finish, iw, fw)
         # a plan of one row (height hold), fused and not: loaded outside any timed loop
         W, Ws, H, g = np.zeros((n + 1, n)), np.zeros(n + 1), np.empty((n, n)), np.empty(n)
@@ -294,6 +298,8 @@ class IkStepper:
             native is not None
             and plan is not None
             and bounds is self._native_bounds
+            and self.solver is self._native_owners[0]
+            and kin is self._native_owners[1]
             and type(q_rad) is np.ndarray
             and q_rad.dtype == np.float64
             and q_rad.shape == (self._n,)
