@@ -5,6 +5,16 @@ LAPACK (the same decision except for sigma_min within round-off of the threshold
 `clip_and_residual`: the HARD step's clip to the bounds, its bound check and max |J dq - dx|
 (NaN propagates as through np.maximum / np.minimum); `step_bounds`: eq. 18's joint-step bounds of
 `JointStepBounds.write` (bit for bit). Imported only when the kernels are selected.
+
+The native step (`ik.stepper`, where `native.mujoco_c()` finds libmujoco): `kinematics_update`
+(`ArmKinematics.update`'s mj_kinematics + mj_comPos, bit for bit), `native_rows` (that, the
+flange's mj_jacSite, `main_task_rows`, the height-hold rows, and for a stack with no subtask left
+to Python H = W'W, g, the bounds, daqp's bound arrays and the conditioning test), `native_cost`,
+`native_finish`; `native_step` and `hard_direct` also call daqp's C function daqp_quadprog
+(`backends.daqp.quadprog_c`, daqp 0.11.0) as `daqp.solve` does, bit for bit. They take few
+arguments: the addresses of the arrays they work on in one int64 workspace (`IW_*`; the owners
+keep them alive), settings in one float64 one (`FW_*`). H and g are summed in the kernel's order
+(BLAS's differs): equal to round-off; everything else as the numpy path computes it.
 """
 
 from __future__ import annotations

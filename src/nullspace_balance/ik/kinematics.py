@@ -55,6 +55,8 @@ class ArmKinematics:
         (`native.mujoco_c()`: the same functions on the same data, bit for bit; numba must be
         importable). False, and the bindings stay, where libmujoco's functions cannot be found
         or the arm's qpos addresses are not one ascending run."""
+        if self._native is not None:
+            return True
         from nullspace_balance import native
 
         mj = native.mujoco_c()

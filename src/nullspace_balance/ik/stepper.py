@@ -12,6 +12,16 @@ stack takes the general path (`rows` -> `IkSolver.solve`). Both give the same st
 (the same operations on the same values in the same order); the one difference: at a non-finite
 configuration the general path raises where a subtask refuses non-finite rows (`IkInputError`
 from `LinearCondition`), the preallocated one holds (HOLD naming the non-finite J_main).
+
+With `[performance] kernels` numba and libmujoco's functions found (`native.mujoco_c()`), the
+preallocated path is native (`_setup_native`, `ik.kernels`): the kinematics, the flange Jacobian,
+the main-task rows, the height-hold rows (`HeightHold`'s arithmetic; other row writers stay in
+Python between two kernel calls), H, g, the bounds and the conditioning test run in one numba
+call that calls libmujoco itself; with the daqp backend and no subtask left to Python daqp's C
+function is called from the same kernel (daqp 0.11.0, `backends.daqp.quadprog_c`), so that
+the usual HARD step is one kernel call and `IkStep.of`. Anything but an accepted HARD step goes
+through `IkSolver.solve_prepared` as before. The rows and bounds are the preallocated path's bit
+for bit, H and g equal to round-off (summed in another order than BLAS's).
 """
 
 from __future__ import annotations
@@ -157,6 +167,8 @@ class IkStepper:
         solver = self.solver
         bounds = self.bounds
         kin = self.kinematics
+        if not kin.use_native():  # the kinematics update of every path (the general one too)
+            return
         if (
             type(solver) is not IkSolver
             or type(bounds) is not JointStepBounds
@@ -164,7 +176,6 @@ class IkStepper:
             or native.mujoco_c() is None
             or not isinstance(kin._dof_index, slice)
             or kin.index.n_joints != self._n
-            or not kin.use_native()
         ):
             return
         n = self._n
