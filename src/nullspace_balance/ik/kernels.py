@@ -24,7 +24,8 @@ import math
 import numpy as np
 
 from nullspace_balance.kernels import jit
-from nullspace_balance.native.calls import c_call, float_array, float_matrix
+from nullspace_balance.native import calls
+from nullspace_balance.native.calls import c_call
 
 
 @jit
@@ -273,7 +274,7 @@ FW_SIZE = FW_HEIGHT + 3 * 8
 def kinematics_update(q: np.ndarray, iw: np.ndarray) -> None:
     """`ArmKinematics.update`'s MuJoCo part: the arm's qpos = q, mj_kinematics, mj_comPos (the
     bindings' calls, bit for bit)."""
-    qpos = float_array(iw[IW_QPOS], iw[IW_N])
+    qpos = calls.float_array(iw[IW_QPOS], iw[IW_N])
     for i in range(q.shape[0]):
         qpos[i] = q[i]
     c_call(iw[IW_FN_KINEMATICS], (iw[IW_MODEL], iw[IW_DATA]))  # type: ignore[call-arg]
@@ -281,15 +282,16 @@ def kinematics_update(q: np.ndarray, iw: np.ndarray) -> None:
 
 
 @jit
-def _cost_and_bounds(q: np.ndarray, iw: np.ndarray, fw: np.ndarray) -> bool:
+def native_cost(q: np.ndarray, iw: np.ndarray, fw: np.ndarray) -> bool:
     """H = W'W, g = -(Ws W), eq. 18's bounds (`step_bounds`), daqp's bound arrays (bounds first,
-    then dx_main for the equality rows) and the conditioning test of J_main."""
+    then dx_main for the equality rows) and the conditioning test of J_main (its result); after
+    `native_rows` and the subtasks that Python writes, or called by `native_rows`."""
     n = iw[IW_N]
     rows = iw[IW_ROWS]
-    W = float_matrix(iw[IW_W], rows, n)
-    Ws = float_array(iw[IW_WS], rows)
-    H = float_matrix(iw[IW_H], n, n)
-    g = float_array(iw[IW_G], n)
+    W = calls.float_matrix(iw[IW_W], rows, n)
+    Ws = calls.float_array(iw[IW_WS], rows)
+    H = calls.float_matrix(iw[IW_H], n, n)
+    g = calls.float_array(iw[IW_G], n)
     for i in range(n):
         for j in range(i, n):
             s = 0.0
@@ -301,21 +303,21 @@ def _cost_and_bounds(q: np.ndarray, iw: np.ndarray, fw: np.ndarray) -> bool:
         for k in range(rows):
             s += Ws[k] * W[k, i]
         g[i] = -s
-    lo = float_array(iw[IW_LO], n)
-    hi = float_array(iw[IW_HI], n)
+    lo = calls.float_array(iw[IW_LO], n)
+    hi = calls.float_array(iw[IW_HI], n)
     step_bounds(
         q,
-        float_array(iw[IW_SOFT_LO], n),
-        float_array(iw[IW_SOFT_HI], n),
-        float_array(iw[IW_V], n),
-        float_array(iw[IW_STEP_BACK], n),
+        calls.float_array(iw[IW_SOFT_LO], n),
+        calls.float_array(iw[IW_SOFT_HI], n),
+        calls.float_array(iw[IW_V], n),
+        calls.float_array(iw[IW_STEP_BACK], n),
         lo,
         hi,
     )
-    dx = float_array(iw[IW_DX], 5)
+    dx = calls.float_array(iw[IW_DX], 5)
     if iw[IW_BU] != 0:
-        bu = float_array(iw[IW_BU], n + 5)
-        bl = float_array(iw[IW_BL], n + 5)
+        bu = calls.float_array(iw[IW_BU], n + 5)
+        bl = calls.float_array(iw[IW_BL], n + 5)
         for i in range(n):
             bu[i] = hi[i]
             bl[i] = lo[i]
@@ -324,7 +326,9 @@ def _cost_and_bounds(q: np.ndarray, iw: np.ndarray, fw: np.ndarray) -> bool:
             bl[n + i] = dx[i]
     if fw[FW_SV_ON] != 0.0:
         return well_conditioned(
-            float_matrix(iw[IW_J_MAIN], 5, n), fw[FW_SV_SQ], float_matrix(iw[IW_GRAM], 5, 5)
+            calls.float_matrix(iw[IW_J_MAIN], 5, n),
+            fw[FW_SV_SQ],
+            calls.float_matrix(iw[IW_GRAM], 5, 5),
         )
     return True
 
@@ -345,8 +349,8 @@ def native_rows(
 ) -> bool:
     """One IK step's rows at q in one call: `kinematics_update`, mj_jacSite of the flange,
     `main_task_rows` on the flange's pose and Jacobian columns, the height-hold rows
-    (`HeightHold.write_rows`: w J_z, gain (z0 - z) w); with `IW_FUSED` also `_cost_and_bounds`
-    (its conditioning test is the result; True otherwise)."""
+    (`HeightHold.write_rows`: w J_z, gain (z0 - z) w); with `IW_FUSED` also
+    `native_cost` (its conditioning test is the result; True otherwise)."""
     kinematics_update(q, iw)
     n = iw[IW_N]
     nv = iw[IW_NV]
@@ -354,15 +358,15 @@ def native_rows(
     site = np.int32(iw[IW_SITE])
     c_call(iw[IW_FN_JAC_SITE], (iw[IW_MODEL], iw[IW_DATA], jac, jac + 24 * nv, site))  # type: ignore[call-arg]
     d0 = iw[IW_DOF]
-    J = float_matrix(jac, 6, nv)[:, d0 : d0 + n]
-    p = float_array(iw[IW_SITE_XPOS], 3)
-    R = float_matrix(iw[IW_SITE_XMAT], 3, 3)
+    J = calls.float_matrix(jac, 6, nv)[:, d0 : d0 + n]
+    p = calls.float_array(iw[IW_SITE_XPOS], 3)
+    R = calls.float_matrix(iw[IW_SITE_XMAT], 3, 3)
     main_task_rows(
         R_desired, R, p, J, x_d_x, x_d_y, v_x, v_y, gain, T,
-        float_matrix(iw[IW_J_MAIN], 5, n), float_array(iw[IW_DX], 5), rotvec_out,
+        calls.float_matrix(iw[IW_J_MAIN], 5, n), calls.float_array(iw[IW_DX], 5), rotvec_out,
     )  # fmt: skip
-    W = float_matrix(iw[IW_W], iw[IW_ROWS], n)
-    Ws = float_array(iw[IW_WS], iw[IW_ROWS])
+    W = calls.float_matrix(iw[IW_W], iw[IW_ROWS], n)
+    Ws = calls.float_array(iw[IW_WS], iw[IW_ROWS])
     for k in range(iw[IW_N_HEIGHT]):
         r = iw[IW_HEIGHT + 2 * k]
         f = iw[IW_HEIGHT + 2 * k + 1]
@@ -373,15 +377,8 @@ def native_rows(
             W[r, j] = J[2, j] * w
         Ws[r] = gain * (z0 - p[2]) * w
     if iw[IW_FUSED] != 0:
-        return _cost_and_bounds(q, iw, fw)
+        return native_cost(q, iw, fw)
     return True
-
-
-@jit
-def native_cost(q: np.ndarray, iw: np.ndarray, fw: np.ndarray) -> bool:
-    """`_cost_and_bounds` after the subtasks that Python writes (`native_rows` without
-    `IW_FUSED`)."""
-    return _cost_and_bounds(q, iw, fw)
 
 
 @jit
@@ -390,10 +387,10 @@ def native_finish(x: np.ndarray, dq_out: np.ndarray, iw: np.ndarray, fw: np.ndar
     n = iw[IW_N]
     return clip_and_residual(
         x,
-        float_array(iw[IW_LO], n),
-        float_array(iw[IW_HI], n),
-        float_matrix(iw[IW_J_MAIN], 5, n),
-        float_array(iw[IW_DX], 5),
+        calls.float_array(iw[IW_LO], n),
+        calls.float_array(iw[IW_HI], n),
+        calls.float_matrix(iw[IW_J_MAIN], 5, n),
+        calls.float_array(iw[IW_DX], 5),
         dq_out,
         fw[FW_BOUND_TOL_SQ],
     )
@@ -425,14 +422,14 @@ def native_step(
     `NOT_CONDITIONED` or `NOT_OPTIMAL`; daqp's iterations in iw[IW_QP_ITER]."""
     if not native_rows(q, R_desired, rotvec_out, iw, fw, x_d_x, x_d_y, v_x, v_y, gain, T):
         return NOT_CONDITIONED
-    work = float_array(iw[IW_QP_WORK], 27).view(np.int64)
-    problem = float_array(iw[IW_QP_PROBLEM], 10).view(np.int64)
-    settings = float_array(iw[IW_QP_SETTINGS], 17).view(np.int64)
+    work = calls.float_array(iw[IW_QP_WORK], 27).view(np.int64)
+    problem = calls.float_array(iw[IW_QP_PROBLEM], 10).view(np.int64)
+    settings = calls.float_array(iw[IW_QP_SETTINGS], 17).view(np.int64)
     for i in range(10):
         work[i] = problem[i]
     for i in range(17):
         work[10 + i] = settings[i]
-    result = float_array(iw[IW_QP_RESULT], 8).view(np.int64)
+    result = calls.float_array(iw[IW_QP_RESULT], 8).view(np.int64)
     for i in range(2, 8):  # fval, soft_slack, exitflag, iter, nodes, times: 0
         result[i] = 0
     w = iw[IW_QP_WORK]
@@ -441,7 +438,7 @@ def native_step(
     iw[IW_QP_ITER] = flags[9]  # DAQPResult.iter
     if flags[8] != 1:  # DAQPResult.exitflag
         return NOT_OPTIMAL
-    return native_finish(float_array(iw[IW_QP_X], iw[IW_N]), dq_out, iw, fw)
+    return native_finish(calls.float_array(iw[IW_QP_X], iw[IW_N]), dq_out, iw, fw)
 
 
 @jit
@@ -463,20 +460,20 @@ def hard_direct(
     dq_out. Returns what `native_step` returns. J, H, g: C-contiguous (daqp reads them so)."""
     m, n = J.shape
     if fw[FW_SV_ON] != 0.0 and not well_conditioned(
-        J, fw[FW_SV_SQ], float_matrix(iw[IW_GRAM], m, m)
+        J, fw[FW_SV_SQ], calls.float_matrix(iw[IW_GRAM], m, m)
     ):
         return NOT_CONDITIONED
-    bu = float_array(iw[IW_BU], n + m)
-    bl = float_array(iw[IW_BL], n + m)
+    bu = calls.float_array(iw[IW_BU], n + m)
+    bl = calls.float_array(iw[IW_BL], n + m)
     for i in range(n):
         bu[i] = hi[i]
         bl[i] = lo[i]
     for i in range(m):
         bu[n + i] = dx[i]
         bl[n + i] = dx[i]
-    work = float_array(iw[IW_QP_WORK], 27).view(np.int64)
-    problem = float_array(iw[IW_QP_PROBLEM], 10).view(np.int64)
-    settings = float_array(iw[IW_QP_SETTINGS], 17).view(np.int64)
+    work = calls.float_array(iw[IW_QP_WORK], 27).view(np.int64)
+    problem = calls.float_array(iw[IW_QP_PROBLEM], 10).view(np.int64)
+    settings = calls.float_array(iw[IW_QP_SETTINGS], 17).view(np.int64)
     for i in range(10):
         work[i] = problem[i]
     work[2] = H.ctypes.data  # DAQPProblem.H, .f, .A
@@ -484,7 +481,7 @@ def hard_direct(
     work[4] = J.ctypes.data
     for i in range(17):
         work[10 + i] = settings[i]
-    result = float_array(iw[IW_QP_RESULT], 8).view(np.int64)
+    result = calls.float_array(iw[IW_QP_RESULT], 8).view(np.int64)
     for i in range(2, 8):
         result[i] = 0
     w = iw[IW_QP_WORK]
@@ -494,5 +491,5 @@ def hard_direct(
     if flags[8] != 1:
         return NOT_OPTIMAL
     return clip_and_residual(
-        float_array(iw[IW_QP_X], n), lo, hi, J, dx, dq_out, fw[FW_BOUND_TOL_SQ]
+        calls.float_array(iw[IW_QP_X], n), lo, hi, J, dx, dq_out, fw[FW_BOUND_TOL_SQ]
     )
