@@ -213,6 +213,7 @@ class IkSolver:
             result_words,
         )
 
+        assert kernels.IW_QP_ITER == _IW_QP_ITER
         backend = self._backend
         c = quadprog_c()
         if c is None or type(backend) is not DaqpWorkspace:
