@@ -5,6 +5,16 @@ LAPACK (the same decision except for sigma_min within round-off of the threshold
 `clip_and_residual`: the HARD step's clip to the bounds, its bound check and max |J dq - dx|
 (NaN propagates as through np.maximum / np.minimum); `step_bounds`: eq. 18's joint-step bounds of
 `JointStepBounds.write` (bit for bit). Imported only when the kernels are selected.
+
+The native step (`ik.stepper`, where `native.mujoco_c()` finds libmujoco): `kinematics_update`
+(`ArmKinematics.update`'s mj_kinematics + mj_comPos, bit for bit), `native_rows` (that, the
+flange's mj_jacSite, `main_task_rows`, the height-hold rows, and for a stack with no subtask left
+to Python H = W'W, g, the bounds, daqp's bound arrays and the conditioning test), `native_cost`,
+`native_finish`; `native_step` and `hard_direct` also call daqp's C function daqp_quadprog
+(`backends.daqp.quadprog_c`, daqp 0.11.0) as `daqp.solve` does, bit for bit. They take few
+arguments: the addresses of the arrays they work on in one int64 workspace (`IW_*`; the owners
+keep them alive), settings in one float64 one (`FW_*`). H and g are summed in the kernel's order
+(BLAS's differs): equal to round-off; everything else as the numpy path computes it.
 """
 
 from __future__ import annotations
@@ -14,6 +24,8 @@ import math
 import numpy as np
 
 from nullspace_balance.kernels import jit
+from nullspace_balance.native import calls
+from nullspace_balance.native.calls import c_call
 
 
 @jit
@@ -203,3 +215,281 @@ def main_task_rows(
         J_out[3, j] = J[4, j]
         J_out[4, j] = J[5, j]
     return e_x, e_y
+
+
+# --- the native IK step (`ik.stepper`, `native.mujoco_c()`): libmujoco called from the kernels ---
+# Integer workspace `iw` (int64): addresses of the arrays and C objects the kernels read and write
+# (their owners keep them alive) and the plan's shape; float workspace `fw` (float64): settings
+# and the height-hold parameters. Indices:
+IW_MODEL = 0  # mjModel*
+IW_DATA = 1  # mjData*
+IW_FN_KINEMATICS = 2  # mj_kinematics
+IW_FN_COM_POS = 3  # mj_comPos
+IW_FN_JAC_SITE = 4  # mj_jacSite
+IW_QPOS = 5  # &data.qpos[first arm joint] (the arm's qpos addresses are one ascending run)
+IW_N = 6  # n joints
+# the kinematics update (`kinematics_update`) uses the entries above only
+IW_SITE = 7  # the flange site id
+IW_NV = 8  # model.nv
+IW_DOF = 9  # first arm dof (one ascending run)
+IW_JAC = 10  # [J_p; J_r] buffer (6, nv) of `ArmKinematics`
+IW_SITE_XPOS = 11  # &data.site_xpos[site]
+IW_SITE_XMAT = 12  # &data.site_xmat[site]
+IW_J_MAIN = 13  # J_main (5, n)
+IW_DX = 14  # dx_main (5,)
+IW_LO = 15  # dq_min (n,)
+IW_HI = 16  # dq_max (n,)
+IW_SOFT_LO = 17  # `JointStepBounds` arrays (n,) each
+IW_SOFT_HI = 18
+IW_V = 19
+IW_STEP_BACK = 20
+IW_GRAM = 21  # (5, 5) work array of the conditioning test
+IW_BU = 22  # daqp's upper bounds (n + 5,), 0: not written (another backend)
+IW_BL = 23  # daqp's lower bounds (n + 5,)
+IW_W = 24  # the plan's W (rows, n)
+IW_WS = 25  # the plan's Ws (rows,)
+IW_H = 26  # the plan's H (n, n)
+IW_G = 27  # the plan's g (n,)
+IW_ROWS = 28  # rows of W
+IW_FUSED = 29  # 1: `native_rows` also forms the cost and the bounds (no subtask left to Python)
+IW_N_HEIGHT = 30  # number of height-hold row writers
+IW_HEIGHT = 31  # then per writer: its row in W, the offset of (z0, weight, gain) in fw
+IW_QP_FN = IW_HEIGHT + 2 * 8  # (up to 8 height-hold writers) daqp_quadprog, 0: not called here
+IW_QP_PROBLEM = IW_QP_FN + 1  # the DAQPProblem (`backends.daqp.problem_words`), 10 words
+IW_QP_SETTINGS = IW_QP_FN + 2  # the DAQPSettings (`QuadprogC.settings`), 17 words
+IW_QP_WORK = IW_QP_FN + 3  # their copies that daqp gets (27 words; as fresh as daqp.solve's)
+IW_QP_RESULT = IW_QP_FN + 4  # the DAQPResult (`backends.daqp.result_words`), 8 words
+IW_QP_X = IW_QP_FN + 5  # its x (n,)
+IW_QP_ITER = IW_QP_FN + 6  # out: daqp's iterations
+IW_SIZE = IW_QP_FN + 7
+
+FW_SV_ON = 0  # 1.0: the conditioning test is on (threshold > 0)
+FW_SV_SQ = 1  # threshold^2
+FW_BOUND_TOL_SQ = 2  # bound_tolerance^2
+FW_HEIGHT = 3  # (z0, weight, gain) per height-hold writer
+FW_SIZE = FW_HEIGHT + 3 * 8
+
+
+@jit
+def kinematics_update(q: np.ndarray, iw: np.ndarray) -> None:
+    """`ArmKinematics.update`'s MuJoCo part: the arm's qpos = q, mj_kinematics, mj_comPos (the
+    bindings' calls, bit for bit)."""
+    qpos = calls.float_array(iw[IW_QPOS], iw[IW_N])
+    for i in range(q.shape[0]):
+        qpos[i] = q[i]
+    c_call(iw[IW_FN_KINEMATICS], (iw[IW_MODEL], iw[IW_DATA]))  # type: ignore[call-arg]
+    c_call(iw[IW_FN_COM_POS], (iw[IW_MODEL], iw[IW_DATA]))
+
+
+@jit
+def native_cost(q: np.ndarray, iw: np.ndarray, fw: np.ndarray) -> bool:
+    """H = W'W, g = -(Ws W), eq. 18's bounds (`step_bounds`), daqp's bound arrays (bounds first,
+    then dx_main for the equality rows) and the conditioning test of J_main (its result); after
+    `native_rows` and the subtasks that Python writes, or called by `native_rows`."""
+    n = iw[IW_N]
+    rows = iw[IW_ROWS]
+    W = calls.float_matrix(iw[IW_W], rows, n)
+    Ws = calls.float_array(iw[IW_WS], rows)
+    H = calls.float_matrix(iw[IW_H], n, n)
+    g = calls.float_array(iw[IW_G], n)
+    for i in range(n):
+        for j in range(i, n):
+            s = 0.0
+            for k in range(rows):
+                s += W[k, i] * W[k, j]
+            H[i, j] = s
+            H[j, i] = s
+        s = 0.0
+        for k in range(rows):
+            s += Ws[k] * W[k, i]
+        g[i] = -s
+    lo = calls.float_array(iw[IW_LO], n)
+    hi = calls.float_array(iw[IW_HI], n)
+    step_bounds(
+        q,
+        calls.float_array(iw[IW_SOFT_LO], n),
+        calls.float_array(iw[IW_SOFT_HI], n),
+        calls.float_array(iw[IW_V], n),
+        calls.float_array(iw[IW_STEP_BACK], n),
+        lo,
+        hi,
+    )
+    dx = calls.float_array(iw[IW_DX], 5)
+    if iw[IW_BU] != 0:
+        bu = calls.float_array(iw[IW_BU], n + 5)
+        bl = calls.float_array(iw[IW_BL], n + 5)
+        for i in range(n):
+            bu[i] = hi[i]
+            bl[i] = lo[i]
+        for i in range(5):
+            bu[n + i] = dx[i]
+            bl[n + i] = dx[i]
+    if fw[FW_SV_ON] != 0.0:
+        return well_conditioned(
+            calls.float_matrix(iw[IW_J_MAIN], 5, n),
+            fw[FW_SV_SQ],
+            calls.float_matrix(iw[IW_GRAM], 5, 5),
+        )
+    return True
+
+
+@jit
+def native_rows(
+    q: np.ndarray,
+    R_desired: np.ndarray,
+    rotvec_out: np.ndarray,
+    iw: np.ndarray,
+    fw: np.ndarray,
+    x_d_x: float,
+    x_d_y: float,
+    v_x: float,
+    v_y: float,
+    gain: float,
+    T: float,
+) -> bool:
+    """One IK step's rows at q in one call: `kinematics_update`, mj_jacSite of the flange,
+    `main_task_rows` on the flange's pose and Jacobian columns, the height-hold rows
+    (`HeightHold.write_rows`: w J_z, gain (z0 - z) w); with `IW_FUSED` also
+    `native_cost` (its conditioning test is the result; True otherwise)."""
+    kinematics_update(q, iw)
+    n = iw[IW_N]
+    nv = iw[IW_NV]
+    jac = iw[IW_JAC]
+    site = np.int32(iw[IW_SITE])
+    c_call(iw[IW_FN_JAC_SITE], (iw[IW_MODEL], iw[IW_DATA], jac, jac + 24 * nv, site))  # type: ignore[call-arg]
+    d0 = iw[IW_DOF]
+    J = calls.float_matrix(jac, 6, nv)[:, d0 : d0 + n]
+    p = calls.float_array(iw[IW_SITE_XPOS], 3)
+    R = calls.float_matrix(iw[IW_SITE_XMAT], 3, 3)
+    main_task_rows(
+        R_desired, R, p, J, x_d_x, x_d_y, v_x, v_y, gain, T,
+        calls.float_matrix(iw[IW_J_MAIN], 5, n), calls.float_array(iw[IW_DX], 5), rotvec_out,
+    )  # fmt: skip
+    W = calls.float_matrix(iw[IW_W], iw[IW_ROWS], n)
+    Ws = calls.float_array(iw[IW_WS], iw[IW_ROWS])
+    for k in range(iw[IW_N_HEIGHT]):
+        r = iw[IW_HEIGHT + 2 * k]
+        f = iw[IW_HEIGHT + 2 * k + 1]
+        z0 = fw[f]
+        w = fw[f + 1]
+        gain = fw[f + 2]
+        for j in range(n):
+            W[r, j] = J[2, j] * w
+        Ws[r] = gain * (z0 - p[2]) * w
+    if iw[IW_FUSED] != 0:
+        return native_cost(q, iw, fw)
+    return True
+
+
+@jit
+def native_finish(x: np.ndarray, dq_out: np.ndarray, iw: np.ndarray, fw: np.ndarray) -> float:
+    """`clip_and_residual` of daqp's x on the workspace's bounds and main-task rows."""
+    n = iw[IW_N]
+    return clip_and_residual(
+        x,
+        calls.float_array(iw[IW_LO], n),
+        calls.float_array(iw[IW_HI], n),
+        calls.float_matrix(iw[IW_J_MAIN], 5, n),
+        calls.float_array(iw[IW_DX], 5),
+        dq_out,
+        fw[FW_BOUND_TOL_SQ],
+    )
+
+
+NOT_CONDITIONED = -2.0  # `native_step`: J_main failed the conditioning test
+NOT_OPTIMAL = -3.0  # daqp's exit flag was not 1
+
+
+@jit
+def native_step(
+    q: np.ndarray,
+    R_desired: np.ndarray,
+    rotvec_out: np.ndarray,
+    dq_out: np.ndarray,
+    iw: np.ndarray,
+    fw: np.ndarray,
+    x_d_x: float,
+    x_d_y: float,
+    v_x: float,
+    v_y: float,
+    gain: float,
+    T: float,
+) -> float:
+    """The whole HARD step in one call (`IW_FUSED`, `IW_QP_FN` set): `native_rows`, then
+    daqp_quadprog on the HARD problem exactly as `daqp.solve(H, g, J_main, bu, bl, sense)` calls
+    it (fresh copies of its problem and settings structs, a zeroed result), then `native_finish`
+    into dq_out. Returns the residual (>= 0), -1.0 (bound violation), NaN (non-finite),
+    `NOT_CONDITIONED` or `NOT_OPTIMAL`; daqp's iterations in iw[IW_QP_ITER]."""
+    if not native_rows(q, R_desired, rotvec_out, iw, fw, x_d_x, x_d_y, v_x, v_y, gain, T):
+        return NOT_CONDITIONED
+    work = calls.float_array(iw[IW_QP_WORK], 27).view(np.int64)
+    problem = calls.float_array(iw[IW_QP_PROBLEM], 10).view(np.int64)
+    settings = calls.float_array(iw[IW_QP_SETTINGS], 17).view(np.int64)
+    for i in range(10):
+        work[i] = problem[i]
+    for i in range(17):
+        work[10 + i] = settings[i]
+    result = calls.float_array(iw[IW_QP_RESULT], 8).view(np.int64)
+    for i in range(2, 8):  # fval, soft_slack, exitflag, iter, nodes, times: 0
+        result[i] = 0
+    w = iw[IW_QP_WORK]
+    c_call(iw[IW_QP_FN], (iw[IW_QP_RESULT], w, w + 80))  # type: ignore[call-arg]
+    flags = result.view(np.int32)
+    iw[IW_QP_ITER] = flags[9]  # DAQPResult.iter
+    if flags[8] != 1:  # DAQPResult.exitflag
+        return NOT_OPTIMAL
+    return native_finish(calls.float_array(iw[IW_QP_X], iw[IW_N]), dq_out, iw, fw)
+
+
+@jit
+def hard_direct(
+    J: np.ndarray,
+    dx: np.ndarray,
+    H: np.ndarray,
+    g: np.ndarray,
+    lo: np.ndarray,
+    hi: np.ndarray,
+    dq_out: np.ndarray,
+    iw: np.ndarray,
+    fw: np.ndarray,
+) -> float:
+    """`IkSolver._solve_prepared_compiled` in one call, daqp called directly: the conditioning
+    test (`well_conditioned`, with fw[FW_SV_ON]), daqp's bound arrays [hi; dx], [lo; dx]
+    (`DaqpWorkspace.solve_hard`), daqp_quadprog on (H, g, J) as `daqp.solve` calls it (the
+    problem struct of iw[IW_QP_PROBLEM] with these arrays' addresses), `clip_and_residual` into
+    dq_out. Returns what `native_step` returns. J, H, g: C-contiguous (daqp reads them so)."""
+    m, n = J.shape
+    if fw[FW_SV_ON] != 0.0 and not well_conditioned(
+        J, fw[FW_SV_SQ], calls.float_matrix(iw[IW_GRAM], m, m)
+    ):
+        return NOT_CONDITIONED
+    bu = calls.float_array(iw[IW_BU], n + m)
+    bl = calls.float_array(iw[IW_BL], n + m)
+    for i in range(n):
+        bu[i] = hi[i]
+        bl[i] = lo[i]
+    for i in range(m):
+        bu[n + i] = dx[i]
+        bl[n + i] = dx[i]
+    work = calls.float_array(iw[IW_QP_WORK], 27).view(np.int64)
+    problem = calls.float_array(iw[IW_QP_PROBLEM], 10).view(np.int64)
+    settings = calls.float_array(iw[IW_QP_SETTINGS], 17).view(np.int64)
+    for i in range(10):
+        work[i] = problem[i]
+    work[2] = H.ctypes.data  # DAQPProblem.H, .f, .A
+    work[3] = g.ctypes.data
+    work[4] = J.ctypes.data
+    for i in range(17):
+        work[10 + i] = settings[i]
+    result = calls.float_array(iw[IW_QP_RESULT], 8).view(np.int64)
+    for i in range(2, 8):
+        result[i] = 0
+    w = iw[IW_QP_WORK]
+    c_call(iw[IW_QP_FN], (iw[IW_QP_RESULT], w, w + 80))  # type: ignore[call-arg]
+    flags = result.view(np.int32)
+    iw[IW_QP_ITER] = flags[9]
+    if flags[8] != 1:
+        return NOT_OPTIMAL
+    return clip_and_residual(
+        calls.float_array(iw[IW_QP_X], n), lo, hi, J, dx, dq_out, fw[FW_BOUND_TOL_SQ]
+    )
