@@ -178,8 +178,9 @@ def ours_ik(n: int, extra: tuple[str, ...] = ()) -> tuple[list[float], float]:
     p0 = ik.flange_position(ik.q_cmd_rad)
     times = []
     for k in range(1, n + 1):
+        x_next = _circle(p0, k)  # the target, outside the timed region (as in `ours_ik_step`)
         t0 = CLOCK_NS()
-        step, _ = controller.follow(frame, _circle(p0, k))
+        step, _ = controller.follow(frame, x_next)
         ik.q_cmd_rad = ik.q_cmd_rad + step.dq_rad
         times.append((CLOCK_NS() - t0) / 1e3)
     error = np.linalg.norm(ik.flange_position(ik.q_cmd_rad)[:2] - _circle(p0, n))

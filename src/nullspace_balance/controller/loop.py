@@ -247,10 +247,24 @@ class NullspaceBalanceController:
         Eq. 17 takes the position due now and the velocity over the coming period, so that
         x_d + x_d_dot Ta is the next target; feeding it the next target and its velocity would run
         the commanded arm one period ahead of the trajectory."""
-        x_next = np.asarray(x_next_xy_m, dtype=float)
-        if self._compensator is not None:
-            x_next = self._compensator.step(x_next)
         x_d = self._x_d_now
+        comp = self._compensator
+        if (
+            type(x_next_xy_m) is np.ndarray
+            and x_next_xy_m.dtype == np.float64
+            and x_next_xy_m.shape == (2,)
+            and x_d.shape == (2,)
+        ):  # the operations below on the floats
+            n0, n1 = x_next_xy_m.tolist()
+            pair = (n0, n1) if comp is None else comp.step_pair(n0, n1)
+            if pair is not None:
+                (n0, n1), (d0, d1), T = pair, x_d.tolist(), self._T
+                xd_dot = np.array([(n0 - d0) / T, (n1 - d1) / T])
+                self._x_d_now = np.array(pair)
+                return self.ik.step(frame, x_d, xd_dot, tau_ext_nm), np.array(pair)
+        x_next = np.asarray(x_next_xy_m, dtype=float)
+        if comp is not None:
+            x_next = comp.step(x_next)
         if x_next.shape == (2,) and x_d.shape == (2,):  # (x_next - x_d) / T on the floats
             (n0, n1), (d0, d1), T = x_next.tolist(), x_d.tolist(), self._T
             xd_dot = np.array([(n0 - d0) / T, (n1 - d1) / T])

@@ -170,6 +170,23 @@ class CartesianCompensator:
         self._z0 = [(b[1] - a[1]) * u + z1 for u, z1 in zip(u0, self._z1, strict=True)]
         self._initialized = True
 
+    def step_pair(self, x0: float, x1: float) -> tuple[float, float] | None:
+        """:meth:`step` of a two-channel filter on the floats (the same operations); None, with
+        nothing changed, when it is not a started two-channel filter or a value is not finite
+        (:meth:`step` then decides)."""
+        if self._n != 2 or not self._initialized or not (math.isfinite(x0) and math.isfinite(x1)):
+            return None
+        b0, b1, b2 = self._bf[0], self._bf[1], self._bf[2]
+        a1, a2 = self._af[1], self._af[2]
+        z0, z1 = self._z0, self._z1
+        y0 = b0 * x0 + z0[0]
+        z0[0] = b1 * x0 - a1 * y0 + z1[0]
+        z1[0] = b2 * x0 - a2 * y0
+        y1 = b0 * x1 + z0[1]
+        z0[1] = b1 * x1 - a1 * y1 + z1[1]
+        z1[1] = b2 * x1 - a2 * y1
+        return y0, y1
+
     def step(self, value: np.ndarray | float) -> np.ndarray:
         """Filter one sample; the first call without :meth:`reset` resets at ``value``."""
         u = self._vector(value)
