@@ -1,3 +1,4 @@
+# mypy: disable-error-code="attr-defined,call-overload,call-arg,misc"
 """numba kernels of the plant's 1 kHz loop (`SimulatedRobot._physics_step`, `[performance]`).
 
 Each kernel does, element by element and in the same order, the numpy operations of the code it
@@ -9,9 +10,16 @@ Imported only when the kernels are selected (it imports numba).
 
 from __future__ import annotations
 
+from typing import Any
+
+import numba
 import numpy as np
+from llvmlite import ir
+from numba import types
+from numba.extending import intrinsic
 
 from nullspace_balance.kernels import jit
+from nullspace_balance.native.calls import c_call, float_array
 
 
 @jit
@@ -112,3 +120,151 @@ def link_torque_sum(
         link = tau[i] + motor
         link_out[i] = link
         tau_sum[i] += link
+
+
+# --- the whole control cycle in one call, libmujoco called directly (native.calls) ----------------
+# `physics_cycle`'s int64 pack: function addresses, mjModel* / mjData*, sizes and flags, the
+# addresses of the arrays it works on (each owned by the plant, its joint controller or its tilt
+# sensor, kept alive by them) and the byte offsets of mjData's fields (sim/data_layout.py).
+(
+    A_STEP1, A_STEP2, A_INVERSE, A_M, A_D, A_JM, A_JD,
+    A_N, A_STEPS, A_ENC_ON, A_VEL_ON, A_FF, A_REALISTIC, A_FRICTION_ROWS, A_DOF0, A_NV_NOMINAL,
+    A_NQ, A_NV, A_OFF_NE, A_OFF_NF, A_OFF_EFC, A_OFF_WARNING, A_WARNING_STRIDE, A_N_WARNINGS,
+    A_RING_LEN,
+    A_ENC, A_VEL, A_QQD, A_QQD_STD, A_DIFF, A_Q_D, A_QD_D, A_GAINS, A_INTEGRAL, A_NOM_QPOS_ARM,
+    A_NOM_QVEL_ARM, A_NOM_QACC, A_NOM_QFRC_ARM, A_TAU_MAX, A_TAU, A_CTRL, A_TAU_CMD_SUM, A_TAU_SUM,
+    A_LINK, A_ARMATURE, A_QACC_ARM, A_DAMPER_ARM, A_HINGE, A_RING, A_RING_COUNT, A_QPOS, A_QVEL,
+    A_QACC,
+    A_SIZE,
+) = range(54)  # fmt: skip
+# the int64 state it reads and updates: the plant's counters and where the cycle is
+S_CYCLE_STEP, S_STAGE1, S_TAU_STEPS, S_K, S_COUNT, S_FINAL, S_SIZE = range(7)
+CYCLE_DONE, CYCLE_MOTOR_SIDE, CYCLE_CHECK_FAILED = 0, 1, 2
+
+
+@intrinsic
+def _pointer(typingctx: Any, address: Any) -> Any:
+    if not isinstance(address, types.Integer):
+        return None
+
+    def codegen(context: Any, builder: Any, signature: Any, llargs: Any) -> Any:
+        return builder.inttoptr(llargs[0], ir.IntType(8).as_pointer())
+
+    return types.voidptr(address), codegen
+
+
+@numba.njit(cache=True, inline="always")
+def _int32_at(address: int) -> int:
+    return numba.carray(_pointer(address), (1,), numba.int32)[0]
+
+
+@numba.njit(cache=True, inline="always")
+def _int64_array(address: int, n: int) -> Any:
+    return numba.carray(_pointer(address), (n,), numba.int64)
+
+
+@jit
+def physics_cycle(
+    a: np.ndarray, state: np.ndarray, target_start: np.ndarray, noise: np.ndarray
+) -> int:
+    """Physics steps state[S_K] .. state[S_COUNT] - 1 of `SimulatedRobot._physics_step` (without
+    scripted forces), then (state[S_FINAL]) the closing mj_step1 and `_check_state`'s tests.
+
+    Per step, the numpy path's operations in its order: mj_step1 unless stage 1 is current, the
+    encoder / velocity noise from row k of `noise` (the cycle's normals, drawn at once: the
+    generator's normals are sequential), `joint_setpoint_and_acceleration`, mj_inverse on the
+    nominal model, `clip_torque_and_sum`, mj_step2, `link_torque_sum` (realistic: the friction
+    rows' forces from efc_force) or tau_sum += tau, the tilt sensor's record. Returns CYCLE_DONE,
+    CYCLE_MOTOR_SIDE (after mj_step2 of step state[S_K], whose friction rows are not the usual
+    block: the caller finishes that step with `MotorSideTorque` and calls again with S_K + 1) or
+    CYCLE_CHECK_FAILED (a non-finite state or a MuJoCo warning: the caller raises)."""
+    n = a[A_N]
+    m, d, jm, jd = a[A_M], a[A_D], a[A_JM], a[A_JD]
+    step1, step2, inverse = a[A_STEP1], a[A_STEP2], a[A_INVERSE]
+    steps_per_cycle = a[A_STEPS]
+    enc_on, vel_on = a[A_ENC_ON] != 0, a[A_VEL_ON] != 0
+    velocity_feedforward, realistic = a[A_FF] != 0, a[A_REALISTIC] != 0
+    friction_rows, dof0 = a[A_FRICTION_ROWS], a[A_DOF0]
+    enc, vel = float_array(a[A_ENC], n), float_array(a[A_VEL], n)
+    qqd = float_array(a[A_QQD], 2 * n)
+    q, qd = qqd[:n], qqd[n:]
+    qqd_std = float_array(a[A_QQD_STD], 2 * n)
+    enc_std, vel_std = qqd_std[0], qqd_std[n]
+    diff, q_d, qd_d = float_array(a[A_DIFF], n), float_array(a[A_Q_D], n), float_array(a[A_QD_D], n)
+    gains, integral = float_array(a[A_GAINS], 5), float_array(a[A_INTEGRAL], n)
+    nom_qpos_arm, nom_qvel_arm = (
+        float_array(a[A_NOM_QPOS_ARM], n),
+        float_array(a[A_NOM_QVEL_ARM], n),
+    )
+    nom_qacc = float_array(a[A_NOM_QACC], a[A_NV_NOMINAL])
+    nom_qfrc_arm, tau_max = float_array(a[A_NOM_QFRC_ARM], n), float_array(a[A_TAU_MAX], n)
+    tau, ctrl = float_array(a[A_TAU], n), float_array(a[A_CTRL], n)
+    tau_cmd_sum, tau_sum = float_array(a[A_TAU_CMD_SUM], n), float_array(a[A_TAU_SUM], n)
+    link, armature = float_array(a[A_LINK], n), float_array(a[A_ARMATURE], n)
+    qacc_arm, damper_arm = float_array(a[A_QACC_ARM], n), float_array(a[A_DAMPER_ARM], n)
+    hinge = float_array(a[A_HINGE], 2)
+    ring_len = a[A_RING_LEN]
+    ring = float_array(a[A_RING], 2 * ring_len)
+    ring_count = _int64_array(a[A_RING_COUNT], 1)
+    k = state[S_K]
+    count = state[S_COUNT]
+    while k < count:
+        if state[S_STAGE1] == 0:
+            c_call(step1, (m, d))
+        state[S_STAGE1] = 0
+        column = 0
+        if enc_on:  # noisy_into: values + (z std)
+            for i in range(n):
+                q[i] = enc[i] + noise[k, i] * enc_std
+            column = n
+        else:
+            for i in range(n):
+                q[i] = enc[i]
+        if vel_on:
+            for i in range(n):
+                qd[i] = vel[i] + noise[k, column + i] * vel_std
+        else:
+            for i in range(n):
+                qd[i] = vel[i]
+        state[S_CYCLE_STEP] += 1
+        joint_setpoint_and_acceleration(
+            qqd, qqd_std, enc, False, state[S_CYCLE_STEP], steps_per_cycle, target_start, diff,
+            q_d, qd_d, q, qd, gains, velocity_feedforward, integral, nom_qpos_arm, nom_qvel_arm,
+            nom_qacc, dof0,
+        )  # fmt: skip
+        c_call(inverse, (jm, jd))
+        clip_torque_and_sum(nom_qfrc_arm, tau_max, tau, ctrl, tau_cmd_sum)
+        state[S_TAU_STEPS] += 1
+        c_call(step2, (m, d))
+        if realistic:
+            nf = _int32_at(d + a[A_OFF_NF])
+            if nf != friction_rows:
+                state[S_K] = k
+                return CYCLE_MOTOR_SIDE
+            ne = _int32_at(d + a[A_OFF_NE])
+            efc_force = _int64_array(d + a[A_OFF_EFC], 1)[0]
+            friction = float_array(efc_force + 8 * ne, nf)
+            link_torque_sum(tau, armature, qacc_arm, damper_arm, friction, link, tau_sum)
+        else:
+            for i in range(n):
+                tau_sum[i] += tau[i]
+        recorded = ring_count[0]
+        row = 2 * (recorded % ring_len)
+        ring[row] = hinge[0]
+        ring[row + 1] = hinge[1]
+        ring_count[0] = recorded + 1
+        k += 1
+    state[S_K] = k
+    if state[S_FINAL] == 0:
+        return CYCLE_DONE
+    c_call(step1, (m, d))
+    state[S_STAGE1] = 1
+    for address, size in ((a[A_QPOS], a[A_NQ]), (a[A_QVEL], a[A_NV]), (a[A_QACC], a[A_NV])):
+        values = float_array(address, size)
+        for i in range(size):
+            if not np.isfinite(values[i]):
+                return CYCLE_CHECK_FAILED
+    for w in range(a[A_N_WARNINGS]):
+        if _int32_at(d + a[A_OFF_WARNING] + w * a[A_WARNING_STRIDE]) > 0:
+            return CYCLE_CHECK_FAILED
+    return CYCLE_DONE

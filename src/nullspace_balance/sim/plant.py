@@ -175,8 +175,11 @@ class SimulatedRobot:
         self._fromto = np.zeros(6)
         # `[performance] kernels`: the compiled 1 kHz loop (sim/kernels.py), or None
         self._kernel_state: _KernelState | None = None
+        self._native: _NativeCycle | None = None  # the whole cycle in one kernel (built by reset)
+        self._native_ok = False
         if use_numba(config.performance.kernels):
             self._kernel_state = _KernelState.of(self)
+            self._native_ok = self._kernel_state is not None and _NativeCycle.possible(self)
         self.reset()
         if self._kernel_state is not None:
             self._warm_up_kernels(self._kernel_state)
@@ -266,6 +269,9 @@ class SimulatedRobot:
         self._outside_xfrc[:] = self.data.xfrc_applied  # e.g. a viewer's mouse push, kept as is
         self._xfrc_dirty = False  # xfrc_applied = _outside_xfrc now
         self._cycle_start_s = float(self.data.time)
+        if self._native is not None and not self._forces:
+            self._physics_cycle_native(self._native, self._steps_per_cycle)
+            return  # xfrc_applied holds the outside wrench still, stage 1 ran, state checked
         if self._kernel_state is not None:
             self._physics_steps_compiled(self._kernel_state, self._steps_per_cycle)
         else:
@@ -303,6 +309,8 @@ class SimulatedRobot:
         self._tilt_sensor.record(d.qpos[self._ix.pendulum_qpos])
         mujoco.mj_step1(m, d)
         self._stage1_current = True
+        if self._native_ok:  # the addresses of this reset's arrays (_last_tau_nm, the sensor's)
+            self._native = _NativeCycle.of(self)
 
     def _start_rod_from_vertical(self) -> None:
         """Set the hinge angles so that the rod starts at the configured tilt from *vertical*
@@ -477,7 +485,11 @@ class SimulatedRobot:
         self._tilt_sensor.record(self._hinge_qpos)
 
     def _warm_up_kernels(self, k: _KernelState) -> None:
-        """Load the three kernels for the arguments `_physics_step_compiled` passes (not run)."""
+        """Load the kernels for the arguments `_physics_step_compiled` and
+        `_physics_cycle_native` pass (not run)."""
+        nc = self._native
+        if nc is not None:
+            warm_up(nc.kernel, nc.pack, nc.state, self._target_start, nc.noise)
         warm_up(
             k.setpoint_and_acceleration,
             self._qqd_meas, self._qqd_std, k.joints, self._joint_noise_fused, self._cycle_step,
@@ -492,6 +504,30 @@ class SimulatedRobot:
                 k.link_sum, self._last_tau_nm, k.armature, k.qacc_plant, k.damper, k.no_friction,
                 self._link_nm, self._tau_sum_nm,
             )  # fmt: skip
+
+    def _physics_cycle_native(self, nc: _NativeCycle, count: int) -> None:
+        """`count` physics steps, the closing mj_step1 and `_check_state` in one kernel call
+        (`kernels.physics_cycle`; no scripted forces): the same operations as `_physics_step`'s,
+        the cycle's encoder / velocity normals drawn at once beforehand (the same numbers as the
+        per-step draws: the generator's normals are sequential)."""
+        state = nc.state
+        state[:] = (self._cycle_step, self._stage1_current, self._tau_steps, 0, count, 1)
+        noise = nc.noise[:count]
+        if nc.noise_width:
+            self._rng.standard_normal(out=noise)
+        kernel, pack, start = nc.kernel, nc.pack, self._target_start
+        status = kernel(pack, state, start, noise)
+        while status == nc.motor_side:  # this step's friction rows are not the usual block
+            link = np.add(self._last_tau_nm, self._motor_side(self.data), out=self._link_nm)
+            self._tau_sum_nm += link
+            self._tilt_sensor.record(self._hinge_qpos)
+            state[nc.step_index] += 1
+            status = kernel(pack, state, start, noise)
+        self._cycle_step, stage1, self._tau_steps = state[:3].tolist()
+        self._stage1_current = bool(stage1)
+        if status != nc.done:
+            self._check_state()  # raises
+            raise SimulationError(f"plant: the compiled cycle failed ({status})")
 
     def _physics_step_compiled(self, k: _KernelState) -> None:
         """`_physics_step` with its arithmetic in three numba kernels (the same operations)."""
@@ -700,3 +736,111 @@ def true_obstacle_distance_m(robot: SimulatedRobot) -> float:
     """Signed distance between the arm's link geoms (links 2..n) and obstacle 0 in the plant
     (ground truth, for metrics and the live summary only)."""
     return robot.true_obstacle_distance_m()
+
+
+@dataclass(frozen=True, eq=False)
+class _NativeCycle:
+    """`kernels.physics_cycle` and its arguments: the int64 pack of libmujoco's functions, the
+    mjModel* / mjData* and the addresses of the arrays it works on (owned by the plant, its joint
+    controller and its tilt sensor, which outlive it; rebuilt at every `reset`), its state, and
+    the buffer of the cycle's normals."""
+
+    kernel: Any
+    pack: np.ndarray
+    state: np.ndarray
+    noise: np.ndarray  # (steps per cycle, noise_width)
+    noise_width: int
+    done: int
+    motor_side: int
+    step_index: int
+    keep: tuple[object, ...]  # what the pack points into
+
+    @staticmethod
+    def possible(robot: SimulatedRobot) -> bool:
+        """Whether the compiled cycle applies: libmujoco's functions and mjData's layout found,
+        the joint sensors' addresses contiguous, and (realistic plant) `MotorSideTorque`'s fast
+        path (else the per-step path)."""
+        from nullspace_balance.native import mujoco_c
+        from nullspace_balance.sim.data_layout import data_layout
+
+        if mujoco_c() is None or data_layout() is None:
+            return False
+        if robot.model.nu != robot._n:
+            return False
+        return not robot._realistic or robot._motor_side.fast
+
+    @staticmethod
+    def of(robot: SimulatedRobot) -> _NativeCycle:
+        """The pack for `robot`'s current arrays (`possible(robot)` holds)."""
+        from nullspace_balance.native import address, mujoco_c
+        from nullspace_balance.sim import kernels as kn
+        from nullspace_balance.sim.data_layout import data_layout
+
+        mj, layout, k = mujoco_c(), data_layout(), robot._kernel_state
+        assert mj is not None and layout is not None and k is not None
+        n, d, noise = robot._n, robot.data, robot._noise
+        sensor = robot._tilt_sensor
+        enc_on, vel_on = noise.encoder_std_rad != 0.0, noise.velocity_std_rad_s != 0.0
+        arrays = {
+            kn.A_ENC: robot._encoder,
+            kn.A_VEL: robot._velocity,
+            kn.A_QQD: robot._qqd_meas,
+            kn.A_QQD_STD: robot._qqd_std,
+            kn.A_DIFF: robot._diff,
+            kn.A_Q_D: robot._q_d,
+            kn.A_QD_D: robot._qd_d,
+            kn.A_GAINS: k.gains,
+            kn.A_INTEGRAL: k.integral,
+            kn.A_NOM_QPOS_ARM: k.qpos_arm,
+            kn.A_NOM_QVEL_ARM: k.qvel_arm,
+            kn.A_NOM_QACC: k.qacc,
+            kn.A_NOM_QFRC_ARM: k.qfrc_inverse_arm,
+            kn.A_TAU_MAX: k.tau_max,
+            kn.A_TAU: robot._last_tau_nm,
+            kn.A_CTRL: robot._ctrl,
+            kn.A_TAU_CMD_SUM: robot._tau_cmd_sum_nm,
+            kn.A_TAU_SUM: robot._tau_sum_nm,
+            kn.A_LINK: robot._link_nm,
+            kn.A_ARMATURE: k.armature if robot._realistic else np.zeros(n),
+            kn.A_QACC_ARM: k.qacc_plant if robot._realistic else np.zeros(n),
+            kn.A_DAMPER_ARM: k.damper if robot._realistic else np.zeros(n),
+            kn.A_HINGE: robot._hinge_qpos,
+            kn.A_RING: sensor.ring,
+            kn.A_RING_COUNT: sensor.count,
+            kn.A_QPOS: d.qpos,
+            kn.A_QVEL: d.qvel,
+            kn.A_QACC: d.qacc,
+        }
+        pack = np.zeros(kn.A_SIZE, dtype=np.int64)
+        for slot, array in arrays.items():
+            if not array.flags.c_contiguous:
+                raise SimulationError(f"plant: compiled cycle array {slot} is not contiguous")
+            pack[slot] = array.ctypes.data
+        pack[kn.A_STEP1], pack[kn.A_STEP2], pack[kn.A_INVERSE] = mj.step1, mj.step2, mj.inverse
+        pack[kn.A_M], pack[kn.A_D] = address(robot.model), address(d)
+        pack[kn.A_JM], pack[kn.A_JD] = address(k.model), address(k.data)
+        pack[kn.A_N], pack[kn.A_STEPS] = n, robot._steps_per_cycle
+        pack[kn.A_ENC_ON], pack[kn.A_VEL_ON] = enc_on, vel_on
+        pack[kn.A_FF], pack[kn.A_REALISTIC] = k.velocity_feedforward, robot._realistic
+        pack[kn.A_FRICTION_ROWS], pack[kn.A_DOF0] = k.friction_rows, k.dof0
+        pack[kn.A_NV_NOMINAL] = k.qacc.shape[0]
+        pack[kn.A_NQ], pack[kn.A_NV] = robot.model.nq, robot.model.nv
+        pack[kn.A_OFF_NE], pack[kn.A_OFF_NF], pack[kn.A_OFF_EFC] = (
+            layout.ne, layout.nf, layout.efc_force
+        )  # fmt: skip
+        pack[kn.A_OFF_WARNING] = layout.warning_number
+        pack[kn.A_WARNING_STRIDE] = layout.warning_stride
+        pack[kn.A_N_WARNINGS] = layout.n_warnings
+        pack[kn.A_RING_LEN] = sensor.ring.shape[0]
+        width = n * (int(enc_on) + int(vel_on))
+        return _NativeCycle(
+            kn.physics_cycle,
+            pack,
+            np.zeros(kn.S_SIZE, dtype=np.int64),
+            np.zeros((robot._steps_per_cycle, width)),
+            width,
+            kn.CYCLE_DONE,
+            kn.CYCLE_MOTOR_SIDE,
+            kn.S_K,
+            (tuple(arrays.values()), robot.model, d, k.model, k.data),
+        )

@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-from collections import deque
 from dataclasses import dataclass
 
 import numpy as np
@@ -35,24 +34,50 @@ class SensorNoise:
 
 
 class TiltSensor:
-    """Inclination sensor: noise + constant offset, read with a latency of whole physics steps."""
+    """Inclination sensor: noise + constant offset, read with a latency of whole physics steps.
+
+    The kept samples (the last `tilt_delay_steps + 1`) sit in a ring of rows, `ring[count % len]`
+    the next to write, so that the plant's compiled cycle (sim/kernels.py) records into the same
+    memory; `count` is a one-element int64 array for the same reason."""
 
     def __init__(self, noise: SensorNoise, rng: np.random.Generator) -> None:
         self._noise = noise
         self._rng = rng
-        self._history: deque[np.ndarray] = deque(maxlen=noise.tilt_delay_steps + 1)
+        self._ring = np.zeros((noise.tilt_delay_steps + 1, 2))
+        self._count = np.zeros(1, dtype=np.int64)
 
     def record(self, true_tilt_rad: np.ndarray) -> None:
         """Called at every physics step with the true hinge angles."""
-        self._history.append(np.array(true_tilt_rad, dtype=float))
+        count = int(self._count[0])
+        self._ring[count % self._ring.shape[0]] = true_tilt_rad
+        self._count[0] = count + 1
+
+    def clear(self) -> None:
+        """Forget every sample (as a new sensor)."""
+        self._count[0] = 0
+
+    @property
+    def ring(self) -> np.ndarray:
+        """The samples' ring (len, 2): what the compiled cycle records into."""
+        return self._ring
+
+    @property
+    def count(self) -> np.ndarray:
+        """How many samples were recorded (a one-element int64 array)."""
+        return self._count
 
     def delayed_true_rad(self) -> np.ndarray:
-        """The true hinge angles the next reading is taken from (the oldest kept sample; a view)."""
-        return self._history[0]
+        """The true hinge angles the next reading is taken from (the oldest kept sample; a view,
+        valid until the next `record`)."""
+        count = int(self._count[0])
+        if count == 0:
+            raise IndexError("tilt sensor: no sample recorded")
+        length = self._ring.shape[0]
+        return self._ring[count % length if count >= length else 0]
 
     def sample(self) -> np.ndarray:
         """The (delayed, offset, noisy) reading; the oldest kept sample is the delayed one."""
-        true = self._history[0]
+        true = self.delayed_true_rad()
         return (
             true
             + self._noise.tilt_offset_rad
