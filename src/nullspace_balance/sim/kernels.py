@@ -10,6 +10,7 @@ Imported only when the kernels are selected (it imports numba).
 
 from __future__ import annotations
 
+import functools
 from typing import Any
 
 import numba
@@ -134,9 +135,9 @@ def link_torque_sum(
     A_ENC, A_VEL, A_QQD, A_QQD_STD, A_DIFF, A_Q_D, A_QD_D, A_GAINS, A_INTEGRAL, A_NOM_QPOS_ARM,
     A_NOM_QVEL_ARM, A_NOM_QACC, A_NOM_QFRC_ARM, A_TAU_MAX, A_TAU, A_CTRL, A_TAU_CMD_SUM, A_TAU_SUM,
     A_LINK, A_ARMATURE, A_QACC_ARM, A_DAMPER_ARM, A_HINGE, A_RING, A_RING_COUNT, A_QPOS, A_QVEL,
-    A_QACC,
+    A_QACC, A_NBODY, A_XFRC, A_OUTSIDE_XFRC, A_XPOS, A_XMAT, A_XIPOS,
     A_SIZE,
-) = range(54)  # fmt: skip
+) = range(60)  # fmt: skip
 # the int64 state it reads and updates: the plant's counters and where the cycle is
 S_CYCLE_STEP, S_STAGE1, S_TAU_STEPS, S_K, S_COUNT, S_FINAL, S_SIZE = range(7)
 CYCLE_DONE, CYCLE_MOTOR_SIDE, CYCLE_CHECK_FAILED = 0, 1, 2
@@ -153,6 +154,69 @@ def _pointer(typingctx: Any, address: Any) -> Any:
     return types.voidptr(address), codegen
 
 
+@intrinsic
+def _fma(typingctx: Any, x: Any, y: Any, z: Any) -> Any:
+    """x y + z rounded once (llvm.fma: the hardware's fused multiply-add, else libm's fma)."""
+    if not all(t == types.float64 for t in (x, y, z)):
+        return None
+
+    def codegen(context: Any, builder: Any, signature: Any, llargs: Any) -> Any:
+        double = ir.DoubleType()
+        fn_type = ir.FunctionType(double, [double, double, double])
+        fn = builder.module.declare_intrinsic("llvm.fma", [double], fn_type)
+        return builder.call(fn, llargs)
+
+    return types.float64(x, y, z), codegen
+
+
+@numba.njit(cache=True, inline="always")
+def matvec3_row(m0: float, m1: float, m2: float, p0: float, p1: float, p2: float) -> float:
+    """One entry of numpy's (3, 3) @ (3,) on float64 as this machine's BLAS computes it (OpenBLAS'
+    dgemv_t for three columns: fma(m2, p2, fma(m0, p0, m1 p1)), added to the zeroed output);
+    `matvec3_matches_numpy` checks that before the plant relies on it."""
+    return 0.0 + _fma(m2, p2, _fma(m0, p0, m1 * p1))
+
+
+@jit
+def matvec3_batch(m: np.ndarray, p: np.ndarray, out: np.ndarray) -> None:
+    """out[k] = m[k] (3 x 3, rows of 9) @ p[k] by `matvec3_row`."""
+    for k in range(m.shape[0]):
+        for i in range(3):
+            out[k, i] = matvec3_row(
+                m[k, 3 * i], m[k, 3 * i + 1], m[k, 3 * i + 2], p[k, 0], p[k, 1], p[k, 2]
+            )
+
+
+@functools.cache
+def matvec3_matches_numpy(samples: int = 4000, seed: int = 0) -> bool:
+    """Whether numpy's `xmat_row.reshape(3, 3) @ point` (the scripted forces' points in world,
+    `SimulatedRobot._total_wrenches`) equals `matvec3_row` bit for bit here: random rotations
+    (rows of an (k, 9) array, as mjData.xmat) and points of a few cm, zeros and negative zeros
+    among them."""
+    rng = np.random.default_rng(seed)
+    q = rng.standard_normal((samples, 4))
+    q /= np.linalg.norm(q, axis=1, keepdims=True)
+    w, x, y, z = q.T
+    rot = np.stack(
+        [
+            1 - 2 * (y * y + z * z), 2 * (x * y - w * z), 2 * (x * z + w * y),
+            2 * (x * y + w * z), 1 - 2 * (x * x + z * z), 2 * (y * z - w * x),
+            2 * (x * z - w * y), 2 * (y * z + w * x), 1 - 2 * (x * x + y * y),
+        ],
+        axis=1,
+    )  # fmt: skip
+    rot[: samples // 8] = rng.standard_normal((samples // 8, 9))  # general matrices too
+    rot[samples // 8 : samples // 8 + 8] = np.eye(3).ravel()
+    points = 0.1 * rng.standard_normal((samples, 3))
+    points[:16] = 0.0
+    points[16:24] = -0.0
+    points[24:32, 1:] = 0.0
+    ours = np.zeros((samples, 3))
+    matvec3_batch(rot, points, ours)
+    theirs = np.array([rot[k].reshape(3, 3) @ points[k] for k in range(samples)])
+    return bool(np.array_equal(ours.view(np.int64), theirs.view(np.int64)))
+
+
 @numba.njit(cache=True, inline="always")
 def _int32_at(address: int) -> int:
     return numba.carray(_pointer(address), (1,), numba.int32)[0]
@@ -165,16 +229,23 @@ def _int64_array(address: int, n: int) -> Any:
 
 @jit
 def physics_cycle(
-    a: np.ndarray, state: np.ndarray, target_start: np.ndarray, noise: np.ndarray
+    a: np.ndarray,
+    state: np.ndarray,
+    target_start: np.ndarray,
+    noise: np.ndarray,
+    forces: np.ndarray,
 ) -> int:
-    """Physics steps state[S_K] .. state[S_COUNT] - 1 of `SimulatedRobot._physics_step` (without
-    scripted forces), then (state[S_FINAL]) the closing mj_step1 and `_check_state`'s tests.
+    """Physics steps state[S_K] .. state[S_COUNT] - 1 of `SimulatedRobot._physics_step`, then
+    (state[S_FINAL]) the closing xfrc_applied = outside wrench (with scripted forces), mj_step1
+    and `_check_state`'s tests.
 
     Per step, the numpy path's operations in its order: mj_step1 unless stage 1 is current, the
     encoder / velocity noise from row k of `noise` (the cycle's normals, drawn at once: the
     generator's normals are sequential), `joint_setpoint_and_acceleration`, mj_inverse on the
     nominal model, `clip_torque_and_sum`, mj_step2, `link_torque_sum` (realistic: the friction
-    rows' forces from efc_force) or tau_sum += tau, the tilt sensor's record. Returns CYCLE_DONE,
+    rows' forces from efc_force) or tau_sum += tau, the tilt sensor's record. `forces` (k, 7):
+    the scripted forces [body, force (3), point in body (3)] in `_forces`' order, whose wrenches
+    are added to the outside wrench into xfrc_applied before mj_step2 (`_total_wrenches`). Returns CYCLE_DONE,
     CYCLE_MOTOR_SIDE (after mj_step2 of step state[S_K], whose friction rows are not the usual
     block: the caller finishes that step with `MotorSideTorque` and calls again with S_K + 1) or
     CYCLE_CHECK_FAILED (a non-finite state or a MuJoCo warning: the caller raises)."""
@@ -206,6 +277,11 @@ def physics_cycle(
     ring_len = a[A_RING_LEN]
     ring = float_array(a[A_RING], 2 * ring_len)
     ring_count = _int64_array(a[A_RING_COUNT], 1)
+    nbody = a[A_NBODY]
+    xfrc, outside = float_array(a[A_XFRC], 6 * nbody), float_array(a[A_OUTSIDE_XFRC], 6 * nbody)
+    xpos, xipos = float_array(a[A_XPOS], 3 * nbody), float_array(a[A_XIPOS], 3 * nbody)
+    xmat = float_array(a[A_XMAT], 9 * nbody)
+    n_forces = forces.shape[0]
     k = state[S_K]
     count = state[S_COUNT]
     while k < count:
@@ -235,6 +311,8 @@ def physics_cycle(
         c_call(inverse, (jm, jd))
         clip_torque_and_sum(nom_qfrc_arm, tau_max, tau, ctrl, tau_cmd_sum)
         state[S_TAU_STEPS] += 1
+        if n_forces > 0:
+            _total_wrenches(forces, outside, xpos, xmat, xipos, xfrc)
         c_call(step2, (m, d))
         if realistic:
             nf = _int32_at(d + a[A_OFF_NF])
@@ -257,6 +335,9 @@ def physics_cycle(
     state[S_K] = k
     if state[S_FINAL] == 0:
         return CYCLE_DONE
+    if n_forces > 0:  # scripted forces are re-added each step
+        for i in range(6 * nbody):
+            xfrc[i] = outside[i]
     c_call(step1, (m, d))
     state[S_STAGE1] = 1
     for address, size in ((a[A_QPOS], a[A_NQ]), (a[A_QVEL], a[A_NV]), (a[A_QACC], a[A_NV])):
@@ -268,3 +349,35 @@ def physics_cycle(
         if _int32_at(d + a[A_OFF_WARNING] + w * a[A_WARNING_STRIDE]) > 0:
             return CYCLE_CHECK_FAILED
     return CYCLE_DONE
+
+
+@numba.njit(cache=True)
+def _total_wrenches(
+    forces: np.ndarray,
+    outside: np.ndarray,
+    xpos: np.ndarray,
+    xmat: np.ndarray,
+    xipos: np.ndarray,
+    out: np.ndarray,
+) -> None:
+    """`SimulatedRobot._total_wrenches(out=...)`: the outside wrenches plus, per scripted force,
+    f and (p_world - xipos) x f at its body's COM (p_world = xpos + xmat @ point, numpy's matvec
+    as `matvec3_row`; the moment on floats as np.cross)."""
+    for i in range(out.shape[0]):
+        out[i] = outside[i]
+    for k in range(forces.shape[0]):
+        b = int(forces[k, 0])
+        f0, f1, f2 = forces[k, 1], forces[k, 2], forces[k, 3]
+        p0, p1, p2 = forces[k, 4], forces[k, 5], forces[k, 6]
+        m = 9 * b
+        w0 = xpos[3 * b] + matvec3_row(xmat[m], xmat[m + 1], xmat[m + 2], p0, p1, p2)
+        w1 = xpos[3 * b + 1] + matvec3_row(xmat[m + 3], xmat[m + 4], xmat[m + 5], p0, p1, p2)
+        w2 = xpos[3 * b + 2] + matvec3_row(xmat[m + 6], xmat[m + 7], xmat[m + 8], p0, p1, p2)
+        r0, r1, r2 = w0 - xipos[3 * b], w1 - xipos[3 * b + 1], w2 - xipos[3 * b + 2]
+        row = 6 * b
+        out[row] += f0
+        out[row + 1] += f1
+        out[row + 2] += f2
+        out[row + 3] += r1 * f2 - r2 * f1
+        out[row + 4] += r2 * f0 - r0 * f2
+        out[row + 5] += r0 * f1 - r1 * f0

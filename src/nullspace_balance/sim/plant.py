@@ -269,9 +269,10 @@ class SimulatedRobot:
         self._outside_xfrc[:] = self.data.xfrc_applied  # e.g. a viewer's mouse push, kept as is
         self._xfrc_dirty = False  # xfrc_applied = _outside_xfrc now
         self._cycle_start_s = float(self.data.time)
-        if self._native is not None and not self._forces:
-            self._physics_cycle_native(self._native, self._steps_per_cycle)
-            return  # xfrc_applied holds the outside wrench still, stage 1 ran, state checked
+        native = self._native
+        if native is not None and (native.wrenches or not self._forces):
+            self._physics_cycle_native(native, self._steps_per_cycle)
+            return  # xfrc_applied holds the outside wrench again, stage 1 ran, state checked
         if self._kernel_state is not None:
             self._physics_steps_compiled(self._kernel_state, self._steps_per_cycle)
         else:
@@ -489,7 +490,7 @@ class SimulatedRobot:
         `_physics_cycle_native` pass (not run)."""
         nc = self._native
         if nc is not None:
-            warm_up(nc.kernel, nc.pack, nc.state, self._target_start, nc.noise)
+            warm_up(nc.kernel, nc.pack, nc.state, self._target_start, nc.noise, nc.no_forces)
         warm_up(
             k.setpoint_and_acceleration,
             self._qqd_meas, self._qqd_std, k.joints, self._joint_noise_fused, self._cycle_step,
@@ -515,14 +516,20 @@ class SimulatedRobot:
         noise = nc.noise[:count]
         if nc.noise_width:
             self._rng.standard_normal(out=noise)
+        forces = nc.no_forces
+        if self._forces:  # their current values (the caller may have changed them in place)
+            forces = np.array(
+                [[f.body_id, *f.force_world_n, *f.point_body_m] for f in self._forces.values()]
+            )
+            self._xfrc_dirty = True  # as `_apply_external_forces` leaves it
         kernel, pack, start = nc.kernel, nc.pack, self._target_start
-        status = kernel(pack, state, start, noise)
+        status = kernel(pack, state, start, noise, forces)
         while status == nc.motor_side:  # this step's friction rows are not the usual block
             link = np.add(self._last_tau_nm, self._motor_side(self.data), out=self._link_nm)
             self._tau_sum_nm += link
             self._tilt_sensor.record(self._hinge_qpos)
             state[nc.step_index] += 1
-            status = kernel(pack, state, start, noise)
+            status = kernel(pack, state, start, noise, forces)
         self._cycle_step, stage1, self._tau_steps = state[:3].tolist()
         self._stage1_current = bool(stage1)
         if status != nc.done:
@@ -753,6 +760,8 @@ class _NativeCycle:
     done: int
     motor_side: int
     step_index: int
+    no_forces: np.ndarray  # (0, 7)
+    wrenches: bool  # whether the kernel's scripted wrenches equal numpy's here (else per step)
     keep: tuple[object, ...]  # what the pack points into
 
     @staticmethod
@@ -810,6 +819,11 @@ class _NativeCycle:
             kn.A_QPOS: d.qpos,
             kn.A_QVEL: d.qvel,
             kn.A_QACC: d.qacc,
+            kn.A_XFRC: d.xfrc_applied,
+            kn.A_OUTSIDE_XFRC: robot._outside_xfrc,
+            kn.A_XPOS: d.xpos,
+            kn.A_XMAT: d.xmat,
+            kn.A_XIPOS: d.xipos,
         }
         pack = np.zeros(kn.A_SIZE, dtype=np.int64)
         for slot, array in arrays.items():
@@ -832,6 +846,7 @@ class _NativeCycle:
         pack[kn.A_WARNING_STRIDE] = layout.warning_stride
         pack[kn.A_N_WARNINGS] = layout.n_warnings
         pack[kn.A_RING_LEN] = sensor.ring.shape[0]
+        pack[kn.A_NBODY] = robot.model.nbody
         width = n * (int(enc_on) + int(vel_on))
         return _NativeCycle(
             kn.physics_cycle,
@@ -842,5 +857,7 @@ class _NativeCycle:
             kn.CYCLE_DONE,
             kn.CYCLE_MOTOR_SIDE,
             kn.S_K,
+            np.zeros((0, 7)),
+            kn.matvec3_matches_numpy(),
             (tuple(arrays.values()), robot.model, d, k.model, k.data),
         )
