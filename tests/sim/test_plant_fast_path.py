@@ -111,3 +111,169 @@ def test_motor_side_torque_equals_general_function_bitwise() -> None:
         mujoco.mj_step1(robot.model, robot.data)
         robot._stage1_current = True
     assert moving > 100  # the friction rows carried load in most steps
+
+
+# --- the compiled control cycle (`kernels.physics_cycle`: libmujoco called from one kernel) ------
+
+
+def _numba_robot(config_overrides: list[str], seed: int) -> SimulatedRobot:
+    pytest.importorskip("numba")
+    config = load_config(overrides=[*config_overrides, "performance.kernels=numba"])
+    robot = SimulatedRobot(config, seed=seed)
+    if robot._native is None:
+        pytest.skip("libmujoco's functions or mjData's layout not found: the bindings' path runs")
+    return robot
+
+
+def _cycle_trace(robot: SimulatedRobot, cycles: int, forces: bool) -> np.ndarray:
+    """Frames, state and sums over `cycles` control periods with moving targets, a scripted
+    push at a point of a link (cycles 10-24), a second force at the rod's tip (15-19) and an
+    outside wrench as a viewer writes it (30-34)."""
+    q0 = robot.truth().q_rad
+    rows = []
+    tip = np.array([0.0, 0.0, robot.rod_length_m])
+    for c in range(cycles):
+        frame = robot.read()
+        if forces and c == 10:
+            robot.apply_force("push", robot.spec.push_body, np.array([0.0, 25.0, -5.0]),
+                              robot.spec.push_point_m)  # fmt: skip
+        if forces and c == 15:
+            robot.apply_force("knock", "pendulum_rod", np.array([0.4, -0.3, 0.0]), tip)
+        if forces and c == 20:
+            robot.apply_force("knock", "pendulum_rod", np.zeros(3))
+        if forces and c == 25:
+            robot.apply_force("push", robot.spec.push_body, np.zeros(3))
+        if forces and c == 30:
+            robot.data.xfrc_applied[robot.model.body(robot.spec.push_body).id, :3] = [5.0, 0, 0]
+        if forces and c == 35:
+            robot.data.xfrc_applied[:] = 0.0
+        robot.write(JointCommand(q0 + 0.04 * np.sin(0.07 * c) * np.ones(7)))
+        robot.wait_for_next_cycle()
+        d = robot.data
+        tau_ext = robot.external_joint_torque_into(np.zeros(7))
+        rows.append(np.concatenate([
+            frame.q_rad, frame.qd_rad_s, frame.tau_sensed_nm, frame.tilt_rad,
+            frame.tau_commanded_nm, d.qpos, d.qvel, d.qacc, d.ctrl, d.sensordata, tau_ext,
+            robot._tau_sum_nm, robot._tau_cmd_sum_nm, robot._joint_controller._integral,
+            [robot._cycle_step, robot._tau_steps, float(robot._stage1_current)],
+        ]))  # fmt: skip
+    return np.array(rows)
+
+
+@pytest.mark.parametrize(
+    "overrides",
+    [
+        [],
+        ["plant.profile=ideal"],
+        ["joint_control.integral_time_s=0.05", "joint_control.velocity_feedforward=true"],
+        ["sensors.encoder_noise_rad=0.0", "sensors.tilt_delay_s=0.0"],
+        ["sensors.encoder_noise_rad=0.0", "sensors.velocity_noise_rad_s=0.0"],
+    ],
+)
+def test_compiled_cycle_equals_numpy_path_bitwise(overrides: list[str]) -> None:
+    """`wait_for_next_cycle` through the one-kernel cycle equals the numpy path bit for bit:
+    the realistic and the ideal plant, PID, every noise configuration, scripted forces at points
+    of a link and of the rod, an outside wrench, the tilt sensor's delay."""
+    from nullspace_balance.sim.kernels import matvec3_matches_numpy
+
+    fast = _numba_robot(overrides, seed=5)
+    plain = SimulatedRobot(load_config(overrides=[*overrides, "performance.kernels=python"]), 5)
+    assert plain._native is None and plain._kernel_state is None
+    ran_native = [0]
+    cycle = fast._physics_cycle_native
+
+    def counted(nc, count):  # type: ignore[no-untyped-def]
+        ran_native[0] += 1
+        cycle(nc, count)
+
+    fast._physics_cycle_native = counted  # type: ignore[method-assign]
+    a, b = _cycle_trace(fast, 45, forces=True), _cycle_trace(plain, 45, forces=True)
+    assert np.array_equal(a.view(np.int64), b.view(np.int64))  # bits, signs of zeros too
+    assert ran_native[0] == (45 if matvec3_matches_numpy() else 45 - 15)
+    assert not np.array_equal(a[0, :7], a[-1, :7])  # it moved
+
+
+def test_compiled_cycle_motor_side_fallback_bitwise() -> None:
+    """A step whose friction rows are not the usual block is finished by `MotorSideTorque` in
+    Python and the kernel resumes with the next step: forced here at every step."""
+    from nullspace_balance.sim import kernels
+
+    fast = _numba_robot([], seed=2)
+    plain = SimulatedRobot(load_config(overrides=["performance.kernels=python"]), seed=2)
+    fast._native.pack[kernels.A_FRICTION_ROWS] = -1  # type: ignore[union-attr]
+    a, b = _cycle_trace(fast, 12, forces=True), _cycle_trace(plain, 12, forces=True)
+    assert np.array_equal(a.view(np.int64), b.view(np.int64))
+
+
+def test_compiled_cycle_after_reset_and_advance() -> None:
+    """`reset` (new arrays: the pack is rebuilt) and `advance_physics` (the per-step path)
+    between cycles keep both paths equal."""
+    fast = _numba_robot([], seed=4)
+    plain = SimulatedRobot(load_config(overrides=["performance.kernels=python"]), seed=4)
+    for robot in (fast, plain):
+        _cycle_trace(robot, 3, forces=False)
+        robot.advance_physics(4)
+        robot.reset()
+    assert fast._native is not None
+    a, b = _cycle_trace(fast, 8, forces=False), _cycle_trace(plain, 8, forces=False)
+    assert np.array_equal(a.view(np.int64), b.view(np.int64))
+
+
+def test_compiled_cycle_raises_on_divergence() -> None:
+    """A non-finite state ends the cycle with the numpy path's SimulationError."""
+    from nullspace_balance.errors import SimulationError
+
+    for robot in (_numba_robot([], seed=0), SimulatedRobot(load_config(), seed=0)):
+        robot.data.qvel[3] = np.inf
+        robot._stage1_current = False
+        with pytest.raises(SimulationError, match="diverged"):
+            robot.wait_for_next_cycle()
+
+
+def test_one_noise_draw_per_cycle_equals_per_step_draws() -> None:
+    """The cycle's normals drawn at once (count, k) are the per-step draws of k, in order."""
+    a, b = np.random.default_rng(11), np.random.default_rng(11)
+    block = np.empty((6, 14))
+    a.standard_normal(out=block)
+    step = np.empty(14)
+    for k in range(6):
+        b.standard_normal(out=step)
+        assert np.array_equal(block[k], step)
+    assert a.standard_normal() == b.standard_normal()
+
+
+def test_data_layout_reads_what_the_bindings_read() -> None:
+    """The mjData offsets of sim/data_layout.py give the bindings' ne, nf, efc_force and warning
+    counters on the plant's data, while it steps with its friction rows active."""
+    import ctypes
+
+    from nullspace_balance.sim.data_layout import data_layout
+
+    layout = data_layout()
+    assert layout is not None
+    robot = SimulatedRobot(load_config(overrides=["performance.kernels=python"]), seed=0)
+    base = robot.data._address
+    q0 = robot.truth().q_rad
+    for c in range(20):
+        robot.write(JointCommand(q0 + 0.05 * np.sin(0.3 * c)))
+        robot.wait_for_next_cycle()
+        d = robot.data
+        assert ctypes.c_int32.from_address(base + layout.ne).value == d.ne
+        assert ctypes.c_int32.from_address(base + layout.nf).value == d.nf > 0
+        pointer = ctypes.c_uint64.from_address(base + layout.efc_force).value
+        assert pointer == d.efc_force.ctypes.data
+    for i in range(layout.n_warnings):
+        cell = ctypes.c_int32.from_address(base + layout.warning_number + i * layout.warning_stride)
+        cell.value += 3
+        assert robot.data.warning[i].number == cell.value
+        cell.value -= 3
+
+
+def test_matvec_as_numpy_computes_it() -> None:
+    """The scripted forces' point in world (xmat @ point): the kernel's matvec equals numpy's on
+    this machine, or the plant keeps the per-step path for cycles with scripted forces."""
+    pytest.importorskip("numba")
+    from nullspace_balance.sim.kernels import matvec3_matches_numpy
+
+    assert isinstance(matvec3_matches_numpy(), bool)
+    assert matvec3_matches_numpy(20000, 7) == matvec3_matches_numpy()
