@@ -136,10 +136,13 @@ def link_torque_sum(
     A_NOM_QVEL_ARM, A_NOM_QACC, A_NOM_QFRC_ARM, A_TAU_MAX, A_TAU, A_CTRL, A_TAU_CMD_SUM, A_TAU_SUM,
     A_LINK, A_ARMATURE, A_QACC_ARM, A_DAMPER_ARM, A_HINGE, A_RING, A_RING_COUNT, A_QPOS, A_QVEL,
     A_QACC, A_NBODY, A_XFRC, A_OUTSIDE_XFRC, A_XPOS, A_XMAT, A_XIPOS,
+    A_READ_STD, A_TORQUE_OFFSET, A_TILT_OFFSET,
     A_SIZE,
-) = range(60)  # fmt: skip
+) = range(63)  # fmt: skip
 # the int64 state it reads and updates: the plant's counters and where the cycle is
-S_CYCLE_STEP, S_STAGE1, S_TAU_STEPS, S_K, S_COUNT, S_FINAL, S_SIZE = range(7)
+(
+    S_CYCLE_STEP, S_STAGE1, S_TAU_STEPS, S_K, S_COUNT, S_FINAL, S_START, S_OUTSIDE_ANY, S_SIZE
+) = range(9)  # fmt: skip
 CYCLE_DONE, CYCLE_MOTOR_SIDE, CYCLE_CHECK_FAILED = 0, 1, 2
 
 
@@ -235,7 +238,9 @@ def physics_cycle(
     noise: np.ndarray,
     forces: np.ndarray,
 ) -> int:
-    """Physics steps state[S_K] .. state[S_COUNT] - 1 of `SimulatedRobot._physics_step`, then
+    """(state[S_START]) `wait_for_next_cycle`'s start: the period's sums and step count zeroed,
+    the outside wrench taken from xfrc_applied (state[S_OUTSIDE_ANY]: whether it is nonzero);
+    physics steps state[S_K] .. state[S_COUNT] - 1 of `SimulatedRobot._physics_step`, then
     (state[S_FINAL]) the closing xfrc_applied = outside wrench (with scripted forces), mj_step1
     and `_check_state`'s tests.
 
@@ -282,6 +287,19 @@ def physics_cycle(
     xpos, xipos = float_array(a[A_XPOS], 3 * nbody), float_array(a[A_XIPOS], 3 * nbody)
     xmat = float_array(a[A_XMAT], 9 * nbody)
     n_forces = forces.shape[0]
+    if state[S_START] != 0:
+        state[S_START] = 0
+        for i in range(n):
+            tau_sum[i] = 0.0
+        for i in range(n):
+            tau_cmd_sum[i] = 0.0
+        state[S_TAU_STEPS] = 0
+        nonzero = 0
+        for i in range(6 * nbody):
+            outside[i] = xfrc[i]
+            if xfrc[i] != 0.0:  # as ndarray.any (NaN counts)
+                nonzero = 1
+        state[S_OUTSIDE_ANY] = nonzero
     k = state[S_K]
     count = state[S_COUNT]
     while k < count:
@@ -381,3 +399,39 @@ def _total_wrenches(
         out[row + 3] += r1 * f2 - r2 * f1
         out[row + 4] += r2 * f0 - r0 * f2
         out[row + 5] += r0 * f1 - r1 * f0
+
+
+@jit
+def read_frame(a: np.ndarray, state: np.ndarray, z: np.ndarray, tau_commanded: np.ndarray) -> None:
+    """`SimulatedRobot._read_fused_draw`'s arithmetic on the fresh normals z (2 + 3n): z =
+    base + z std, base = [delayed tilt + offset, encoders, velocities, period-mean link torque
+    (+ offset, realistic)]; tau_commanded = the period-mean command (the last torque when no step
+    ran). state[S_TAU_STEPS] holds the plant's step count of the period."""
+    n = a[A_N]
+    std = float_array(a[A_READ_STD], 2 + 3 * n)
+    joints = float_array(a[A_ENC], 2 * n)  # encoders and velocities, adjacent (fused)
+    ring_len = a[A_RING_LEN]
+    ring = float_array(a[A_RING], 2 * ring_len)
+    recorded = _int64_array(a[A_RING_COUNT], 1)[0]
+    row = 2 * (recorded % ring_len) if recorded >= ring_len else 0
+    offset = float_array(a[A_TILT_OFFSET], 1)[0]
+    z[0] = (ring[row] + offset) + z[0] * std[0]
+    z[1] = (ring[row + 1] + offset) + z[1] * std[1]
+    for i in range(2 * n):
+        z[2 + i] = joints[i] + z[2 + i] * std[2 + i]
+    steps = state[S_TAU_STEPS]
+    tau = float_array(a[A_TAU], n)
+    tau_sum, tau_cmd_sum = float_array(a[A_TAU_SUM], n), float_array(a[A_TAU_CMD_SUM], n)
+    realistic = a[A_REALISTIC] != 0
+    torque_offset = float_array(a[A_TORQUE_OFFSET], n)
+    for i in range(n):
+        if steps == 0:
+            sensed = tau[i]
+            tau_commanded[i] = tau[i]
+        else:
+            sensed = tau_sum[i] / steps
+            tau_commanded[i] = tau_cmd_sum[i] / steps
+        if realistic:
+            sensed = sensed + torque_offset[i]
+        j = 2 + 2 * n + i
+        z[j] = sensed + z[j] * std[j]

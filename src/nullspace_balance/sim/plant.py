@@ -115,6 +115,7 @@ class SimulatedRobot:
             sample_time_s=config.control.sample_time_s,
         )
         self._forces: dict[str, _ExternalForce] = {}
+        self._outside_any: bool | None = False  # _outside_xfrc.any() if known (compiled cycle)
         self._outside_xfrc = np.zeros((self.model.nbody, 6))
         self._wrench_buf = np.zeros((self.model.nbody, 6))  # `_external_joint_torque`'s
         self._qfrc_ext = np.zeros(self.model.nv)
@@ -216,8 +217,26 @@ class SimulatedRobot:
     def _read_fused_draw(self) -> SensorFrame:
         """`read` with one noise draw of 2 + 3n (tilt, encoders, velocities, torques: the same
         draws in the same order, the generator's normals are sequential) into one fresh array,
-        whose views are the frame's arrays; the same operations on the same values."""
+        whose views are the frame's arrays; the same operations on the same values (in
+        `kernels.read_frame` with the compiled cycle)."""
         n = self._n
+        nc = self._native
+        if nc is not None:
+            z = self._rng.standard_normal(2 + 3 * n)
+            tau_commanded = np.empty(n)
+            nc.state[nc.tau_steps_index] = self._tau_steps
+            nc.read_frame(nc.pack, nc.state, z, tau_commanded)
+            frame = object.__new__(SensorFrame)
+            frame.__dict__.update(
+                t_s=float(self.data.time),
+                q_rad=z[2 : 2 + n],
+                qd_rad_s=z[2 + n : 2 + 2 * n],
+                tau_sensed_nm=z[2 + 2 * n :],
+                tilt_rad=z[:2],
+                tilt_fresh=True,
+                tau_commanded_nm=tau_commanded,
+            )
+            return frame
         base = self._read_base
         np.add(self._tilt_sensor.delayed_true_rad(), self._noise.tilt_offset_rad, out=base[:2])
         np.copyto(base[2 : 2 + 2 * n], self._joints)
@@ -263,16 +282,19 @@ class SimulatedRobot:
 
     def wait_for_next_cycle(self) -> None:
         """Advance the physics by one control period."""
+        native = self._native
+        if native is not None and (native.wrenches or not self._forces):
+            self._xfrc_dirty = False  # the kernel sets xfrc_applied = _outside_xfrc at its start
+            self._cycle_start_s = float(self.data.time)
+            self._physics_cycle_native(native, self._steps_per_cycle)
+            return  # xfrc_applied holds the outside wrench again, stage 1 ran, state checked
+        self._outside_any = None
         self._tau_sum_nm[:] = 0.0
         self._tau_cmd_sum_nm[:] = 0.0
         self._tau_steps = 0
         self._outside_xfrc[:] = self.data.xfrc_applied  # e.g. a viewer's mouse push, kept as is
         self._xfrc_dirty = False  # xfrc_applied = _outside_xfrc now
         self._cycle_start_s = float(self.data.time)
-        native = self._native
-        if native is not None and (native.wrenches or not self._forces):
-            self._physics_cycle_native(native, self._steps_per_cycle)
-            return  # xfrc_applied holds the outside wrench again, stage 1 ran, state checked
         if self._kernel_state is not None:
             self._physics_steps_compiled(self._kernel_state, self._steps_per_cycle)
         else:
@@ -290,6 +312,7 @@ class SimulatedRobot:
         m, d = self.model, self.data
         mujoco.mj_resetData(m, d)
         self._outside_xfrc[:] = 0.0
+        self._outside_any = False
         if qpos is None:
             d.qpos[:] = start_qpos(self._config, m)
             self._start_rod_from_vertical()
@@ -371,7 +394,7 @@ class SimulatedRobot:
 
     def external_joint_torque_into(self, out: np.ndarray) -> np.ndarray:
         """`truth().tau_ext_true_nm` written into `out` (n,); returns `out`."""
-        if not self._forces and not self._outside_xfrc.any():
+        if not self._forces and not self._outside_nonzero():
             out[:] = 0.0
             return out
         out[:] = self._external_joint_torque()
@@ -491,6 +514,7 @@ class SimulatedRobot:
         nc = self._native
         if nc is not None:
             warm_up(nc.kernel, nc.pack, nc.state, self._target_start, nc.noise, nc.no_forces)
+            warm_up(nc.read_frame, nc.pack, nc.state, np.zeros(2 + 3 * self._n), np.zeros(self._n))
         warm_up(
             k.setpoint_and_acceleration,
             self._qqd_meas, self._qqd_std, k.joints, self._joint_noise_fused, self._cycle_step,
@@ -507,12 +531,13 @@ class SimulatedRobot:
             )  # fmt: skip
 
     def _physics_cycle_native(self, nc: _NativeCycle, count: int) -> None:
-        """`count` physics steps, the closing mj_step1 and `_check_state` in one kernel call
-        (`kernels.physics_cycle`; no scripted forces): the same operations as `_physics_step`'s,
-        the cycle's encoder / velocity normals drawn at once beforehand (the same numbers as the
-        per-step draws: the generator's normals are sequential)."""
+        """`wait_for_next_cycle`'s period: the start (sums zeroed, the outside wrench taken),
+        `count` physics steps, the closing mj_step1 and `_check_state` in one kernel call
+        (`kernels.physics_cycle`): the same operations as the numpy path's, the cycle's encoder /
+        velocity normals drawn at once beforehand (the same numbers as the per-step draws: the
+        generator's normals are sequential)."""
         state = nc.state
-        state[:] = (self._cycle_step, self._stage1_current, self._tau_steps, 0, count, 1)
+        state[:] = (self._cycle_step, self._stage1_current, 0, 0, count, 1, 1, 0)
         noise = nc.noise[:count]
         if nc.noise_width:
             self._rng.standard_normal(out=noise)
@@ -532,6 +557,7 @@ class SimulatedRobot:
             status = kernel(pack, state, start, noise, forces)
         self._cycle_step, stage1, self._tau_steps = state[:3].tolist()
         self._stage1_current = bool(stage1)
+        self._outside_any = bool(state[nc.outside_any_index])
         if status != nc.done:
             self._check_state()  # raises
             raise SimulationError(f"plant: the compiled cycle failed ({status})")
@@ -632,13 +658,18 @@ class SimulatedRobot:
         d = self.data
         qfrc = self._qfrc_ext
         qfrc[:] = 0.0
-        if not self._forces and not self._outside_xfrc.any():
+        if not self._forces and not self._outside_nonzero():
             return qfrc[self._ix.arm_dof]  # no wrench: what the loop below would return
         wrenches = self._total_wrenches(out=self._wrench_buf)
         for body in np.nonzero(np.any(wrenches != 0.0, axis=1))[0]:
             b = int(body)
             mujoco.mj_applyFT(self.model, d, wrenches[b, :3], wrenches[b, 3:], d.xipos[b], b, qfrc)
         return qfrc[self._ix.arm_dof]
+
+    def _outside_nonzero(self) -> bool:
+        """`_outside_xfrc.any()` (known after a compiled cycle or a reset, else computed)."""
+        known = self._outside_any
+        return bool(self._outside_xfrc.any()) if known is None else known
 
     def _check_state(self) -> None:
         d = self.data
@@ -760,6 +791,9 @@ class _NativeCycle:
     done: int
     motor_side: int
     step_index: int
+    tau_steps_index: int
+    outside_any_index: int
+    read_frame: Any  # kernels.read_frame (the fused `read`)
     no_forces: np.ndarray  # (0, 7)
     wrenches: bool  # whether the kernel's scripted wrenches equal numpy's here (else per step)
     keep: tuple[object, ...]  # what the pack points into
@@ -824,6 +858,9 @@ class _NativeCycle:
             kn.A_XPOS: d.xpos,
             kn.A_XMAT: d.xmat,
             kn.A_XIPOS: d.xipos,
+            kn.A_READ_STD: robot._read_std,
+            kn.A_TORQUE_OFFSET: np.ascontiguousarray(robot.imperfections.torque_offset_nm, float),
+            kn.A_TILT_OFFSET: np.array([noise.tilt_offset_rad]),
         }
         pack = np.zeros(kn.A_SIZE, dtype=np.int64)
         for slot, array in arrays.items():
@@ -857,6 +894,9 @@ class _NativeCycle:
             kn.CYCLE_DONE,
             kn.CYCLE_MOTOR_SIDE,
             kn.S_K,
+            kn.S_TAU_STEPS,
+            kn.S_OUTSIDE_ANY,
+            kn.read_frame,
             np.zeros((0, 7)),
             kn.matvec3_matches_numpy(),
             (tuple(arrays.values()), robot.model, d, k.model, k.data),
