@@ -5,6 +5,11 @@ Each kernel does, element by element and in the same order, the numpy operations
 replaces (sensors.noisy_into on the fused encoder/velocity draw, `_setpoint`,
 `ComputedTorqueController.torque` around its mj_inverse, `MotorSideTorque` and the period sums),
 so the two paths give the same values; NaN propagates as through np.maximum / np.minimum.
+
+`physics_cycle` runs a whole control period (`wait_for_next_cycle`) in one call: it calls
+libmujoco's mj_step1, mj_inverse and mj_step2 itself (`native.calls.c_call`, bit for bit what the
+bindings compute) around the three kernels above, adds the scripted forces' wrenches, records the
+tilt sensor and runs the closing mj_step1 and state checks; `read_frame` is the fused `read`.
 Imported only when the kernels are selected (it imports numba).
 """
 
