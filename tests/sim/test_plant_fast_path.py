@@ -277,3 +277,18 @@ def test_matvec_as_numpy_computes_it() -> None:
 
     assert isinstance(matvec3_matches_numpy(), bool)
     assert matvec3_matches_numpy(20000, 7) == matvec3_matches_numpy()
+
+
+def test_compiled_write_refuses_non_finite_targets() -> None:
+    """`write` through `kernels.write_target` refuses a non-finite target as the numpy path does,
+    writing nothing."""
+    from nullspace_balance.errors import SimulationError
+
+    for robot in (_numba_robot([], seed=0), SimulatedRobot(load_config(), seed=0)):
+        q = robot.truth().q_rad
+        before = (robot._target_start.copy(), robot._target_end.copy(), robot._qd_d.copy())
+        q[2] = np.nan
+        with pytest.raises(SimulationError, match="finite"):
+            robot.write(JointCommand(q))
+        after = (robot._target_start, robot._target_end, robot._qd_d)
+        assert all(np.array_equal(x, y) for x, y in zip(before, after, strict=True))

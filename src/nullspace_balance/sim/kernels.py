@@ -141,9 +141,9 @@ def link_torque_sum(
     A_NOM_QVEL_ARM, A_NOM_QACC, A_NOM_QFRC_ARM, A_TAU_MAX, A_TAU, A_CTRL, A_TAU_CMD_SUM, A_TAU_SUM,
     A_LINK, A_ARMATURE, A_QACC_ARM, A_DAMPER_ARM, A_HINGE, A_RING, A_RING_COUNT, A_QPOS, A_QVEL,
     A_QACC, A_NBODY, A_XFRC, A_OUTSIDE_XFRC, A_XPOS, A_XMAT, A_XIPOS,
-    A_READ_STD, A_TORQUE_OFFSET, A_TILT_OFFSET,
+    A_READ_STD, A_TORQUE_OFFSET, A_TILT_OFFSET, A_PERIOD,
     A_SIZE,
-) = range(63)  # fmt: skip
+) = range(64)  # fmt: skip
 # the int64 state it reads and updates: the plant's counters and where the cycle is
 (
     S_CYCLE_STEP, S_STAGE1, S_TAU_STEPS, S_K, S_COUNT, S_FINAL, S_START, S_OUTSIDE_ANY, S_SIZE
@@ -440,3 +440,20 @@ def read_frame(a: np.ndarray, state: np.ndarray, z: np.ndarray, tau_commanded: n
             sensed = sensed + torque_offset[i]
         j = 2 + 2 * n + i
         z[j] = sensed + z[j] * std[j]
+
+
+@jit
+def write_target(a: np.ndarray, q: np.ndarray, start: np.ndarray, end: np.ndarray) -> bool:
+    """`SimulatedRobot.write`'s arithmetic: False (nothing written) unless every q is finite;
+    else end = q, diff = end - start and qd_d = diff / (N dt) (`_period_changed`)."""
+    n = q.shape[0]
+    for i in range(n):
+        if not np.isfinite(q[i]):
+            return False
+    diff, qd_d = float_array(a[A_DIFF], n), float_array(a[A_QD_D], n)
+    period = float_array(a[A_PERIOD], 1)[0]
+    for i in range(n):
+        end[i] = q[i]
+        diff[i] = end[i] - start[i]
+        qd_d[i] = diff[i] / period
+    return True

@@ -271,10 +271,17 @@ class SimulatedRobot:
         q = command.q_target_rad
         if type(q) is not np.ndarray or q.dtype != np.float64:
             q = np.asarray(q, dtype=float)
+        start, end = self._target_end, self._target_start
+        nc = self._native
+        if nc is not None and q.shape == (self._n,):  # kernels.write_target: the same arithmetic
+            if not nc.write_target(nc.pack, q, start, end):
+                raise SimulationError(f"joint command must be {self._n} finite values, got {q!r}")
+            self._target_start, self._target_end = start, end
+            self._cycle_step = 0
+            return
         if q.shape != (self._n,) or not _all_finite(q):
             raise SimulationError(f"joint command must be {self._n} finite values, got {q!r}")
         # the old start's buffer becomes the new end (the two are distinct arrays)
-        start, end = self._target_end, self._target_start
         np.copyto(end, q)
         self._target_start, self._target_end = start, end
         self._cycle_step = 0
@@ -514,7 +521,12 @@ class SimulatedRobot:
         nc = self._native
         if nc is not None:
             warm_up(nc.kernel, nc.pack, nc.state, self._target_start, nc.noise, nc.no_forces)
-            warm_up(nc.read_frame, nc.pack, nc.state, np.zeros(2 + 3 * self._n), np.zeros(self._n))
+            n = self._n
+            warm_up(nc.read_frame, nc.pack, nc.state, np.zeros(2 + 3 * n), np.zeros(n))
+            frozen = np.zeros(n)
+            frozen.flags.writeable = False  # commands may hand out read-only arrays
+            for q in (np.zeros(n), frozen):
+                warm_up(nc.write_target, nc.pack, q, np.zeros(n), np.zeros(n))
         warm_up(
             k.setpoint_and_acceleration,
             self._qqd_meas, self._qqd_std, k.joints, self._joint_noise_fused, self._cycle_step,
@@ -794,6 +806,7 @@ class _NativeCycle:
     tau_steps_index: int
     outside_any_index: int
     read_frame: Any  # kernels.read_frame (the fused `read`)
+    write_target: Any  # kernels.write_target (`write`)
     no_forces: np.ndarray  # (0, 7)
     wrenches: bool  # whether the kernel's scripted wrenches equal numpy's here (else per step)
     keep: tuple[object, ...]  # what the pack points into
@@ -861,6 +874,7 @@ class _NativeCycle:
             kn.A_READ_STD: robot._read_std,
             kn.A_TORQUE_OFFSET: np.ascontiguousarray(robot.imperfections.torque_offset_nm, float),
             kn.A_TILT_OFFSET: np.array([noise.tilt_offset_rad]),
+            kn.A_PERIOD: np.array([robot._steps_per_cycle * robot._dt]),  # _period_changed's
         }
         pack = np.zeros(kn.A_SIZE, dtype=np.int64)
         for slot, array in arrays.items():
@@ -897,6 +911,7 @@ class _NativeCycle:
             kn.S_TAU_STEPS,
             kn.S_OUTSIDE_ANY,
             kn.read_frame,
+            kn.write_target,
             np.zeros((0, 7)),
             kn.matvec3_matches_numpy(),
             (tuple(arrays.values()), robot.model, d, k.model, k.data),
