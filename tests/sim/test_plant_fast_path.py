@@ -292,3 +292,29 @@ def test_compiled_write_refuses_non_finite_targets() -> None:
             robot.write(JointCommand(q))
         after = (robot._target_start, robot._target_end, robot._qd_d)
         assert all(np.array_equal(x, y) for x, y in zip(before, after, strict=True))
+
+
+def test_inverse_without_sensors_equals_mj_inverse_bitwise() -> None:
+    """The compiled cycle's mj_inverseSkip(m, d, mjSTAGE_NONE, skipsensor=1) on the joint
+    controller's nominal model gives mj_inverse's qfrc_inverse bit for bit: random states, joint
+    limits and contacts among them."""
+    robot = SimulatedRobot(load_config(overrides=["performance.kernels=python"]), seed=0)
+    m = robot._joint_controller.model
+    a, b = mujoco.MjData(m), mujoco.MjData(m)
+    a.eq_active[:] = b.eq_active[:] = 0
+    rng = np.random.default_rng(0)
+    lo, hi = m.jnt_range[:, 0], m.jnt_range[:, 1]
+    limits = contacts = 0
+    for _ in range(2000):
+        q = m.qpos0 + rng.uniform(-3.0, 3.0, m.nq) * (rng.random() < 0.5)
+        if rng.random() < 0.3:
+            q = np.clip(q, lo - 0.05, hi + 0.05)
+        a.qpos[:] = b.qpos[:] = q
+        a.qvel[:] = b.qvel[:] = 2.0 * rng.standard_normal(m.nv)
+        a.qacc[:] = b.qacc[:] = 50.0 * rng.standard_normal(m.nv)
+        mujoco.mj_inverse(m, a)
+        mujoco.mj_inverseSkip(m, b, int(mujoco.mjtStage.mjSTAGE_NONE), 1)
+        assert np.array_equal(a.qfrc_inverse.view(np.int64), b.qfrc_inverse.view(np.int64))
+        limits += a.nl > 0
+        contacts += a.ncon > 0
+    assert limits > 100 and contacts > 100

@@ -251,8 +251,9 @@ def physics_cycle(
 
     Per step, the numpy path's operations in its order: mj_step1 unless stage 1 is current, the
     encoder / velocity noise from row k of `noise` (the cycle's normals, drawn at once: the
-    generator's normals are sequential), `joint_setpoint_and_acceleration`, mj_inverse on the
-    nominal model, `clip_torque_and_sum`, mj_step2, `link_torque_sum` (realistic: the friction
+    generator's normals are sequential), `joint_setpoint_and_acceleration`, the nominal model's
+    inverse dynamics (mj_inverseSkip(m, d, mjSTAGE_NONE, skipsensor=1): mj_inverse without its
+    sensors, whose values nothing reads; qfrc_inverse the same bits), `clip_torque_and_sum`, mj_step2, `link_torque_sum` (realistic: the friction
     rows' forces from efc_force) or tau_sum += tau, the tilt sensor's record. `forces` (k, 7):
     the scripted forces [body, force (3), point in body (3)] in `_forces`' order, whose wrenches
     are added to the outside wrench into xfrc_applied before mj_step2 (`_total_wrenches`). Returns CYCLE_DONE,
@@ -331,7 +332,7 @@ def physics_cycle(
             q_d, qd_d, q, qd, gains, velocity_feedforward, integral, nom_qpos_arm, nom_qvel_arm,
             nom_qacc, dof0,
         )  # fmt: skip
-        c_call(inverse, (jm, jd))
+        c_call(inverse, (jm, jd, np.int32(0), np.int32(1)))  # mj_inverseSkip, no sensors
         clip_torque_and_sum(nom_qfrc_arm, tau_max, tau, ctrl, tau_cmd_sum)
         state[S_TAU_STEPS] += 1
         if n_forces > 0:

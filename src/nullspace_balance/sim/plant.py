@@ -816,10 +816,12 @@ class _NativeCycle:
         """Whether the compiled cycle applies: libmujoco's functions and mjData's layout found,
         the joint sensors' addresses contiguous, and (realistic plant) `MotorSideTorque`'s fast
         path (else the per-step path)."""
-        from nullspace_balance.native import mujoco_c
+        from nullspace_balance.native import function_address, mujoco_c
         from nullspace_balance.sim.data_layout import data_layout
 
         if mujoco_c() is None or data_layout() is None:
+            return False
+        if function_address("mj_inverseSkip") is None:
             return False
         if robot.model.nu != robot._n:
             return False
@@ -828,7 +830,7 @@ class _NativeCycle:
     @staticmethod
     def of(robot: SimulatedRobot) -> _NativeCycle:
         """The pack for `robot`'s current arrays (`possible(robot)` holds)."""
-        from nullspace_balance.native import address, mujoco_c
+        from nullspace_balance.native import address, function_address, mujoco_c
         from nullspace_balance.sim import kernels as kn
         from nullspace_balance.sim.data_layout import data_layout
 
@@ -881,7 +883,10 @@ class _NativeCycle:
             if not array.flags.c_contiguous:
                 raise SimulationError(f"plant: compiled cycle array {slot} is not contiguous")
             pack[slot] = array.ctypes.data
-        pack[kn.A_STEP1], pack[kn.A_STEP2], pack[kn.A_INVERSE] = mj.step1, mj.step2, mj.inverse
+        pack[kn.A_STEP1], pack[kn.A_STEP2] = mj.step1, mj.step2
+        inverse_skip = function_address("mj_inverseSkip")
+        assert inverse_skip is not None
+        pack[kn.A_INVERSE] = inverse_skip
         pack[kn.A_M], pack[kn.A_D] = address(robot.model), address(d)
         pack[kn.A_JM], pack[kn.A_JD] = address(k.model), address(k.data)
         pack[kn.A_N], pack[kn.A_STEPS] = n, robot._steps_per_cycle
