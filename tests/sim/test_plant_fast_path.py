@@ -1,7 +1,9 @@
 """The plant's preallocated 1 kHz loop equals a plain implementation of the same physics step, bit
 for bit: encoder and velocity noise (two draws of n), the linear interpolation of the setpoint,
 computed torque + PID on the nominal model, friction and the motor inertia between the motor and
-the link-side torque sensor (`motor_side_torque_nm`), the tilt sensor's history."""
+the link-side torque sensor (`motor_side_torque_nm`), the tilt sensor's history; and the compiled
+control cycle (`kernels.physics_cycle`, libmujoco called from one kernel per period) equals the
+numpy path bit for bit."""
 
 from __future__ import annotations
 
