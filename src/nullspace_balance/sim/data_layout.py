@@ -1,4 +1,4 @@
-"""Where a few of mjData's fields sit in the C struct, for the plant's compiled cycle (sim/kernels.py).
+"""Where a few of mjData's fields sit in the C struct, for the compiled cycle (sim/kernels.py).
 
 The compiled cycle reads, after each mj_step2, what the bindings read as `data.ne`, `data.nf` and
 `data.efc_force` (the friction rows' forces, in the arena: the pointer changes per step), and after

@@ -16,16 +16,13 @@ Imported only when the kernels are selected (it imports numba).
 from __future__ import annotations
 
 import functools
-from typing import Any
 
-import numba
 import numpy as np
-from llvmlite import ir
-from numba import types
-from numba.extending import intrinsic
 
 from nullspace_balance.kernels import jit
-from nullspace_balance.native.calls import c_call, float_array
+from nullspace_balance.native import calls
+from nullspace_balance.native.calls import c_call
+from nullspace_balance.sim import cycle_parts as parts
 
 
 @jit
@@ -151,46 +148,12 @@ def link_torque_sum(
 CYCLE_DONE, CYCLE_MOTOR_SIDE, CYCLE_CHECK_FAILED = 0, 1, 2
 
 
-@intrinsic
-def _pointer(typingctx: Any, address: Any) -> Any:
-    if not isinstance(address, types.Integer):
-        return None
-
-    def codegen(context: Any, builder: Any, signature: Any, llargs: Any) -> Any:
-        return builder.inttoptr(llargs[0], ir.IntType(8).as_pointer())
-
-    return types.voidptr(address), codegen
-
-
-@intrinsic
-def _fma(typingctx: Any, x: Any, y: Any, z: Any) -> Any:
-    """x y + z rounded once (llvm.fma: the hardware's fused multiply-add, else libm's fma)."""
-    if not all(t == types.float64 for t in (x, y, z)):
-        return None
-
-    def codegen(context: Any, builder: Any, signature: Any, llargs: Any) -> Any:
-        double = ir.DoubleType()
-        fn_type = ir.FunctionType(double, [double, double, double])
-        fn = builder.module.declare_intrinsic("llvm.fma", [double], fn_type)
-        return builder.call(fn, llargs)
-
-    return types.float64(x, y, z), codegen
-
-
-@numba.njit(cache=True, inline="always")
-def matvec3_row(m0: float, m1: float, m2: float, p0: float, p1: float, p2: float) -> float:
-    """One entry of numpy's (3, 3) @ (3,) on float64 as this machine's BLAS computes it (OpenBLAS'
-    dgemv_t for three columns: fma(m2, p2, fma(m0, p0, m1 p1)), added to the zeroed output);
-    `matvec3_matches_numpy` checks that before the plant relies on it."""
-    return 0.0 + _fma(m2, p2, _fma(m0, p0, m1 * p1))
-
-
 @jit
 def matvec3_batch(m: np.ndarray, p: np.ndarray, out: np.ndarray) -> None:
     """out[k] = m[k] (3 x 3, rows of 9) @ p[k] by `matvec3_row`."""
     for k in range(m.shape[0]):
         for i in range(3):
-            out[k, i] = matvec3_row(
+            out[k, i] = parts.matvec3_row(
                 m[k, 3 * i], m[k, 3 * i + 1], m[k, 3 * i + 2], p[k, 0], p[k, 1], p[k, 2]
             )
 
@@ -225,16 +188,6 @@ def matvec3_matches_numpy(samples: int = 4000, seed: int = 0) -> bool:
     return bool(np.array_equal(ours.view(np.int64), theirs.view(np.int64)))
 
 
-@numba.njit(cache=True, inline="always")
-def _int32_at(address: int) -> int:
-    return numba.carray(_pointer(address), (1,), numba.int32)[0]
-
-
-@numba.njit(cache=True, inline="always")
-def _int64_array(address: int, n: int) -> Any:
-    return numba.carray(_pointer(address), (n,), numba.int64)
-
-
 @jit
 def physics_cycle(
     a: np.ndarray,
@@ -253,10 +206,11 @@ def physics_cycle(
     encoder / velocity noise from row k of `noise` (the cycle's normals, drawn at once: the
     generator's normals are sequential), `joint_setpoint_and_acceleration`, the nominal model's
     inverse dynamics (mj_inverseSkip(m, d, mjSTAGE_NONE, skipsensor=1): mj_inverse without its
-    sensors, whose values nothing reads; qfrc_inverse the same bits), `clip_torque_and_sum`, mj_step2, `link_torque_sum` (realistic: the friction
-    rows' forces from efc_force) or tau_sum += tau, the tilt sensor's record. `forces` (k, 7):
-    the scripted forces [body, force (3), point in body (3)] in `_forces`' order, whose wrenches
-    are added to the outside wrench into xfrc_applied before mj_step2 (`_total_wrenches`). Returns CYCLE_DONE,
+    sensors, whose values nothing reads; qfrc_inverse the same bits), `clip_torque_and_sum`,
+    mj_step2, `link_torque_sum` (realistic: the friction rows' forces from efc_force) or
+    tau_sum += tau, the tilt sensor's record. `forces` (k, 7): the scripted forces [body,
+    force (3), point in body (3)] in `_forces`' order, whose wrenches are added to the outside
+    wrench into xfrc_applied before mj_step2 (`cycle_parts.total_wrenches`). Returns CYCLE_DONE,
     CYCLE_MOTOR_SIDE (after mj_step2 of step state[S_K], whose friction rows are not the usual
     block: the caller finishes that step with `MotorSideTorque` and calls again with S_K + 1) or
     CYCLE_CHECK_FAILED (a non-finite state or a MuJoCo warning: the caller raises)."""
@@ -267,31 +221,47 @@ def physics_cycle(
     enc_on, vel_on = a[A_ENC_ON] != 0, a[A_VEL_ON] != 0
     velocity_feedforward, realistic = a[A_FF] != 0, a[A_REALISTIC] != 0
     friction_rows, dof0 = a[A_FRICTION_ROWS], a[A_DOF0]
-    enc, vel = float_array(a[A_ENC], n), float_array(a[A_VEL], n)
-    qqd = float_array(a[A_QQD], 2 * n)
+    enc, vel = calls.float_array(a[A_ENC], n), calls.float_array(a[A_VEL], n)
+    qqd = calls.float_array(a[A_QQD], 2 * n)
     q, qd = qqd[:n], qqd[n:]
-    qqd_std = float_array(a[A_QQD_STD], 2 * n)
+    qqd_std = calls.float_array(a[A_QQD_STD], 2 * n)
     enc_std, vel_std = qqd_std[0], qqd_std[n]
-    diff, q_d, qd_d = float_array(a[A_DIFF], n), float_array(a[A_Q_D], n), float_array(a[A_QD_D], n)
-    gains, integral = float_array(a[A_GAINS], 5), float_array(a[A_INTEGRAL], n)
-    nom_qpos_arm, nom_qvel_arm = (
-        float_array(a[A_NOM_QPOS_ARM], n),
-        float_array(a[A_NOM_QVEL_ARM], n),
+    diff, q_d, qd_d = (
+        calls.float_array(a[A_DIFF], n),
+        calls.float_array(a[A_Q_D], n),
+        calls.float_array(a[A_QD_D], n),
     )
-    nom_qacc = float_array(a[A_NOM_QACC], a[A_NV_NOMINAL])
-    nom_qfrc_arm, tau_max = float_array(a[A_NOM_QFRC_ARM], n), float_array(a[A_TAU_MAX], n)
-    tau, ctrl = float_array(a[A_TAU], n), float_array(a[A_CTRL], n)
-    tau_cmd_sum, tau_sum = float_array(a[A_TAU_CMD_SUM], n), float_array(a[A_TAU_SUM], n)
-    link, armature = float_array(a[A_LINK], n), float_array(a[A_ARMATURE], n)
-    qacc_arm, damper_arm = float_array(a[A_QACC_ARM], n), float_array(a[A_DAMPER_ARM], n)
-    hinge = float_array(a[A_HINGE], 2)
+    gains, integral = calls.float_array(a[A_GAINS], 5), calls.float_array(a[A_INTEGRAL], n)
+    nom_qpos_arm, nom_qvel_arm = (
+        calls.float_array(a[A_NOM_QPOS_ARM], n),
+        calls.float_array(a[A_NOM_QVEL_ARM], n),
+    )
+    nom_qacc = calls.float_array(a[A_NOM_QACC], a[A_NV_NOMINAL])
+    nom_qfrc_arm, tau_max = (
+        calls.float_array(a[A_NOM_QFRC_ARM], n),
+        calls.float_array(a[A_TAU_MAX], n),
+    )
+    tau, ctrl = calls.float_array(a[A_TAU], n), calls.float_array(a[A_CTRL], n)
+    tau_cmd_sum, tau_sum = (
+        calls.float_array(a[A_TAU_CMD_SUM], n),
+        calls.float_array(a[A_TAU_SUM], n),
+    )
+    link, armature = calls.float_array(a[A_LINK], n), calls.float_array(a[A_ARMATURE], n)
+    qacc_arm, damper_arm = (
+        calls.float_array(a[A_QACC_ARM], n),
+        calls.float_array(a[A_DAMPER_ARM], n),
+    )
+    hinge = calls.float_array(a[A_HINGE], 2)
     ring_len = a[A_RING_LEN]
-    ring = float_array(a[A_RING], 2 * ring_len)
-    ring_count = _int64_array(a[A_RING_COUNT], 1)
+    ring = calls.float_array(a[A_RING], 2 * ring_len)
+    ring_count = parts.int64_array(a[A_RING_COUNT], 1)
     nbody = a[A_NBODY]
-    xfrc, outside = float_array(a[A_XFRC], 6 * nbody), float_array(a[A_OUTSIDE_XFRC], 6 * nbody)
-    xpos, xipos = float_array(a[A_XPOS], 3 * nbody), float_array(a[A_XIPOS], 3 * nbody)
-    xmat = float_array(a[A_XMAT], 9 * nbody)
+    xfrc, outside = (
+        calls.float_array(a[A_XFRC], 6 * nbody),
+        calls.float_array(a[A_OUTSIDE_XFRC], 6 * nbody),
+    )
+    xpos, xipos = calls.float_array(a[A_XPOS], 3 * nbody), calls.float_array(a[A_XIPOS], 3 * nbody)
+    xmat = calls.float_array(a[A_XMAT], 9 * nbody)
     n_forces = forces.shape[0]
     if state[S_START] != 0:
         state[S_START] = 0
@@ -336,16 +306,16 @@ def physics_cycle(
         clip_torque_and_sum(nom_qfrc_arm, tau_max, tau, ctrl, tau_cmd_sum)
         state[S_TAU_STEPS] += 1
         if n_forces > 0:
-            _total_wrenches(forces, outside, xpos, xmat, xipos, xfrc)
+            parts.total_wrenches(forces, outside, xpos, xmat, xipos, xfrc)
         c_call(step2, (m, d))
         if realistic:
-            nf = _int32_at(d + a[A_OFF_NF])
+            nf = parts.int32_at(d + a[A_OFF_NF])
             if nf != friction_rows:
                 state[S_K] = k
                 return CYCLE_MOTOR_SIDE
-            ne = _int32_at(d + a[A_OFF_NE])
-            efc_force = _int64_array(d + a[A_OFF_EFC], 1)[0]
-            friction = float_array(efc_force + 8 * ne, nf)
+            ne = parts.int32_at(d + a[A_OFF_NE])
+            efc_force = parts.int64_array(d + a[A_OFF_EFC], 1)[0]
+            friction = calls.float_array(efc_force + 8 * ne, nf)
             link_torque_sum(tau, armature, qacc_arm, damper_arm, friction, link, tau_sum)
         else:
             for i in range(n):
@@ -365,46 +335,14 @@ def physics_cycle(
     c_call(step1, (m, d))
     state[S_STAGE1] = 1
     for address, size in ((a[A_QPOS], a[A_NQ]), (a[A_QVEL], a[A_NV]), (a[A_QACC], a[A_NV])):
-        values = float_array(address, size)
+        values = calls.float_array(address, size)
         for i in range(size):
             if not np.isfinite(values[i]):
                 return CYCLE_CHECK_FAILED
     for w in range(a[A_N_WARNINGS]):
-        if _int32_at(d + a[A_OFF_WARNING] + w * a[A_WARNING_STRIDE]) > 0:
+        if parts.int32_at(d + a[A_OFF_WARNING] + w * a[A_WARNING_STRIDE]) > 0:
             return CYCLE_CHECK_FAILED
     return CYCLE_DONE
-
-
-@numba.njit(cache=True)
-def _total_wrenches(
-    forces: np.ndarray,
-    outside: np.ndarray,
-    xpos: np.ndarray,
-    xmat: np.ndarray,
-    xipos: np.ndarray,
-    out: np.ndarray,
-) -> None:
-    """`SimulatedRobot._total_wrenches(out=...)`: the outside wrenches plus, per scripted force,
-    f and (p_world - xipos) x f at its body's COM (p_world = xpos + xmat @ point, numpy's matvec
-    as `matvec3_row`; the moment on floats as np.cross)."""
-    for i in range(out.shape[0]):
-        out[i] = outside[i]
-    for k in range(forces.shape[0]):
-        b = int(forces[k, 0])
-        f0, f1, f2 = forces[k, 1], forces[k, 2], forces[k, 3]
-        p0, p1, p2 = forces[k, 4], forces[k, 5], forces[k, 6]
-        m = 9 * b
-        w0 = xpos[3 * b] + matvec3_row(xmat[m], xmat[m + 1], xmat[m + 2], p0, p1, p2)
-        w1 = xpos[3 * b + 1] + matvec3_row(xmat[m + 3], xmat[m + 4], xmat[m + 5], p0, p1, p2)
-        w2 = xpos[3 * b + 2] + matvec3_row(xmat[m + 6], xmat[m + 7], xmat[m + 8], p0, p1, p2)
-        r0, r1, r2 = w0 - xipos[3 * b], w1 - xipos[3 * b + 1], w2 - xipos[3 * b + 2]
-        row = 6 * b
-        out[row] += f0
-        out[row + 1] += f1
-        out[row + 2] += f2
-        out[row + 3] += r1 * f2 - r2 * f1
-        out[row + 4] += r2 * f0 - r0 * f2
-        out[row + 5] += r0 * f1 - r1 * f0
 
 
 @jit
@@ -414,22 +352,25 @@ def read_frame(a: np.ndarray, state: np.ndarray, z: np.ndarray, tau_commanded: n
     (+ offset, realistic)]; tau_commanded = the period-mean command (the last torque when no step
     ran). state[S_TAU_STEPS] holds the plant's step count of the period."""
     n = a[A_N]
-    std = float_array(a[A_READ_STD], 2 + 3 * n)
-    joints = float_array(a[A_ENC], 2 * n)  # encoders and velocities, adjacent (fused)
+    std = calls.float_array(a[A_READ_STD], 2 + 3 * n)
+    joints = calls.float_array(a[A_ENC], 2 * n)  # encoders and velocities, adjacent (fused)
     ring_len = a[A_RING_LEN]
-    ring = float_array(a[A_RING], 2 * ring_len)
-    recorded = _int64_array(a[A_RING_COUNT], 1)[0]
+    ring = calls.float_array(a[A_RING], 2 * ring_len)
+    recorded = parts.int64_array(a[A_RING_COUNT], 1)[0]
     row = 2 * (recorded % ring_len) if recorded >= ring_len else 0
-    offset = float_array(a[A_TILT_OFFSET], 1)[0]
+    offset = calls.float_array(a[A_TILT_OFFSET], 1)[0]
     z[0] = (ring[row] + offset) + z[0] * std[0]
     z[1] = (ring[row + 1] + offset) + z[1] * std[1]
     for i in range(2 * n):
         z[2 + i] = joints[i] + z[2 + i] * std[2 + i]
     steps = state[S_TAU_STEPS]
-    tau = float_array(a[A_TAU], n)
-    tau_sum, tau_cmd_sum = float_array(a[A_TAU_SUM], n), float_array(a[A_TAU_CMD_SUM], n)
+    tau = calls.float_array(a[A_TAU], n)
+    tau_sum, tau_cmd_sum = (
+        calls.float_array(a[A_TAU_SUM], n),
+        calls.float_array(a[A_TAU_CMD_SUM], n),
+    )
     realistic = a[A_REALISTIC] != 0
-    torque_offset = float_array(a[A_TORQUE_OFFSET], n)
+    torque_offset = calls.float_array(a[A_TORQUE_OFFSET], n)
     for i in range(n):
         if steps == 0:
             sensed = tau[i]
@@ -451,8 +392,8 @@ def write_target(a: np.ndarray, q: np.ndarray, start: np.ndarray, end: np.ndarra
     for i in range(n):
         if not np.isfinite(q[i]):
             return False
-    diff, qd_d = float_array(a[A_DIFF], n), float_array(a[A_QD_D], n)
-    period = float_array(a[A_PERIOD], 1)[0]
+    diff, qd_d = calls.float_array(a[A_DIFF], n), calls.float_array(a[A_QD_D], n)
+    period = calls.float_array(a[A_PERIOD], 1)[0]
     for i in range(n):
         end[i] = q[i]
         diff[i] = end[i] - start[i]
