@@ -115,6 +115,7 @@ class SimulatedRobot:
             sample_time_s=config.control.sample_time_s,
         )
         self._forces: dict[str, _ExternalForce] = {}
+        self._outside_any: bool | None = False  # _outside_xfrc.any() if known (compiled cycle)
         self._outside_xfrc = np.zeros((self.model.nbody, 6))
         self._wrench_buf = np.zeros((self.model.nbody, 6))  # `_external_joint_torque`'s
         self._qfrc_ext = np.zeros(self.model.nv)
@@ -175,8 +176,11 @@ class SimulatedRobot:
         self._fromto = np.zeros(6)
         # `[performance] kernels`: the compiled 1 kHz loop (sim/kernels.py), or None
         self._kernel_state: _KernelState | None = None
+        self._native: _NativeCycle | None = None  # the whole cycle in one kernel (built by reset)
+        self._native_ok = False
         if use_numba(config.performance.kernels):
             self._kernel_state = _KernelState.of(self)
+            self._native_ok = self._kernel_state is not None and _NativeCycle.possible(self)
         self.reset()
         if self._kernel_state is not None:
             self._warm_up_kernels(self._kernel_state)
@@ -213,8 +217,26 @@ class SimulatedRobot:
     def _read_fused_draw(self) -> SensorFrame:
         """`read` with one noise draw of 2 + 3n (tilt, encoders, velocities, torques: the same
         draws in the same order, the generator's normals are sequential) into one fresh array,
-        whose views are the frame's arrays; the same operations on the same values."""
+        whose views are the frame's arrays; the same operations on the same values (in
+        `kernels.read_frame` with the compiled cycle)."""
         n = self._n
+        nc = self._native
+        if nc is not None:
+            z = self._rng.standard_normal(2 + 3 * n)
+            tau_commanded = np.empty(n)
+            nc.state[nc.tau_steps_index] = self._tau_steps
+            nc.read_frame(nc.pack, nc.state, z, tau_commanded)
+            frame = object.__new__(SensorFrame)
+            frame.__dict__.update(
+                t_s=float(self.data.time),
+                q_rad=z[2 : 2 + n],
+                qd_rad_s=z[2 + n : 2 + 2 * n],
+                tau_sensed_nm=z[2 + 2 * n :],
+                tilt_rad=z[:2],
+                tilt_fresh=True,
+                tau_commanded_nm=tau_commanded,
+            )
+            return frame
         base = self._read_base
         np.add(self._tilt_sensor.delayed_true_rad(), self._noise.tilt_offset_rad, out=base[:2])
         np.copyto(base[2 : 2 + 2 * n], self._joints)
@@ -249,10 +271,17 @@ class SimulatedRobot:
         q = command.q_target_rad
         if type(q) is not np.ndarray or q.dtype != np.float64:
             q = np.asarray(q, dtype=float)
+        start, end = self._target_end, self._target_start
+        nc = self._native
+        if nc is not None and q.shape == (self._n,):  # kernels.write_target: the same arithmetic
+            if not nc.write_target(nc.pack, q, start, end):
+                raise SimulationError(f"joint command must be {self._n} finite values, got {q!r}")
+            self._target_start, self._target_end = start, end
+            self._cycle_step = 0
+            return
         if q.shape != (self._n,) or not _all_finite(q):
             raise SimulationError(f"joint command must be {self._n} finite values, got {q!r}")
         # the old start's buffer becomes the new end (the two are distinct arrays)
-        start, end = self._target_end, self._target_start
         np.copyto(end, q)
         self._target_start, self._target_end = start, end
         self._cycle_step = 0
@@ -260,6 +289,13 @@ class SimulatedRobot:
 
     def wait_for_next_cycle(self) -> None:
         """Advance the physics by one control period."""
+        native = self._native
+        if native is not None and (native.wrenches or not self._forces):
+            self._xfrc_dirty = False  # the kernel sets xfrc_applied = _outside_xfrc at its start
+            self._cycle_start_s = float(self.data.time)
+            self._physics_cycle_native(native, self._steps_per_cycle)
+            return  # xfrc_applied holds the outside wrench again, stage 1 ran, state checked
+        self._outside_any = None
         self._tau_sum_nm[:] = 0.0
         self._tau_cmd_sum_nm[:] = 0.0
         self._tau_steps = 0
@@ -283,6 +319,7 @@ class SimulatedRobot:
         m, d = self.model, self.data
         mujoco.mj_resetData(m, d)
         self._outside_xfrc[:] = 0.0
+        self._outside_any = False
         if qpos is None:
             d.qpos[:] = start_qpos(self._config, m)
             self._start_rod_from_vertical()
@@ -303,6 +340,8 @@ class SimulatedRobot:
         self._tilt_sensor.record(d.qpos[self._ix.pendulum_qpos])
         mujoco.mj_step1(m, d)
         self._stage1_current = True
+        if self._native_ok:  # the addresses of this reset's arrays (_last_tau_nm, the sensor's)
+            self._native = _NativeCycle.of(self)
 
     def _start_rod_from_vertical(self) -> None:
         """Set the hinge angles so that the rod starts at the configured tilt from *vertical*
@@ -362,7 +401,7 @@ class SimulatedRobot:
 
     def external_joint_torque_into(self, out: np.ndarray) -> np.ndarray:
         """`truth().tau_ext_true_nm` written into `out` (n,); returns `out`."""
-        if not self._forces and not self._outside_xfrc.any():
+        if not self._forces and not self._outside_nonzero():
             out[:] = 0.0
             return out
         out[:] = self._external_joint_torque()
@@ -477,7 +516,17 @@ class SimulatedRobot:
         self._tilt_sensor.record(self._hinge_qpos)
 
     def _warm_up_kernels(self, k: _KernelState) -> None:
-        """Load the three kernels for the arguments `_physics_step_compiled` passes (not run)."""
+        """Load the kernels for the arguments `_physics_step_compiled` and
+        `_physics_cycle_native` pass (not run)."""
+        nc = self._native
+        if nc is not None:
+            warm_up(nc.kernel, nc.pack, nc.state, self._target_start, nc.noise, nc.no_forces)
+            n = self._n
+            warm_up(nc.read_frame, nc.pack, nc.state, np.zeros(2 + 3 * n), np.zeros(n))
+            frozen = np.zeros(n)
+            frozen.flags.writeable = False  # commands may hand out read-only arrays
+            for q in (np.zeros(n), frozen):
+                warm_up(nc.write_target, nc.pack, q, np.zeros(n), np.zeros(n))
         warm_up(
             k.setpoint_and_acceleration,
             self._qqd_meas, self._qqd_std, k.joints, self._joint_noise_fused, self._cycle_step,
@@ -492,6 +541,38 @@ class SimulatedRobot:
                 k.link_sum, self._last_tau_nm, k.armature, k.qacc_plant, k.damper, k.no_friction,
                 self._link_nm, self._tau_sum_nm,
             )  # fmt: skip
+
+    def _physics_cycle_native(self, nc: _NativeCycle, count: int) -> None:
+        """`wait_for_next_cycle`'s period: the start (sums zeroed, the outside wrench taken),
+        `count` physics steps, the closing mj_step1 and `_check_state` in one kernel call
+        (`kernels.physics_cycle`): the same operations as the numpy path's, the cycle's encoder /
+        velocity normals drawn at once beforehand (the same numbers as the per-step draws: the
+        generator's normals are sequential)."""
+        state = nc.state
+        state[:] = (self._cycle_step, self._stage1_current, 0, 0, count, 1, 1, 0)
+        noise = nc.noise[:count]
+        if nc.noise_width:
+            self._rng.standard_normal(out=noise)
+        forces = nc.no_forces
+        if self._forces:  # their current values (the caller may have changed them in place)
+            forces = np.array(
+                [[f.body_id, *f.force_world_n, *f.point_body_m] for f in self._forces.values()]
+            )
+            self._xfrc_dirty = True  # as `_apply_external_forces` leaves it
+        kernel, pack, start = nc.kernel, nc.pack, self._target_start
+        status = kernel(pack, state, start, noise, forces)
+        while status == nc.motor_side:  # this step's friction rows are not the usual block
+            link = np.add(self._last_tau_nm, self._motor_side(self.data), out=self._link_nm)
+            self._tau_sum_nm += link
+            self._tilt_sensor.record(self._hinge_qpos)
+            state[nc.step_index] += 1
+            status = kernel(pack, state, start, noise, forces)
+        self._cycle_step, stage1, self._tau_steps = state[:3].tolist()
+        self._stage1_current = bool(stage1)
+        self._outside_any = bool(state[nc.outside_any_index])
+        if status != nc.done:
+            self._check_state()  # raises
+            raise SimulationError(f"plant: the compiled cycle failed ({status})")
 
     def _physics_step_compiled(self, k: _KernelState) -> None:
         """`_physics_step` with its arithmetic in three numba kernels (the same operations)."""
@@ -589,13 +670,18 @@ class SimulatedRobot:
         d = self.data
         qfrc = self._qfrc_ext
         qfrc[:] = 0.0
-        if not self._forces and not self._outside_xfrc.any():
+        if not self._forces and not self._outside_nonzero():
             return qfrc[self._ix.arm_dof]  # no wrench: what the loop below would return
         wrenches = self._total_wrenches(out=self._wrench_buf)
         for body in np.nonzero(np.any(wrenches != 0.0, axis=1))[0]:
             b = int(body)
             mujoco.mj_applyFT(self.model, d, wrenches[b, :3], wrenches[b, 3:], d.xipos[b], b, qfrc)
         return qfrc[self._ix.arm_dof]
+
+    def _outside_nonzero(self) -> bool:
+        """`_outside_xfrc.any()` (known after a compiled cycle or a reset, else computed)."""
+        known = self._outside_any
+        return bool(self._outside_xfrc.any()) if known is None else known
 
     def _check_state(self) -> None:
         d = self.data
@@ -700,3 +786,138 @@ def true_obstacle_distance_m(robot: SimulatedRobot) -> float:
     """Signed distance between the arm's link geoms (links 2..n) and obstacle 0 in the plant
     (ground truth, for metrics and the live summary only)."""
     return robot.true_obstacle_distance_m()
+
+
+@dataclass(frozen=True, eq=False)
+class _NativeCycle:
+    """`kernels.physics_cycle` and its arguments: the int64 pack of libmujoco's functions, the
+    mjModel* / mjData* and the addresses of the arrays it works on (owned by the plant, its joint
+    controller and its tilt sensor, which outlive it; rebuilt at every `reset`), its state, and
+    the buffer of the cycle's normals."""
+
+    kernel: Any
+    pack: np.ndarray
+    state: np.ndarray
+    noise: np.ndarray  # (steps per cycle, noise_width)
+    noise_width: int
+    done: int
+    motor_side: int
+    step_index: int
+    tau_steps_index: int
+    outside_any_index: int
+    read_frame: Any  # kernels.read_frame (the fused `read`)
+    write_target: Any  # kernels.write_target (`write`)
+    no_forces: np.ndarray  # (0, 7)
+    wrenches: bool  # whether the kernel's scripted wrenches equal numpy's here (else per step)
+    keep: tuple[object, ...]  # what the pack points into
+
+    @staticmethod
+    def possible(robot: SimulatedRobot) -> bool:
+        """Whether the compiled cycle applies: libmujoco's functions and mjData's layout found,
+        the joint sensors' addresses contiguous, and (realistic plant) `MotorSideTorque`'s fast
+        path (else the per-step path)."""
+        from nullspace_balance.native import function_address, mujoco_c
+        from nullspace_balance.sim.data_layout import data_layout
+
+        if mujoco_c() is None or data_layout() is None:
+            return False
+        if function_address("mj_inverseSkip") is None:
+            return False
+        if robot.model.nu != robot._n:
+            return False
+        return not robot._realistic or robot._motor_side.fast
+
+    @staticmethod
+    def of(robot: SimulatedRobot) -> _NativeCycle:
+        """The pack for `robot`'s current arrays (`possible(robot)` holds)."""
+        from nullspace_balance.native import address, function_address, mujoco_c
+        from nullspace_balance.sim import kernels as kn
+        from nullspace_balance.sim.data_layout import data_layout
+
+        mj, layout, k = mujoco_c(), data_layout(), robot._kernel_state
+        assert mj is not None and layout is not None and k is not None
+        n, d, noise = robot._n, robot.data, robot._noise
+        sensor = robot._tilt_sensor
+        enc_on, vel_on = noise.encoder_std_rad != 0.0, noise.velocity_std_rad_s != 0.0
+        arrays = {
+            kn.A_ENC: robot._encoder,
+            kn.A_VEL: robot._velocity,
+            kn.A_QQD: robot._qqd_meas,
+            kn.A_QQD_STD: robot._qqd_std,
+            kn.A_DIFF: robot._diff,
+            kn.A_Q_D: robot._q_d,
+            kn.A_QD_D: robot._qd_d,
+            kn.A_GAINS: k.gains,
+            kn.A_INTEGRAL: k.integral,
+            kn.A_NOM_QPOS_ARM: k.qpos_arm,
+            kn.A_NOM_QVEL_ARM: k.qvel_arm,
+            kn.A_NOM_QACC: k.qacc,
+            kn.A_NOM_QFRC_ARM: k.qfrc_inverse_arm,
+            kn.A_TAU_MAX: k.tau_max,
+            kn.A_TAU: robot._last_tau_nm,
+            kn.A_CTRL: robot._ctrl,
+            kn.A_TAU_CMD_SUM: robot._tau_cmd_sum_nm,
+            kn.A_TAU_SUM: robot._tau_sum_nm,
+            kn.A_LINK: robot._link_nm,
+            kn.A_ARMATURE: k.armature if robot._realistic else np.zeros(n),
+            kn.A_QACC_ARM: k.qacc_plant if robot._realistic else np.zeros(n),
+            kn.A_DAMPER_ARM: k.damper if robot._realistic else np.zeros(n),
+            kn.A_HINGE: robot._hinge_qpos,
+            kn.A_RING: sensor.ring,
+            kn.A_RING_COUNT: sensor.count,
+            kn.A_QPOS: d.qpos,
+            kn.A_QVEL: d.qvel,
+            kn.A_QACC: d.qacc,
+            kn.A_XFRC: d.xfrc_applied,
+            kn.A_OUTSIDE_XFRC: robot._outside_xfrc,
+            kn.A_XPOS: d.xpos,
+            kn.A_XMAT: d.xmat,
+            kn.A_XIPOS: d.xipos,
+            kn.A_READ_STD: robot._read_std,
+            kn.A_TORQUE_OFFSET: np.ascontiguousarray(robot.imperfections.torque_offset_nm, float),
+            kn.A_TILT_OFFSET: np.array([noise.tilt_offset_rad]),
+            kn.A_PERIOD: np.array([robot._steps_per_cycle * robot._dt]),  # _period_changed's
+        }
+        pack = np.zeros(kn.A_SIZE, dtype=np.int64)
+        for slot, array in arrays.items():
+            if not array.flags.c_contiguous:
+                raise SimulationError(f"plant: compiled cycle array {slot} is not contiguous")
+            pack[slot] = array.ctypes.data
+        pack[kn.A_STEP1], pack[kn.A_STEP2] = mj.step1, mj.step2
+        inverse_skip = function_address("mj_inverseSkip")
+        assert inverse_skip is not None
+        pack[kn.A_INVERSE] = inverse_skip
+        pack[kn.A_M], pack[kn.A_D] = address(robot.model), address(d)
+        pack[kn.A_JM], pack[kn.A_JD] = address(k.model), address(k.data)
+        pack[kn.A_N], pack[kn.A_STEPS] = n, robot._steps_per_cycle
+        pack[kn.A_ENC_ON], pack[kn.A_VEL_ON] = enc_on, vel_on
+        pack[kn.A_FF], pack[kn.A_REALISTIC] = k.velocity_feedforward, robot._realistic
+        pack[kn.A_FRICTION_ROWS], pack[kn.A_DOF0] = k.friction_rows, k.dof0
+        pack[kn.A_NV_NOMINAL] = k.qacc.shape[0]
+        pack[kn.A_NQ], pack[kn.A_NV] = robot.model.nq, robot.model.nv
+        pack[kn.A_OFF_NE], pack[kn.A_OFF_NF], pack[kn.A_OFF_EFC] = (
+            layout.ne, layout.nf, layout.efc_force
+        )  # fmt: skip
+        pack[kn.A_OFF_WARNING] = layout.warning_number
+        pack[kn.A_WARNING_STRIDE] = layout.warning_stride
+        pack[kn.A_N_WARNINGS] = layout.n_warnings
+        pack[kn.A_RING_LEN] = sensor.ring.shape[0]
+        pack[kn.A_NBODY] = robot.model.nbody
+        width = n * (int(enc_on) + int(vel_on))
+        return _NativeCycle(
+            kn.physics_cycle,
+            pack,
+            np.zeros(kn.S_SIZE, dtype=np.int64),
+            np.zeros((robot._steps_per_cycle, width)),
+            width,
+            kn.CYCLE_DONE,
+            kn.CYCLE_MOTOR_SIDE,
+            kn.S_K,
+            kn.S_TAU_STEPS,
+            kn.S_OUTSIDE_ANY,
+            kn.read_frame,
+            kn.write_target,
+            np.zeros((0, 7)),
+            kn.matvec3_matches_numpy(),
+            (tuple(arrays.values()), robot.model, d, k.model, k.data),
+        )
