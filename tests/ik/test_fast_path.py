@@ -8,6 +8,7 @@ step to 1e-10 on random problems and on frames recorded from closed-loop runs.
 
 from __future__ import annotations
 
+import copy
 from ctypes import c_int
 from dataclasses import dataclass
 
@@ -224,8 +225,9 @@ def _record(
     monkeypatch: pytest.MonkeyPatch, scenario: str, duration_s: float, robot: str
 ) -> list[_Frame]:
     """Every IK step of a short closed-loop run. General path: the inputs `IkSolver.solve` got.
-    Preallocated path (stateless RowWriter subtasks only): the rows recomputed at the step's
-    configuration by the general code (`MainTask.rows`, `rows`, `JointStepBounds`)."""
+    Preallocated path: the rows recomputed at the step's configuration by the general code
+    (`MainTask.rows`, `JointStepBounds`, the `rows` of copies of the subtasks taken before the
+    step, so that a stateful one is stepped once)."""
     from nullspace_balance.scenarios.base import RunRequest
     from nullspace_balance.scenarios.catalogue import get_scenario
 
@@ -241,6 +243,7 @@ def _record(
     def record_step(self, q, task, stack, frame, x_d, xd_dot, tau_ext=None, obstacles=None):  # type: ignore[no-untyped-def]
         before = len(general)
         q0, x0, v0 = q.copy(), np.array(x_d, dtype=float), np.array(xd_dot, dtype=float)
+        twins = copy.deepcopy(list(stack))  # a stateful subtask (touch) steps once per step
         result = step(self, q, task, stack, frame, x_d, xd_dot, tau_ext, obstacles)
         if len(general) > before:
             frames.append(_Frame(*general[-1], result, False))
@@ -250,7 +253,7 @@ def _record(
         rows = task.rows(kin, x0, v0)
         measured = None if obstacles is None else obstacles(frame.t_s)
         ctx = SubtaskContext(frame.t_s, q0, kin, frame, self.sample_time_s, tau_ext, measured)
-        conditions = [c for c in (s.rows(ctx) for s in stack) if c is not None]
+        conditions = [c for c in (s.rows(ctx) for s in twins) if c is not None]
         lo, hi = self.bounds(q0)
         frames.append(_Frame(rows.J_main, rows.dx_main, conditions, lo, hi, result, True))
         return result
@@ -279,10 +282,8 @@ def test_recorded_frames_equal_reference(
         ref = reference_step(f.J, f.dx, f.conditions, f.lo, f.hi, settings)
         _assert_same(f.step, ref, atol=1e-10)
     preallocated = sum(f.preallocated for f in frames)
-    if scenario == "stabilize":
-        assert preallocated == len(frames)  # the default stack runs preallocated
-    else:
-        assert preallocated < len(frames)  # touch, command, avoid: the general path
+    assert preallocated == len(frames)  # every subtask of the stack factory is a RowWriter
+    if scenario != "stabilize":
         names = {c.name for f in frames for c in f.conditions}
         assert {"touch", "command", "avoid"} <= {n.split("_")[0] for n in names}, names
 

@@ -240,3 +240,95 @@ def test_avoidance_gives_one_row_per_near_obstacle(kin: ArmKinematics) -> None:
         for b, a in zip(before, after, strict=True):
             if b < 0.15:
                 assert a > b
+
+
+def _expected_rows(
+    subtask: object, ctx: SubtaskContext, n_rows: int
+) -> tuple[np.ndarray, np.ndarray]:
+    """w A, w a of `rows` padded with zero rows to the RowWriter's row count (inactive: zeros)."""
+    wA, wa = np.zeros((n_rows, 7)), np.zeros(n_rows)
+    cond = subtask.rows(ctx)  # type: ignore[attr-defined]
+    if cond is not None:
+        k = cond.A.shape[0]
+        wA[:k] = cond.A * cond.weight
+        wa[:k] = cond.a * cond.weight
+    return wA, wa
+
+
+def test_every_subtask_writes_the_rows_of_its_condition(kin: ArmKinematics) -> None:
+    """The preallocated path (`write_rows`) of each subtask of the stack factory, plain and wrapped,
+    active and inactive, equals w A, w a of its `rows` (zero rows where it has none), to 1e-10;
+    a stateful subtask (touch's low-pass) is compared on a twin fed the same steps."""
+    from nullspace_balance.ik.subtasks import (
+        CollisionAvoidance,
+        PausedWhileDeviceActive,
+        YieldToAvoidance,
+    )
+
+    idx = ModelIndex.of(kin.model)
+    body = kin.model.body("link4").id
+    rng = np.random.default_rng(4)
+    teach = ScriptedDevice("teach", lambda t: np.array([0.0, 0.1, 0.02, 0.1, 0, 0]), stop_s=1.3)
+    silent = ScriptedDevice("silent", lambda t: np.zeros(6), start_s=10.0)
+
+    def make() -> list[object]:
+        touch = TouchYield(np.full(7, 0.01), 0.5, 2.0, smoothing_s=0.02)
+        return [
+            MinimumNorm(0.3),
+            HeightHold(z0_m=1.0, weight=0.5, gain=0.2),
+            JointLimitAvoidance(idx.q_min_rad, idx.q_max_rad, weight=0.2),
+            CollisionAvoidance(0.15, 100.0, 0.3),
+            CommandedFrameMotion(teach, body, 3.0, 0.1),
+            CommandedFrameMotion(teach, body, 3.0, 0.1, mask=(0, 2, 4)),
+            YieldToAvoidance(CommandedFrameMotion(teach, body, 3.0, 0.1), 0.15, floor=0.8),
+            touch,
+            YieldToAvoidance(
+                PausedWhileDeviceActive(
+                    TouchYield(np.full(7, 0.01), 0.5, 2.0, smoothing_s=0.02), teach, 0.1
+                ),
+                0.15,
+            ),
+            PausedWhileDeviceActive(TouchYield(np.full(7, 0.02), 0.3, 1.0), silent, 0.1),
+        ]
+
+    written, twins = make(), make()
+    q0 = _home(kin)
+    kin.update(q0)
+    elbow = kin.data.xpos[body].copy()
+    for i in range(60):
+        q = q0 + 0.05 * rng.standard_normal(7)
+        t_s = 1.0 + 0.006 * i  # the teach device falls silent at 1.3 s
+        tau = None if i % 7 == 3 else 3.0 * rng.standard_normal(7)
+        offsets = [0.5, 0.2, 0.135, 0.11][i % 4]
+        obstacles = None if i % 5 == 4 else [elbow + np.array([0.0, offsets, 0.0])]
+        if i % 6 == 5:
+            obstacles = [elbow + np.array([0.0, 0.13, 0.0]), elbow + np.array([0.0, -0.2, 0.1])]
+        ctx = _ctx(kin, q, t_s, tau, obstacles)
+        for s, twin in zip(written, twins, strict=True):
+            k = s.row_count(7)  # type: ignore[attr-defined]
+            wA, wa = np.full((k, 7), np.nan), np.full(k, np.nan)
+            s.write_rows(ctx, wA, wa)  # type: ignore[attr-defined]
+            eA, ea = _expected_rows(twin, ctx, k)
+            np.testing.assert_allclose(wA, eA, rtol=1e-10, atol=1e-14, err_msg=twin.name)  # type: ignore[attr-defined]
+            np.testing.assert_allclose(wa, ea, rtol=1e-10, atol=1e-14, err_msg=twin.name)  # type: ignore[attr-defined]
+            assert getattr(s, "last_factor", 1.0) == getattr(twin, "last_factor", 1.0)
+
+
+def test_wrappers_of_a_plain_subtask_take_the_general_path() -> None:
+    """A wrapper is a RowWriter only around a subtask with `write_weighted_rows`."""
+    from nullspace_balance.ik.subtasks import PausedWhileDeviceActive, YieldToAvoidance
+
+    class Plain:
+        name = "plain"
+
+        def reset(self) -> None:
+            """Stateless."""
+
+        def rows(self, ctx: SubtaskContext) -> None:
+            return None
+
+    silent = ScriptedDevice("silent", lambda t: np.zeros(6), start_s=10.0)
+    for wrapper in (YieldToAvoidance(Plain(), 0.15), PausedWhileDeviceActive(Plain(), silent, 0.1)):
+        assert getattr(wrapper, "write_rows", None) is None
+        assert getattr(wrapper, "row_count", None) is None
+    assert callable(YieldToAvoidance(MinimumNorm(), 0.15).__dict__.get("write_rows")) is False

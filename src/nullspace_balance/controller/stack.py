@@ -72,6 +72,7 @@ def build_stack(
                 influence_m=c.avoidance_influence_m,
                 weight=c.avoidance_weight,
                 rate=c.avoidance_rate,
+                max_obstacles=len(kinematics.index.obstacle_mocaps),
             )
         )
     user: list[Subtask] = []

@@ -3,6 +3,13 @@
 A subtask is any object with a `name` and `rows(context) -> LinearCondition | None`; `None` means
 "inactive this step" (e.g. a stale device or an obstacle beyond the influence distance). The stack is
 a plain list, so new interaction types are new classes, nothing else changes.
+
+Every subtask of this module is also a `RowWriter` (the preallocated hot path of `ik.stepper`):
+a fixed number of rows per stack, written in place each step. A subtask that is inactive this
+step (stale device, no estimate, obstacle beyond d0, paused) writes zero rows, which add nothing
+to H = W'W and g = -Ws W (the same QP as leaving them out, to the summation order's round-off).
+The wrappers (`YieldToAvoidance`, `PausedWhileDeviceActive`) are RowWriters when their inner
+subtask has `write_weighted_rows`.
 """
 
 from __future__ import annotations
@@ -10,9 +17,11 @@ from __future__ import annotations
 from dataclasses import dataclass, field
 from typing import Protocol
 
+import mujoco
 import numpy as np
 
 from nullspace_balance.devices.base import Device, fresh_value
+from nullspace_balance.errors import IkInputError
 from nullspace_balance.ik.distance import ObstacleDistance
 from nullspace_balance.ik.kinematics import ArmKinematics
 from nullspace_balance.ik.linear import LinearCondition
@@ -75,6 +84,27 @@ class RowWriter(Protocol):
     def write_rows(self, ctx: SubtaskContext, wA_out: np.ndarray, wa_out: np.ndarray) -> None:
         """Write w A and w a of this step."""
         ...
+
+
+class WeightedRowWriter(RowWriter, Protocol):
+    """A RowWriter that a wrapper can scale: `write_weighted_rows` writes weight A and weight a
+    (True) or nothing (False: inactive this step, the caller zeroes the rows); the values of
+    `rows` with its condition's weight replaced by `weight`. It updates any state as `rows` does
+    (call one of the two per step, not both)."""
+
+    weight: float
+
+    def write_weighted_rows(
+        self, ctx: SubtaskContext, wA_out: np.ndarray, wa_out: np.ndarray, weight: float
+    ) -> bool:
+        """Write weight A and weight a of this step (True) or nothing (False: inactive)."""
+        ...
+
+
+def _zero_rows(wA_out: np.ndarray, wa_out: np.ndarray) -> None:
+    """An inactive subtask's rows: zeros (they add nothing to H and g)."""
+    wA_out.fill(0.0)
+    wa_out.fill(0.0)
 
 
 def _identity(cache: dict[int, np.ndarray], n: int) -> np.ndarray:
@@ -223,6 +253,11 @@ class CommandedFrameMotion:
     # the rows of `mask`: a slice when they are one ascending run (a view, no gather), else a list
     _rows: slice | list[int] = field(init=False, repr=False)
 
+    # the (6, nv) buffer of mj_jacBody for the preallocated path, one per model size
+    _jacobians: dict[int, np.ndarray] = field(
+        default_factory=dict, init=False, repr=False, compare=False
+    )
+
     def __post_init__(self) -> None:
         mask = list(self.mask)
         run = bool(mask) and mask == list(range(mask[0], mask[0] + len(mask)))
@@ -240,6 +275,34 @@ class CommandedFrameMotion:
         else:
             dx = np.asarray(twist, dtype=float)[rows] * ctx.sample_time_s
         return LinearCondition.from_owned_arrays(J_m, dx, self.weight, self.name)
+
+    rows_constant = False
+
+    def row_count(self, n_joints: int) -> int:
+        return len(self.mask)
+
+    def write_rows(self, ctx: SubtaskContext, wA_out: np.ndarray, wa_out: np.ndarray) -> None:
+        self.write_weighted_rows(ctx, wA_out, wa_out, float(self.weight))
+
+    def write_weighted_rows(
+        self, ctx: SubtaskContext, wA_out: np.ndarray, wa_out: np.ndarray, weight: float
+    ) -> bool:
+        kin = ctx.kin
+        m = kin.model
+        jac = self._jacobians.get(m.nv)
+        if jac is None:
+            jac = self._jacobians[m.nv] = np.zeros((6, m.nv))
+        mujoco.mj_jacBody(m, kin.data, jac[:3], jac[3:], self.body_id)
+        rows = self._rows
+        # = body_jacobian(body_id)[rows] * weight (the arm's columns of the same values)
+        np.multiply(jac[rows][:, kin._dof_index], weight, out=wA_out)
+        twist = fresh_value(self.device, ctx.t_s, self.timeout_s)
+        if twist is None:
+            wa_out.fill(0.0)  # zeros * weight
+        else:
+            np.multiply(np.asarray(twist, dtype=float)[rows], ctx.sample_time_s, out=wa_out)
+            wa_out *= weight
+        return True
 
 
 def deadband(values: np.ndarray, width: float) -> np.ndarray:
@@ -275,6 +338,7 @@ class TouchYield:
         self.last_tau_ext_nm = np.zeros_like(self.gains_rad_per_nm)
         self._a = np.zeros_like(self.gains_rad_per_nm)
         self._identities: dict[int, np.ndarray] = {}
+        self._scratch: np.ndarray | None = None
 
     def reset(self) -> None:
         """Clear the low-passed yield and the last estimate."""
@@ -294,6 +358,43 @@ class TouchYield:
             _identity(self._identities, n), self._a.copy(), self.weight, self.name
         )
 
+    rows_constant = False
+
+    def row_count(self, n_joints: int) -> int:
+        return n_joints
+
+    def write_rows(self, ctx: SubtaskContext, wA_out: np.ndarray, wa_out: np.ndarray) -> None:
+        if not self.write_weighted_rows(ctx, wA_out, wa_out, float(self.weight)):
+            _zero_rows(wA_out, wa_out)
+
+    def write_weighted_rows(
+        self, ctx: SubtaskContext, wA_out: np.ndarray, wa_out: np.ndarray, weight: float
+    ) -> bool:
+        tau_ext = ctx.tau_ext_nm
+        if tau_ext is None:
+            return False
+        self.last_tau_ext_nm = tau_ext
+        # `rows`' operations in the same order, into a scratch buffer (bit for bit)
+        buf = self._scratch
+        if buf is None or buf.shape != (2, *self._a.shape):
+            buf = self._scratch = np.empty((2, *self._a.shape))
+        band, tmp = buf[0], buf[1]
+        np.abs(tau_ext, out=band)
+        band -= self.deadband_nm
+        np.maximum(band, 0.0, out=band)
+        np.sign(tau_ext, out=tmp)
+        np.multiply(tmp, band, out=band)  # deadband(tau_ext)
+        np.negative(self.gains_rad_per_nm, out=tmp)
+        np.multiply(tmp, band, out=band)  # target
+        alpha = ctx.sample_time_s / (self.smoothing_s + ctx.sample_time_s)
+        a = self._a
+        np.subtract(band, a, out=tmp)
+        tmp *= alpha
+        np.add(a, tmp, out=a)  # in place: `rows` hands out copies of it
+        np.multiply(_identity(self._identities, ctx.q_rad.shape[0]), weight, out=wA_out)
+        np.multiply(a, weight, out=wa_out)
+        return True
+
 
 class CollisionAvoidance:
     """Collision avoidance by self motion (eq. 26-28), one row per obstacle closer than d0.
@@ -305,10 +406,15 @@ class CollisionAvoidance:
 
     name = "avoid"
 
-    def __init__(self, influence_m: float, weight: float, rate: float) -> None:
+    def __init__(
+        self, influence_m: float, weight: float, rate: float, max_obstacles: int = 3
+    ) -> None:
         self.influence_m = influence_m
         self.weight = weight
         self.rate = rate
+        # the preallocated path's rows: one per obstacle the tracker may report (the model's
+        # obstacle spheres; `ObstacleDistanceQuery` refuses more); zero rows for inactive ones
+        self.max_obstacles = int(max_obstacles)
 
     def reset(self) -> None:
         """Stateless."""
@@ -331,6 +437,38 @@ class CollisionAvoidance:
             np.array(A_rows), np.array(a_rows), self.weight, self.name
         )
 
+    rows_constant = False
+
+    def row_count(self, n_joints: int) -> int:
+        return self.max_obstacles
+
+    def write_rows(self, ctx: SubtaskContext, wA_out: np.ndarray, wa_out: np.ndarray) -> None:
+        obstacles = ctx.obstacles
+        if obstacles is None:
+            _zero_rows(wA_out, wa_out)
+            return
+        if len(obstacles) > self.max_obstacles:
+            raise IkInputError(
+                f"CollisionAvoidance: {len(obstacles)} obstacles, rows for at most "
+                f"{self.max_obstacles} (max_obstacles)"
+            )
+        d0 = self.influence_m
+        w = float(self.weight)
+        rate = self.rate
+        i = 0
+        for r in obstacles:
+            if r.distance_m >= d0:
+                continue
+            dV_dd = r.distance_m - d0
+            V = 0.5 * dV_dd**2
+            row = wA_out[i]
+            np.multiply(r.gradient_1_per_rad, dV_dd, out=row)
+            row *= w
+            wa_out[i] = (-rate * V) * w
+            i += 1
+        wA_out[i:] = 0.0
+        wa_out[i:] = 0.0
+
 
 class YieldToAvoidance:
     """Safety before interaction: scales a user-driven subtask (command, touch) down while an
@@ -345,9 +483,10 @@ class YieldToAvoidance:
         self.floor = floor
         self.name = f"{inner.name}_yielding"
         self.last_factor = 1.0
+        _wrap_row_writer(self, inner)
 
     def __getattr__(self, attribute: str) -> object:
-        return getattr(self.inner, attribute)  # e.g. TouchYield.last_tau_ext_nm
+        return _forward(self, attribute)  # e.g. TouchYield.last_tau_ext_nm
 
     def reset(self) -> None:
         """Reset the wrapped subtask."""
@@ -365,6 +504,18 @@ class YieldToAvoidance:
             condition.A, condition.a, condition.weight * self.last_factor, self.name
         )
 
+    def write_weighted_rows(
+        self, ctx: SubtaskContext, wA_out: np.ndarray, wa_out: np.ndarray, weight: float
+    ) -> bool:
+        """The inner rows with `weight` scaled by this step's factor (see `rows`)."""
+        d, d0 = ctx.nearest_obstacle_m, self.influence_m
+        factor = min(1.0, max(0.0, (d - self.floor * d0) / ((1.0 - self.floor) * d0)))
+        self.last_factor = factor
+        if factor != 1.0:
+            weight = weight * factor
+        inner: WeightedRowWriter = self.inner  # type: ignore[assignment]
+        return inner.write_weighted_rows(ctx, wA_out, wa_out, weight)
+
 
 class PausedWhileDeviceActive:
     """Pauses a subtask while a device is in use: e.g. touch while the teach device jogs the elbow.
@@ -379,9 +530,10 @@ class PausedWhileDeviceActive:
         self.device = device
         self.timeout_s = timeout_s
         self.name = f"{inner.name}_paused_by_{device.name}"
+        _wrap_row_writer(self, inner)
 
     def __getattr__(self, attribute: str) -> object:
-        return getattr(self.inner, attribute)
+        return _forward(self, attribute)
 
     def reset(self) -> None:
         """Reset the wrapped subtask."""
@@ -391,3 +543,45 @@ class PausedWhileDeviceActive:
         if fresh_value(self.device, ctx.t_s, self.timeout_s) is not None:
             return None
         return self.inner.rows(ctx)
+
+    def write_weighted_rows(
+        self, ctx: SubtaskContext, wA_out: np.ndarray, wa_out: np.ndarray, weight: float
+    ) -> bool:
+        """Nothing while the device is fresh (paused), else the inner rows (see `rows`)."""
+        if fresh_value(self.device, ctx.t_s, self.timeout_s) is not None:
+            return False
+        inner: WeightedRowWriter = self.inner  # type: ignore[assignment]
+        return inner.write_weighted_rows(ctx, wA_out, wa_out, weight)
+
+
+# the RowWriter attributes a wrapper has only when its inner subtask can be scaled: never forwarded
+_ROW_WRITER_ATTRIBUTES = frozenset(("write_rows", "row_count", "rows_constant"))
+
+
+def _forward(wrapper: object, attribute: str) -> object:
+    """A wrapper's attribute lookup falling back to its inner subtask (not for dunders, `inner`
+    itself, or the RowWriter attributes, which the wrapper sets or lacks on its own)."""
+    if attribute.startswith("__") or attribute == "inner":
+        raise AttributeError(attribute)
+    inner = wrapper.__dict__.get("inner")
+    if inner is None or attribute in _ROW_WRITER_ATTRIBUTES:
+        raise AttributeError(attribute)
+    return getattr(inner, attribute)
+
+
+def _wrap_row_writer(wrapper: YieldToAvoidance | PausedWhileDeviceActive, inner: Subtask) -> None:
+    """Make `wrapper` a RowWriter (instance attributes) when `inner` has `write_weighted_rows`."""
+    if not all(
+        callable(getattr(inner, a, None))
+        for a in ("write_weighted_rows", "write_rows", "row_count")
+    ):
+        return
+    scaled: WeightedRowWriter = inner  # type: ignore[assignment]
+    wrapper.__dict__["rows_constant"] = False
+    wrapper.__dict__["row_count"] = scaled.row_count
+
+    def write_rows(ctx: SubtaskContext, wA_out: np.ndarray, wa_out: np.ndarray) -> None:
+        if not wrapper.write_weighted_rows(ctx, wA_out, wa_out, float(scaled.weight)):
+            _zero_rows(wA_out, wa_out)
+
+    wrapper.__dict__["write_rows"] = write_rows
