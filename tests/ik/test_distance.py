@@ -155,3 +155,37 @@ def test_reused_query_equals_fresh_one_along_a_sweep(kin: ArmKinematics) -> None
         np.testing.assert_array_equal(got.p_world_obstacle_m, fresh.p_world_obstacle_m)
         active += got.active
     assert 5 < active < 40  # in and out of the influence distance
+
+
+def test_compiled_query_equals_the_bindings_path(kin: ArmKinematics, kernels: str) -> None:
+    """`ObstacleDistanceQuery` on the numba kernel (libmujoco called directly) gives the bindings
+    path's distances, witness points, geoms and bodies bit for bit and its gradient to round-off,
+    for one to three obstacles in and out of reach, penetrating, and with a non-finite position;
+    the "python" setting keeps the bindings path."""
+    geoms = kin.index.arm_geoms[1:]
+    plain = ObstacleDistanceQuery(kin, geoms, distmax_m=0.15)
+    query = ObstacleDistanceQuery(kin, geoms, distmax_m=0.15, kernels=kernels)
+    assert (query._kernel is not None) == (kernels == "numba")
+    rng = np.random.default_rng(3)
+    q0 = kin.q_rad.copy()
+    elbow = kin.data.xpos[kin.model.body("link4").id].copy()
+    active = 0
+    for i in range(120):
+        kin.update(q0 + 0.2 * rng.standard_normal(q0.size))
+        positions = elbow + rng.uniform(-0.2, 0.2, (1 + i % 3, 3))
+        if i % 11 == 5:
+            positions[-1, 1] = np.nan
+        if i % 4 == 0:
+            positions.setflags(write=False)  # as a tracker hands its samples out
+        want = plain(positions)
+        got = query(list(positions) if i % 5 == 1 else positions)
+        assert len(got) == len(want)
+        for a, b in zip(got, want, strict=True):
+            assert (a.distance_m, a.robot_geom, a.robot_body, a.active) == (
+                b.distance_m, b.robot_geom, b.robot_body, b.active
+            )  # fmt: skip
+            np.testing.assert_array_equal(a.p_world_robot_m, b.p_world_robot_m)
+            np.testing.assert_array_equal(a.p_world_obstacle_m, b.p_world_obstacle_m)
+            np.testing.assert_allclose(a.gradient_1_per_rad, b.gradient_1_per_rad, atol=1e-14)
+            active += a.active
+    assert active > 20

@@ -12,7 +12,10 @@ penetration (d < 0) the two surface points cross over, so n = sign(d) (p_robot -
 is used, which stays correct even with the obstacle center inside the link. Cost: about 1 us per
 geom pair plus one mj_kinematics + mj_comPos; one call with 7 links measured at ~22 us for one
 obstacle and ~58 us for three (Python loop over the pairs dominates). `ObstacleDistanceQuery`
-resolves the addresses and allocates the buffers once, for the controller's per-step call.
+resolves the addresses and allocates the buffers once, for the controller's per-step call; with
+`kernels="numba"` (`[performance] kernels`) the whole query is one numba kernel calling libmujoco
+directly (`ik.distance_kernels`: the same distances and witness points bit for bit, dd/dq to
+round-off), ~6 us for one obstacle instead of ~21 us.
 """
 
 from __future__ import annotations
@@ -20,12 +23,15 @@ from __future__ import annotations
 import math
 from collections.abc import Sequence
 from dataclasses import dataclass
+from typing import Any
 
 import mujoco
 import numpy as np
 
 from nullspace_balance.errors import NullspaceBalanceError
 from nullspace_balance.ik.kinematics import ArmKinematics
+from nullspace_balance.kernels import use_numba, warm_up
+from nullspace_balance.native import address, function_address, mujoco_c
 
 _MIN_WITNESS_SEPARATION_M = 1e-9
 
@@ -72,6 +78,7 @@ class ObstacleDistanceQuery:
         kin: ArmKinematics,
         robot_geoms: Sequence[int] | np.ndarray | None = None,
         distmax_m: float = 0.15,
+        kernels: str = "python",
     ) -> None:
         ix = kin.index
         self._kin = kin
@@ -86,6 +93,52 @@ class ObstacleDistanceQuery:
         self._fromto = np.zeros(6)
         self._best_fromto = np.zeros(6)
         self._jac_p = np.zeros((3, kin.model.nv))
+        # `[performance] kernels`: the whole query in one numba kernel calling libmujoco
+        # (`ik.distance_kernels`), or None (the bindings' calls below)
+        self._kernel: Any = None
+        if use_numba(kernels) and mujoco_c() is not None:
+            self._init_kernel()
+
+    def _init_kernel(self) -> None:
+        from nullspace_balance.ik import distance_kernels as dk
+
+        kin = self._kin
+        m, d = kin.model, kin.data
+        mj = mujoco_c()
+        geom_distance = function_address("mj_geomDistance")
+        jac = function_address("mj_jac")
+        if mj is None or geom_distance is None or jac is None:
+            return
+        header = np.zeros(dk.HEADER_SIZE, dtype=np.int64)
+        header[dk.H_MODEL] = address(m)
+        header[dk.H_DATA] = address(d)
+        header[dk.H_KINEMATICS] = mj.kinematics
+        header[dk.H_COM_POS] = mj.com_pos
+        header[dk.H_GEOM_DISTANCE] = geom_distance
+        header[dk.H_JAC] = jac
+        header[dk.H_MOCAP_POS] = d.mocap_pos.ctypes.data
+        header[dk.H_GEOM_XPOS] = d.geom_xpos.ctypes.data
+        header[dk.H_NMOCAP] = m.nmocap
+        header[dk.H_NGEOM] = len(self._geoms)
+        header[dk.H_NV] = m.nv
+        index = np.array(
+            [*self._geoms, *(self._geom_body[g] for g in self._geoms),
+             *(int(i) for i in np.asarray(self._arm_dof).reshape(-1)),
+             *self._obstacle_geoms, *self._obstacle_mocaps],
+            dtype=np.int64,
+        )  # fmt: skip
+        self._header = header
+        self._index = index
+        self._scratch = np.zeros(12 + 3 * m.nv)
+        k = len(self._obstacle_mocaps)
+        self._out = np.zeros((k, dk.OUT_FIXED + self._n_joints))
+        self._out_rows = [self._out[: i + 1] for i in range(k)]
+        self._kernel = dk.obstacle_distances
+        positions = np.zeros((1, 3))
+        warm_up(dk.obstacle_distances, header, index, positions, 0.15, self._scratch, self._out)
+        # the tracker's samples are read-only (devices/base.py, scenarios): that type too
+        positions.setflags(write=False)
+        warm_up(dk.obstacle_distances, header, index, positions, 0.15, self._scratch, self._out)
 
     def __call__(
         self, obstacle_positions_world_m: Sequence[np.ndarray] | np.ndarray
@@ -100,6 +153,19 @@ class ObstacleDistanceQuery:
                 f"{len(obstacle_positions_world_m)} obstacles given, the model tracks at most "
                 f"{len(mocaps)}"
             )
+        if self._kernel is not None:
+            positions_k = obstacle_positions_world_m
+            if not (
+                type(positions_k) is np.ndarray
+                and positions_k.dtype == np.float64
+                and positions_k.ndim == 2
+                and positions_k.shape[1] == 3
+                and positions_k.flags.c_contiguous
+            ):
+                positions_k = np.array(
+                    [np.asarray(p, dtype=float).reshape(3) for p in obstacle_positions_world_m]
+                ).reshape(-1, 3)
+            return self._compiled(positions_k)
         positions = [np.asarray(p, dtype=float).reshape(3) for p in obstacle_positions_world_m]
         valid = [math.isfinite(np.vdot(p, p)) or bool(np.all(np.isfinite(p))) for p in positions]
         mocap_pos = d.mocap_pos
@@ -157,4 +223,30 @@ class ObstacleDistanceQuery:
                     gradient_1_per_rad=n @ jac_p[:, self._arm_dof],
                 )
             )
+        return results
+
+    def _compiled(self, positions: np.ndarray) -> list[ObstacleDistance]:
+        """`__call__` on the kernel (positions: a float64 C-contiguous (k, 3) array)."""
+        k = positions.shape[0]
+        if k == 0:
+            return []
+        out = self._out_rows[k - 1]
+        self._kernel(self._header, self._index, positions, self.distmax_m, self._scratch, out)
+        results: list[ObstacleDistance] = []
+        new = object.__new__
+        for row in out:
+            values = row.copy()  # one array per result: its parts are views of it
+            geom = int(values[7])
+            result = new(ObstacleDistance)
+            # the frozen dataclass's fields, set without its per-field object.__setattr__
+            result.__dict__.update(
+                distance_m=float(values[0]),
+                p_world_robot_m=values[1:4],
+                p_world_obstacle_m=values[4:7],
+                robot_geom=geom,
+                robot_body=int(values[8]),
+                gradient_1_per_rad=values[9:],
+                active=geom >= 0,
+            )
+            results.append(result)
         return results
