@@ -255,10 +255,11 @@ def _expected_rows(
     return wA, wa
 
 
-def test_every_subtask_writes_the_rows_of_its_condition(kin: ArmKinematics) -> None:
-    """The preallocated path (`write_rows`) of each subtask of the stack factory, plain and wrapped,
-    active and inactive, equals w A, w a of its `rows` (zero rows where it has none), to 1e-10;
-    a stateful subtask (touch's low-pass) is compared on a twin fed the same steps."""
+def test_every_subtask_writes_the_rows_of_its_condition(kin: ArmKinematics, kernels: str) -> None:
+    """The preallocated path (`write_rows`, on either kernel path) of each subtask of the stack
+    factory, plain and wrapped, active and inactive, equals w A, w a of its `rows` (zero rows where
+    it has none), to 1e-10; a stateful subtask (touch's low-pass) is compared on a twin fed the
+    same steps."""
     from nullspace_balance.ik.subtasks import (
         CollisionAvoidance,
         PausedWhileDeviceActive,
@@ -271,12 +272,12 @@ def test_every_subtask_writes_the_rows_of_its_condition(kin: ArmKinematics) -> N
     teach = ScriptedDevice("teach", lambda t: np.array([0.0, 0.1, 0.02, 0.1, 0, 0]), stop_s=1.3)
     silent = ScriptedDevice("silent", lambda t: np.zeros(6), start_s=10.0)
 
-    def make() -> list[object]:
-        touch = TouchYield(np.full(7, 0.01), 0.5, 2.0, smoothing_s=0.02)
+    def make(k: str) -> list[object]:
+        touch = TouchYield(np.full(7, 0.01), 0.5, 2.0, smoothing_s=0.02, kernels=k)
         return [
             MinimumNorm(0.3),
             HeightHold(z0_m=1.0, weight=0.5, gain=0.2),
-            JointLimitAvoidance(idx.q_min_rad, idx.q_max_rad, weight=0.2),
+            JointLimitAvoidance(idx.q_min_rad, idx.q_max_rad, weight=0.2, kernels=k),
             CollisionAvoidance(0.15, 100.0, 0.3),
             CommandedFrameMotion(teach, body, 3.0, 0.1),
             CommandedFrameMotion(teach, body, 3.0, 0.1, mask=(0, 2, 4)),
@@ -284,14 +285,15 @@ def test_every_subtask_writes_the_rows_of_its_condition(kin: ArmKinematics) -> N
             touch,
             YieldToAvoidance(
                 PausedWhileDeviceActive(
-                    TouchYield(np.full(7, 0.01), 0.5, 2.0, smoothing_s=0.02), teach, 0.1
+                    TouchYield(np.full(7, 0.01), 0.5, 2.0, smoothing_s=0.02, kernels=k), teach, 0.1
                 ),
                 0.15,
             ),
-            PausedWhileDeviceActive(TouchYield(np.full(7, 0.02), 0.3, 1.0), silent, 0.1),
+            PausedWhileDeviceActive(TouchYield(np.full(7, 0.02), 0.3, 1.0, kernels=k), silent, 0.1),
         ]
 
-    written, twins = make(), make()
+    written, twins = make(kernels), make("python")
+    assert (written[7]._kernel is not None) == (kernels == "numba")  # type: ignore[attr-defined]
     q0 = _home(kin)
     kin.update(q0)
     elbow = kin.data.xpos[body].copy()
@@ -299,6 +301,9 @@ def test_every_subtask_writes_the_rows_of_its_condition(kin: ArmKinematics) -> N
         q = q0 + 0.05 * rng.standard_normal(7)
         t_s = 1.0 + 0.006 * i  # the teach device falls silent at 1.3 s
         tau = None if i % 7 == 3 else 3.0 * rng.standard_normal(7)
+        if tau is not None and i % 3 == 0:
+            tau[i % 7] = 0.5  # on the dead-band's edge
+            tau.setflags(write=False)  # as an estimator may hand it out
         offsets = [0.5, 0.2, 0.135, 0.11][i % 4]
         obstacles = None if i % 5 == 4 else [elbow + np.array([0.0, offsets, 0.0])]
         if i % 6 == 5:

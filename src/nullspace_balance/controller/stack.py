@@ -63,7 +63,10 @@ def build_stack(
     if c.joint_limit_weight > 0.0:
         stack.append(
             JointLimitAvoidance(
-                description.q_min_rad, description.q_max_rad, weight=c.joint_limit_weight
+                description.q_min_rad,
+                description.q_max_rad,
+                weight=c.joint_limit_weight,
+                kernels=config.performance.kernels,
             )
         )
     if request.avoid:
@@ -94,6 +97,7 @@ def build_stack(
             c.touch_deadband_nm,
             c.touch_weight,
             smoothing_s=c.touch_smoothing_s,
+            kernels=config.performance.kernels,
         )
         if request.pause_touch_while_teaching and request.teach_device is not None:
             touch = PausedWhileDeviceActive(touch, request.teach_device, c.device_timeout_s)

@@ -15,7 +15,7 @@ subtask has `write_weighted_rows`.
 from __future__ import annotations
 
 from dataclasses import dataclass, field
-from typing import Protocol
+from typing import Any, Protocol
 
 import mujoco
 import numpy as np
@@ -25,6 +25,7 @@ from nullspace_balance.errors import IkInputError
 from nullspace_balance.ik.distance import ObstacleDistance
 from nullspace_balance.ik.kinematics import ArmKinematics
 from nullspace_balance.ik.linear import LinearCondition
+from nullspace_balance.kernels import use_numba, warm_up
 from nullspace_balance.robot import SensorFrame
 
 
@@ -196,9 +197,28 @@ class JointLimitAvoidance:
     weight: float = 0.1
     step_size: float = 1e-3
     name: str = "joint_limit_avoidance"
+    kernels: str = "python"  # `[performance] kernels` of `write_rows`
     _identities: dict[int, np.ndarray] = field(
         default_factory=dict, init=False, repr=False, compare=False
     )
+    # (kernel, q_min, q_max, scalars) of the numba path, or None
+    _compiled: tuple[Any, np.ndarray, np.ndarray, np.ndarray] | None = field(
+        default=None, init=False, repr=False, compare=False
+    )
+
+    def __post_init__(self) -> None:
+        if use_numba(self.kernels):
+            from nullspace_balance.ik.subtask_kernels import joint_limit_rows
+
+            lo = np.array(self.q_min_rad, dtype=float)
+            hi = np.array(self.q_max_rad, dtype=float)
+            n = lo.shape[0]
+            scalars = np.array([self.step_size, self.weight], dtype=float)
+            q = np.zeros(n)
+            warm_up(joint_limit_rows, q, lo, hi, scalars, np.zeros((n, n)), q)
+            q.setflags(write=False)
+            warm_up(joint_limit_rows, q, lo, hi, scalars, np.zeros((n, n)), np.zeros(n))
+            object.__setattr__(self, "_compiled", (joint_limit_rows, lo, hi, scalars))
 
     def cost(self, q_rad: np.ndarray) -> float:
         """h(q) [-]."""
@@ -230,9 +250,20 @@ class JointLimitAvoidance:
         return n_joints
 
     def write_rows(self, ctx: SubtaskContext, wA_out: np.ndarray, wa_out: np.ndarray) -> None:
+        q = ctx.q_rad
+        compiled = self._compiled
+        if (
+            compiled is not None
+            and type(q) is np.ndarray
+            and q.dtype == np.float64
+            and q.shape == compiled[1].shape
+        ):
+            kernel, lo, hi, scalars = compiled
+            kernel(q, lo, hi, scalars, wA_out, wa_out)
+            return
         w = self.weight
-        np.multiply(_identity(self._identities, ctx.q_rad.shape[0]), w, out=wA_out)
-        np.multiply(-self.step_size * self.gradient(ctx.q_rad), w, out=wa_out)
+        np.multiply(_identity(self._identities, q.shape[0]), w, out=wA_out)
+        np.multiply(-self.step_size * self.gradient(q), w, out=wa_out)
 
 
 @dataclass(frozen=True, eq=False)
@@ -330,6 +361,7 @@ class TouchYield:
         deadband_nm: float,
         weight: float,
         smoothing_s: float = 0.0,
+        kernels: str = "python",
     ) -> None:
         self.gains_rad_per_nm = np.asarray(gains_rad_per_nm, dtype=float)
         self.deadband_nm = deadband_nm
@@ -339,6 +371,20 @@ class TouchYield:
         self._a = np.zeros_like(self.gains_rad_per_nm)
         self._identities: dict[int, np.ndarray] = {}
         self._scratch: np.ndarray | None = None
+        # `[performance] kernels`: `write_weighted_rows` in one numba kernel, or None
+        self._kernel: Any = None
+        self._scalars = np.zeros(3)  # deadband, alpha, weight of the kernel's call
+        if use_numba(kernels):
+            from nullspace_balance.ik.subtask_kernels import touch_rows
+
+            g = self.gains_rad_per_nm
+            n = g.shape[0]
+            tau = np.zeros(n)
+            for _ in range(2):  # the estimate as a writable and as a read-only array
+                warm_up(touch_rows, tau, g, self._a, self._scalars, np.zeros((n, n)), self._a)
+                tau = np.zeros(n)
+                tau.setflags(write=False)
+            self._kernel = touch_rows
 
     def reset(self) -> None:
         """Clear the low-passed yield and the last estimate."""
@@ -374,6 +420,23 @@ class TouchYield:
         if tau_ext is None:
             return False
         self.last_tau_ext_nm = tau_ext
+        a = self._a
+        kernel = self._kernel
+        if (
+            kernel is not None
+            and type(tau_ext) is np.ndarray
+            and tau_ext.dtype == np.float64
+            and tau_ext.shape == a.shape
+            and a.dtype == np.float64
+            and a.flags.writeable
+            and ctx.q_rad.shape == a.shape
+        ):
+            scalars = self._scalars
+            scalars[0] = self.deadband_nm
+            scalars[1] = ctx.sample_time_s / (self.smoothing_s + ctx.sample_time_s)
+            scalars[2] = weight
+            kernel(tau_ext, self.gains_rad_per_nm, a, scalars, wA_out, wa_out)
+            return True
         # `rows`' operations in the same order, into a scratch buffer (bit for bit)
         buf = self._scratch
         if buf is None or buf.shape != (2, *self._a.shape):
@@ -387,7 +450,6 @@ class TouchYield:
         np.negative(self.gains_rad_per_nm, out=tmp)
         np.multiply(tmp, band, out=band)  # target
         alpha = ctx.sample_time_s / (self.smoothing_s + ctx.sample_time_s)
-        a = self._a
         np.subtract(band, a, out=tmp)
         tmp *= alpha
         np.add(a, tmp, out=a)  # in place: `rows` hands out copies of it
