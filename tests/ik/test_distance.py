@@ -189,3 +189,26 @@ def test_compiled_query_equals_the_bindings_path(kin: ArmKinematics, kernels: st
             np.testing.assert_allclose(a.gradient_1_per_rad, b.gradient_1_per_rad, atol=1e-14)
             active += a.active
     assert active > 20
+
+
+def test_minimum_geom_distance_equals_the_plants_truth(
+    default_config: Config, kernels: str
+) -> None:
+    """`MinimumGeomDistance` on the plant's model and data (the interaction scenarios' logged truth)
+    equals `true_obstacle_distance_m` bit for bit on either kernel path, and reads the state only."""
+    from nullspace_balance.ik.distance import MinimumGeomDistance
+    from nullspace_balance.sim.plant import true_obstacle_distance_m
+
+    robot = SimulatedRobot(default_config)
+    ix = robot.index
+    truth = MinimumGeomDistance(
+        robot.model, robot.data, ix.arm_geoms[1:], ix.obstacle_geom, 1.0, kernels=kernels
+    )
+    assert (truth._kernel is not None) == (kernels == "numba")
+    elbow = robot.truth().p_world_elbow_m.copy()
+    for k in range(30):
+        robot.set_obstacle_position(elbow + np.array([0.0, 0.01 * k - 0.05, 0.02]))
+        robot.wait_for_next_cycle()
+        qpos = robot.data.qpos.copy()
+        assert truth() == true_obstacle_distance_m(robot), k
+        np.testing.assert_array_equal(robot.data.qpos, qpos)

@@ -250,3 +250,48 @@ class ObstacleDistanceQuery:
             )
             results.append(result)
         return results
+
+
+class MinimumGeomDistance:
+    """min over `geoms` of mj_geomDistance(model, data, g, other_geom, distmax) (e.g. the plant's
+    true arm-obstacle distance for a log), with `kernels="numba"` in one compiled call to libmujoco
+    (the same values); it only reads the data's state."""
+
+    def __init__(
+        self,
+        model: mujoco.MjModel,
+        data: mujoco.MjData,
+        geoms: Sequence[int] | np.ndarray,
+        other_geom: int,
+        distmax_m: float,
+        kernels: str = "python",
+    ) -> None:
+        self._model = model  # kept alive: the kernel holds their addresses
+        self._data = data
+        self._geoms = [int(g) for g in geoms]
+        self._other = int(other_geom)
+        self.distmax_m = float(distmax_m)
+        self._fromto = np.zeros(6)
+        self._kernel: Any = None
+        fn = function_address("mj_geomDistance") if use_numba(kernels) else None
+        if fn is not None and self._geoms:
+            from nullspace_balance.ik.distance_kernels import minimum_geom_distance
+
+            self._header = np.array([address(model), address(data), fn], dtype=np.int64)
+            self._geom_array = np.array(self._geoms, dtype=np.int64)
+            warm_up(minimum_geom_distance, self._header, self._geom_array, 0, 1.0, self._fromto)
+            self._kernel = minimum_geom_distance
+
+    def __call__(self) -> float:
+        """The least signed distance [m] (distmax where nothing is within it)."""
+        if self._kernel is not None:
+            return float(
+                self._kernel(
+                    self._header, self._geom_array, self._other, self.distmax_m, self._fromto
+                )
+            )
+        m, d, fromto = self._model, self._data, self._fromto
+        geom_distance = mujoco.mj_geomDistance
+        return min(
+            [geom_distance(m, d, g, self._other, self.distmax_m, fromto) for g in self._geoms]
+        )

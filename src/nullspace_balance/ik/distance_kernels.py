@@ -115,7 +115,7 @@ def obstacle_distances(
         if valid[i]:
             for gi in range(n_geoms):
                 g = index[gi]
-                dist = c_call_double(
+                dist: float = c_call_double(
                     gd, (m, d, np.int32(g), np.int32(obstacle_geom), distmax_m, fromto.ctypes.data)
                 )
                 if dist < best_d:
@@ -172,3 +172,22 @@ def _geom_position(index: np.ndarray, n_geoms: int, geom: int) -> int:
         if index[i] == geom:
             return i
     return -1
+
+
+@jit
+def minimum_geom_distance(
+    header: np.ndarray, geoms: np.ndarray, other: int, distmax_m: float, fromto: np.ndarray
+) -> float:
+    """min over `geoms` of mj_geomDistance(m, d, g, other, distmax, fromto), in their order (the
+    first of equal values, as Python's min); header = [mjModel*, mjData*, mj_geomDistance]."""
+    m = header[0]
+    d = header[1]
+    fn = header[2]
+    best = math.inf
+    for i in range(geoms.shape[0]):
+        dist: float = c_call_double(
+            fn, (m, d, np.int32(geoms[i]), np.int32(other), distmax_m, fromto.ctypes.data)
+        )
+        if i == 0 or dist < best:
+            best = dist
+    return best

@@ -22,6 +22,7 @@ from nullspace_balance.controller.loop import ControlStep, NullspaceBalanceContr
 from nullspace_balance.controller.stack import StackRequest
 from nullspace_balance.devices.base import ScriptedDevice
 from nullspace_balance.errors import ScenarioTooShortError
+from nullspace_balance.ik.distance import MinimumGeomDistance
 from nullspace_balance.plots.balancing import tilt_figure
 from nullspace_balance.plots.interaction import (
     avoidance_figure,
@@ -37,7 +38,7 @@ from nullspace_balance.scenarios.closed_loop import (
     run_closed_loop,
 )
 from nullspace_balance.sensing.external_torque import external_torque_estimator_from_config
-from nullspace_balance.sim.plant import SimulatedRobot, true_obstacle_distance_m
+from nullspace_balance.sim.plant import SimulatedRobot
 
 INTERACTION_START_S = 2.0  # the rod has settled by then (stabilize: settling < 1 s)
 
@@ -134,9 +135,19 @@ def run_plan(request: RunRequest, plan: InteractionPlan) -> ClosedLoopResult:
     # the same frames, for the comparison of both with the truth
     other_kind = "inverse_dynamics" if c.touch_estimator == "momentum" else "momentum"
     shadow = external_torque_estimator_from_config(config, other_kind)
+    # the plant's true arm-obstacle distance for the log (`true_obstacle_distance_m`: links 2..n,
+    # obstacle 0, distmax 1 m), built at the first stack, when the plant exists
+    true_distance: list[Callable[[], float]] = []
 
     def stack(robot: SimulatedRobot, frame: SensorFrame) -> StackRequest:
         shadow.reset(frame)
+        ix = robot.index
+        true_distance[:] = [
+            MinimumGeomDistance(
+                robot.model, robot.data, ix.arm_geoms[1:], ix.obstacle_geom, 1.0,
+                kernels=config.performance.kernels,
+            )
+        ]  # fmt: skip
         return StackRequest(
             teach_device=teach if plan.command else None,
             touch=plan.touch,
@@ -159,7 +170,7 @@ def run_plan(request: RunRequest, plan: InteractionPlan) -> ClosedLoopResult:
         step: ControlStep,
     ) -> dict[str, Any]:
         return {
-            "obstacle_distance_m": true_obstacle_distance_m(robot),
+            "obstacle_distance_m": true_distance[0](),  # = true_obstacle_distance_m(robot)
             f"tau_ext_{c.touch_estimator}_nm": step.tau_ext_nm,
             f"tau_ext_{other_kind}_nm": shadow.update(frame),
         }
