@@ -279,9 +279,13 @@ def test_every_subtask_writes_the_rows_of_its_condition(kin: ArmKinematics, kern
             HeightHold(z0_m=1.0, weight=0.5, gain=0.2),
             JointLimitAvoidance(idx.q_min_rad, idx.q_max_rad, weight=0.2, kernels=k),
             CollisionAvoidance(0.15, 100.0, 0.3),
-            CommandedFrameMotion(teach, body, 3.0, 0.1),
-            CommandedFrameMotion(teach, body, 3.0, 0.1, mask=(0, 2, 4)),
-            YieldToAvoidance(CommandedFrameMotion(teach, body, 3.0, 0.1), 0.15, floor=0.8),
+            CommandedFrameMotion(teach, body, 3.0, 0.1, kernels=k),
+            CommandedFrameMotion(teach, body, 3.0, 0.1, mask=(0, 2, 4), kernels=k),
+            YieldToAvoidance(
+                CommandedFrameMotion(teach, body, 3.0, 0.1, mask=tuple(range(6)), kernels=k),
+                0.15,
+                floor=0.8,
+            ),
             touch,
             YieldToAvoidance(
                 PausedWhileDeviceActive(
@@ -294,6 +298,7 @@ def test_every_subtask_writes_the_rows_of_its_condition(kin: ArmKinematics, kern
 
     written, twins = make(kernels), make("python")
     assert (written[7]._kernel is not None) == (kernels == "numba")  # type: ignore[attr-defined]
+    numba_paths = 0
     q0 = _home(kin)
     kin.update(q0)
     elbow = kin.data.xpos[body].copy()
@@ -317,6 +322,9 @@ def test_every_subtask_writes_the_rows_of_its_condition(kin: ArmKinematics, kern
             np.testing.assert_allclose(wA, eA, rtol=1e-10, atol=1e-14, err_msg=twin.name)  # type: ignore[attr-defined]
             np.testing.assert_allclose(wa, ea, rtol=1e-10, atol=1e-14, err_msg=twin.name)  # type: ignore[attr-defined]
             assert getattr(s, "last_factor", 1.0) == getattr(twin, "last_factor", 1.0)
+    for s in written[4:6]:
+        numba_paths += any(v is not None for v in s._compiled.values())  # type: ignore[attr-defined]
+    assert numba_paths == (2 if kernels == "numba" else 0)
 
 
 def test_wrappers_of_a_plain_subtask_take_the_general_path() -> None:

@@ -89,6 +89,7 @@ def build_stack(
                 weight=c.command_weight,
                 timeout_s=c.device_timeout_s,
                 mask=mask,
+                kernels=config.performance.kernels,
             )
         )
     if request.touch:

@@ -1,8 +1,11 @@
+# mypy: disable-error-code="call-arg"
 """numba kernels of the subtasks' preallocated rows (`write_rows`, `[performance] kernels`).
 
 `touch_rows`: `TouchYield`'s dead-band, low-pass step and weighted rows (eq. 25);
-`joint_limit_rows`: `JointLimitAvoidance`'s gradient step and weighted rows (eq. 19). Both do the
-numpy path's operations element by element in the same order (bit for bit, signed zeros aside).
+`joint_limit_rows`: `JointLimitAvoidance`'s gradient step and weighted rows (eq. 19);
+`command_rows`: `CommandedFrameMotion`'s rows (eq. 23-24), mj_jacBody called in libmujoco directly
+(`nullspace_balance.native`). They do the numpy path's operations element by element in the same
+order (bit for bit, signed zeros aside).
 Imported only when the kernels are selected.
 """
 
@@ -11,6 +14,7 @@ from __future__ import annotations
 import numpy as np
 
 from nullspace_balance.kernels import jit
+from nullspace_balance.native.calls import c_call
 
 
 @jit
@@ -68,3 +72,32 @@ def joint_limit_rows(
         wa_out[i] = (-step * gradient) * w
         for j in range(wA_out.shape[1]):
             wA_out[i, j] = w if i == j else 0.0 * w  # I * w
+
+
+@jit
+def command_rows(
+    table: np.ndarray,
+    jac: np.ndarray,
+    twist: np.ndarray,
+    scalars: np.ndarray,
+    wA_out: np.ndarray,
+    wa_out: np.ndarray,
+) -> None:
+    """`CommandedFrameMotion`'s w J_m, w dx_m: mj_jacBody into jac (6 nv) (libmujoco, called
+    directly), its `mask` rows at the arm's dofs times w; (twist[mask] T) w, or 0 without a fresh
+    twist. table = [mjModel*, mjData*, mj_jacBody, body, nv, k, n, mask rows (k), arm dofs (n)];
+    scalars = [T, w, 1.0 with a twist else 0.0]."""
+    m = table[0]
+    d = table[1]
+    nv = table[4]
+    k = table[5]
+    n = table[6]
+    c_call(table[2], (m, d, jac.ctypes.data, jac.ctypes.data + 8 * 3 * nv, np.int32(table[3])))
+    T = scalars[0]
+    w = scalars[1]
+    fresh = scalars[2] != 0.0
+    for i in range(k):
+        r = table[7 + i]
+        for j in range(n):
+            wA_out[i, j] = jac[r * nv + table[7 + k + j]] * w
+        wa_out[i] = (twist[r] * T) * w if fresh else 0.0

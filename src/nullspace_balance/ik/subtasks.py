@@ -281,6 +281,7 @@ class CommandedFrameMotion:
     timeout_s: float
     mask: tuple[int, ...] = (0, 1, 2)
     name: str = "command"
+    kernels: str = "python"  # `[performance] kernels` of `write_rows`
     # the rows of `mask`: a slice when they are one ascending run (a view, no gather), else a list
     _rows: slice | list[int] = field(init=False, repr=False)
 
@@ -289,10 +290,43 @@ class CommandedFrameMotion:
         default_factory=dict, init=False, repr=False, compare=False
     )
 
+    # (kernel, model, table, jac, scalars, zero twist) of the numba path per model, or absent
+    _compiled: dict[int, tuple[Any, ...] | None] = field(
+        default_factory=dict, init=False, repr=False, compare=False
+    )
+
     def __post_init__(self) -> None:
         mask = list(self.mask)
         run = bool(mask) and mask == list(range(mask[0], mask[0] + len(mask)))
         object.__setattr__(self, "_rows", slice(mask[0], mask[0] + len(mask)) if run else mask)
+
+    def _compile(self, kin: ArmKinematics) -> tuple[Any, ...] | None:
+        """The numba path's arrays for `kin`'s model and data (None: the numpy path)."""
+        from nullspace_balance.native import address, function_address
+
+        fn = function_address("mj_jacBody")
+        if fn is None or not all(0 <= int(r) < 6 for r in self.mask):
+            return None
+        from nullspace_balance.ik.subtask_kernels import command_rows
+
+        m = kin.model
+        dof = [int(i) for i in np.asarray(kin.index.arm_dof).reshape(-1)]
+        rows = [int(r) for r in self.mask]
+        table = np.array(
+            [address(m), address(kin.data), fn, self.body_id, m.nv, len(rows), len(dof),
+             *rows, *dof],
+            dtype=np.int64,
+        )  # fmt: skip
+        jac = np.zeros(6 * m.nv)
+        scalars = np.zeros(3)
+        zero = np.zeros(6)
+        k, n = len(rows), len(dof)
+        warm_up(command_rows, table, jac, zero, scalars, np.zeros((k, n)), np.zeros(k))
+        twist = np.zeros(6)
+        twist.setflags(write=False)  # the devices hand out read-only samples
+        warm_up(command_rows, table, jac, twist, scalars, np.zeros((k, n)), np.zeros(k))
+        # the model and data are kept alive with their addresses
+        return (command_rows, m, kin.data, table, jac, scalars, zero)
 
     def reset(self) -> None:
         """Stateless (the device keeps its own state)."""
@@ -316,6 +350,32 @@ class CommandedFrameMotion:
         self.write_weighted_rows(ctx, wA_out, wa_out, float(self.weight))
 
     def write_weighted_rows(
+        self, ctx: SubtaskContext, wA_out: np.ndarray, wa_out: np.ndarray, weight: float
+    ) -> bool:
+        kin = ctx.kin
+        if self.kernels != "python":
+            key = id(kin.data)
+            if key not in self._compiled:
+                self._compiled[key] = self._compile(kin) if use_numba(self.kernels) else None
+            compiled = self._compiled[key]
+            if compiled is not None:
+                kernel, _m, _d, table, jac, scalars, zero = compiled
+                twist = fresh_value(self.device, ctx.t_s, self.timeout_s)
+                scalars[0] = ctx.sample_time_s
+                scalars[1] = weight
+                if twist is None:
+                    scalars[2] = 0.0
+                    twist = zero
+                else:
+                    scalars[2] = 1.0
+                    twist = np.asarray(twist, dtype=float)
+                    if twist.shape != (6,) or not twist.flags.c_contiguous:
+                        return self._write_numpy(ctx, wA_out, wa_out, weight)  # decides as before
+                kernel(table, jac, twist, scalars, wA_out, wa_out)
+                return True
+        return self._write_numpy(ctx, wA_out, wa_out, weight)
+
+    def _write_numpy(
         self, ctx: SubtaskContext, wA_out: np.ndarray, wa_out: np.ndarray, weight: float
     ) -> bool:
         kin = ctx.kin
