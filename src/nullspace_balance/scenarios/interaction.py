@@ -92,6 +92,24 @@ def obstacle_position(t_s: float, plane: ArmPlane) -> np.ndarray:
     return plane.p_world_elbow_m + plane.to_world(offset)
 
 
+def _obstacle_script(plane: ArmPlane) -> Callable[[float], np.ndarray]:
+    """`obstacle_position(t, plane)`, computed again only when its ramps have moved (it is
+    constant before, between and after them): the same values, read-only."""
+    last: list[tuple[float, float, np.ndarray]] = []
+
+    def position(t_s: float) -> np.ndarray:
+        s_in = _smooth_step(t_s, *OBSTACLE_APPROACH)
+        s_out = _smooth_step(t_s, *OBSTACLE_LEAVE)
+        if last and last[0][0] == s_in and last[0][1] == s_out:
+            return last[0][2]
+        value = obstacle_position(t_s, plane)
+        value.setflags(write=False)
+        last[:] = [(s_in, s_out, value)]
+        return value
+
+    return position
+
+
 def _last_sample(signal: Callable[[float], np.ndarray]) -> Callable[[float], np.ndarray]:
     """`signal` remembering its last sample (read-only): a device publishing every 10 ms is read
     for the same sample time on consecutive 6 ms control steps."""
@@ -128,9 +146,8 @@ def run_plan(request: RunRequest, plan: InteractionPlan) -> ClosedLoopResult:
     teach = ScriptedDevice(
         "teach_device", _last_sample(lambda t: teach_twist(t, plane)), period_s=0.01, start_s=0.0
     )
-    tracker = ScriptedDevice(
-        "tracker", _last_sample(lambda t: obstacle_position(t, plane)), period_s=0.01, start_s=0.0
-    )
+    obstacle = _obstacle_script(plane)
+    tracker = ScriptedDevice("tracker", _last_sample(obstacle), period_s=0.01, start_s=0.0)
     # the controller estimates with `interaction.touch_estimator`; the other kind runs beside it on
     # the same frames, for the comparison of both with the truth
     other_kind = "inverse_dynamics" if c.touch_estimator == "momentum" else "momentum"
@@ -154,14 +171,18 @@ def run_plan(request: RunRequest, plan: InteractionPlan) -> ClosedLoopResult:
             tracker=tracker if plan.avoid_subtask else None,
         )
 
+    pushing: list[tuple[SimulatedRobot, bool]] = []  # the push last applied (it persists)
+
     def events(t_s: float, robot: SimulatedRobot, controller: NullspaceBalanceController) -> None:
         if plan.touch and plan.push:
             on = PUSH_START_S <= t_s < PUSH_END_S
-            spec = robot.spec
-            force = push_force_n if on else np.zeros(3)
-            robot.apply_force("push", spec.push_body, force, spec.push_point_m)
+            if not pushing or pushing[0] != (robot, on):  # applied again only when it changes
+                spec = robot.spec
+                force = push_force_n if on else np.zeros(3)
+                robot.apply_force("push", spec.push_body, force, spec.push_point_m)
+                pushing[:] = [(robot, on)]
         if plan.avoid_obstacle_moves:
-            robot.set_obstacle_position(obstacle_position(t_s, plane))
+            robot.set_obstacle_position(obstacle(t_s))
 
     def extra(
         robot: SimulatedRobot,
