@@ -14,6 +14,7 @@ subtask has `write_weighted_rows`.
 
 from __future__ import annotations
 
+import functools
 from dataclasses import dataclass, field
 from typing import Any, Protocol
 
@@ -44,12 +45,16 @@ class SubtaskContext:
     # its data is stale (an unknown obstacle cannot be avoided by guessing)
     obstacles: tuple[ObstacleDistance, ...] | None = None
 
-    @property
+    @functools.cached_property
     def nearest_obstacle_m(self) -> float:
-        """The smallest obstacle distance of this step (inf without tracked obstacles)."""
-        if not self.obstacles:
+        """The smallest obstacle distance of this step (inf without tracked obstacles); computed
+        once per context (the wrappers of a stack each ask)."""
+        obstacles = self.obstacles
+        if not obstacles:
             return float("inf")
-        return min(o.distance_m for o in self.obstacles)
+        if len(obstacles) == 1:
+            return obstacles[0].distance_m
+        return min(o.distance_m for o in obstacles)
 
 
 class Subtask(Protocol):
