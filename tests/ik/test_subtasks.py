@@ -345,3 +345,34 @@ def test_wrappers_of_a_plain_subtask_take_the_general_path() -> None:
         assert getattr(wrapper, "write_rows", None) is None
         assert getattr(wrapper, "row_count", None) is None
     assert callable(YieldToAvoidance(MinimumNorm(), 0.15).__dict__.get("write_rows")) is False
+
+
+def test_the_full_stack_runs_the_preallocated_path(kernels: str) -> None:
+    """Every subtask `build_stack` makes (all interactions, joint limits on, touch paused while
+    teaching or not) is a RowWriter, so the IK step plans the stack's rows once (`ik.stepper`)."""
+    from nullspace_balance.controller.loop import NullspaceBalanceController
+    from nullspace_balance.controller.stack import StackRequest
+    from nullspace_balance.sim.plant import SimulatedRobot
+
+    config = load_config(
+        overrides=["interaction.joint_limit_weight=0.05", f"performance.kernels={kernels}"]
+    )
+    robot = SimulatedRobot(config, seed=0)
+    frame = robot.read()
+    teach = ScriptedDevice("teach", lambda t: np.array([0.0, 0.02, 0.0, 0.0, 0.0, 0.0]))
+    tracker = ScriptedDevice("tracker", lambda t: np.array([[0.3, 0.4, 0.9]]))
+    for pause in (False, True):
+        controller = NullspaceBalanceController(config, robot.description)
+        controller.reset(frame)
+        controller.install(
+            StackRequest(
+                teach_device=teach, touch=True, tracker=tracker, pause_touch_while_teaching=pause
+            )
+        )
+        assert len(controller.subtasks) == 6
+        for s in controller.subtasks:
+            assert callable(getattr(s, "write_rows", None)), s.name
+        controller.step(robot.read())
+        stepper = controller.ik._stepper
+        assert stepper._plan is not None
+        assert stepper._plan.W.shape[0] == 7 + 7 + 1 + 7 + 3 + 3 + 7  # damping, rows, 3 obstacles

@@ -9,7 +9,9 @@ a fixed number of rows per stack, written in place each step. A subtask that is 
 step (stale device, no estimate, obstacle beyond d0, paused) writes zero rows, which add nothing
 to H = W'W and g = -Ws W (the same QP as leaving them out, to the summation order's round-off).
 The wrappers (`YieldToAvoidance`, `PausedWhileDeviceActive`) are RowWriters when their inner
-subtask has `write_weighted_rows`.
+subtask has `write_weighted_rows`. With `kernels="numba"` (`[performance] kernels`, passed by
+`controller.stack.build_stack`) the touch, joint-limit and commanded-motion rows are written by
+`ik.subtask_kernels` (the numpy path's operations element by element).
 """
 
 from __future__ import annotations
