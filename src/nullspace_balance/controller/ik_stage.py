@@ -60,6 +60,7 @@ class RedundantIk:
             self.kinematics,
             self.kinematics.index.arm_geoms[1:],
             distmax_m=config.interaction.avoidance_influence_m,
+            kernels=config.performance.kernels,
         )
         self._device_timeout_s = config.interaction.device_timeout_s
         settings = ik_solver_settings_from_config(config)
