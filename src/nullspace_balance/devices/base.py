@@ -70,6 +70,11 @@ class ScriptedDevice:
         if t_s < self.start_s:
             return None
         t_pub = min(t_s, self.stop_s)
-        k = np.floor((t_pub - self.start_s) / self.period_s + 1e-9)
-        t_sample = self.start_s + k * self.period_s
-        return DeviceSample(float(t_sample), np.asarray(self.signal(float(t_sample)), dtype=float))
+        x = (t_pub - self.start_s) / self.period_s + 1e-9
+        # np.floor's value: math.floor's integer is exact in the product (|k| < 2**53); inf and
+        # NaN stay what they are
+        k = math.floor(x) if math.isfinite(x) else x
+        t_sample = float(self.start_s + k * self.period_s)
+        sample = object.__new__(DeviceSample)  # = DeviceSample(...) without the frozen __init__
+        sample.__dict__.update(t_s=t_sample, value=np.asarray(self.signal(t_sample), dtype=float))
+        return sample
