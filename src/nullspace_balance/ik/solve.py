@@ -485,7 +485,12 @@ class IkSolver:
         `iw`, `fw`. The same step as `solve_prepared`: anything but an accepted HARD step goes
         through it. Never raises."""
         step = None
-        if conditioned:
+        if conditioned and self._direct is not None and self._kernels is not None:
+            # daqp called directly (`_solve_prepared_compiled`: the same solve and checks)
+            step = self._solve_prepared_compiled(
+                self._kernels, J_main, dx_main, H, g, dq_min_rad, dq_max_rad
+            )
+        elif conditioned:
             try:
                 backend = self._backend
                 if bounds_written:
