@@ -363,12 +363,65 @@ class MomentumObserver:
         self._kd_nominal = (gain_1_s, self.discrete_gain_1_s(sample_time_s))
         # `[performance] kernels`: the update's arithmetic in one numba kernel, or None
         self._kernel: Any = None
+        # and, with libmujoco's functions (`native.mujoco_c()`) on the light contiguous path, the
+        # whole step (MuJoCo calls included) in one call: `sensing.kernels.momentum_step` on the
+        # addresses in `_pack` (of arrays this object owns and never replaces), or None
+        self._step_kernel: Any = None
+        self._pack = np.zeros(0, dtype=np.int64)
         if use_numba(kernels):
             from nullspace_balance.sensing.kernels import momentum_update
 
             self._kernel = momentum_update
             v, dt = self._sigma, sample_time_s
             warm_up(momentum_update, v, v, v, v, v, self._dm, self._dm, v, v, v, dt, dt)
+            self._pack = self._fused_pack()
+            if self._pack.size:
+                from nullspace_balance.sensing.kernels import momentum_step
+
+                self._step_kernel = momentum_step
+                warm_up(momentum_step, v, v, v, self._pack, dt, dt)
+
+    def _fused_pack(self) -> np.ndarray:
+        """`momentum_step`'s int64 pack (`sensing.kernels.P_*`), empty when it cannot run."""
+        from nullspace_balance.native import address, mujoco_c
+        from nullspace_balance.sensing import kernels as k
+
+        mj, dyn = mujoco_c(), self._dyn
+        if mj is None or dyn._views is None or not dyn._light:
+            return np.zeros(0, dtype=np.int64)
+        qpos, qvel, _, bias, passive = dyn._views
+        dof = dyn._dof_index
+        assert isinstance(dof, slice)
+        pack = np.zeros(k.PACK_SIZE, dtype=np.int64)
+        pointers = {
+            k.P_MODEL: address(dyn.model),
+            k.P_DATA: address(dyn.data),
+            k.P_QPOS: qpos.ctypes.data,
+            k.P_QVEL: qvel.ctypes.data,
+            k.P_FULL_M: dyn._full_m.ctypes.data,
+            k.P_BIAS: bias.ctypes.data,
+            k.P_PASSIVE: passive.ctypes.data,
+            k.P_QFRC_BIAS: dyn.data.qfrc_bias.ctypes.data,
+            k.P_SIGMA: self._sigma.ctypes.data,
+            k.P_R: self._r.ctypes.data,
+            k.P_BIAS_PREV: self._bias_prev.ctypes.data,
+            k.P_M_PREV: self._m_prev.ctypes.data,
+            k.P_QD_PREV: self._qd_prev.ctypes.data,
+            k.P_P0: self._p0.ctypes.data,
+            k.P_NV: dyn.model.nv,
+            k.P_DOF: dof.start,
+            k.P_N: self._n,
+            k.P_KINEMATICS: mj.kinematics,
+            k.P_COM_POS: mj.com_pos,
+            k.P_MAKE_M: mj.make_m,
+            k.P_COM_VEL: mj.com_vel,
+            k.P_PASSIVE_FN: mj.passive,
+            k.P_RNE: mj.rne,
+            k.P_FULL_M_FN: mj.full_m,
+        }
+        for i, value in pointers.items():
+            pack[i] = value
+        return pack
 
     @property
     def estimate_nm(self) -> np.ndarray:
@@ -390,24 +443,51 @@ class MomentumObserver:
         """p_0 = M(q) qd of `frame` and the observer's steady state for an arm at rest there:
         r = -(tau_sens - b), sigma = -r / K_d (so the estimate starts at the static residual, with
         no 1/K_O transient)."""
-        self._r = np.zeros(self._n)
-        self._sigma = np.zeros(self._n)
+        self._r[:] = 0.0
+        self._sigma[:] = 0.0
         self._started = False
         if not _finite_frame(frame):
             self.rejected_frames += 1
             return
         mass, bias, qd = self._evaluate(frame)
-        self._p0 = mass @ qd
-        self._r = -(np.asarray(frame.tau_sensed_nm, dtype=float) - bias)
-        self._sigma = -self._r / self.discrete_gain_1_s(self._T)
-        self._bias_prev, self._m_prev, self._qd_prev = bias, mass, qd.copy()
-        self._r = np.array(self._r)  # owned, written in place by `update`
-        self._sigma = np.array(self._sigma)
+        r = -(np.asarray(frame.tau_sensed_nm, dtype=float) - bias)
+        # into the arrays this object owns (the compiled step's pack points at them)
+        np.copyto(self._r, r)
+        np.copyto(self._sigma, -r / self.discrete_gain_1_s(self._T))
+        np.copyto(self._p0, mass @ qd)
+        np.copyto(self._bias_prev, bias)
+        np.copyto(self._m_prev, mass)
+        np.copyto(self._qd_prev, qd)
         self._t_prev = frame.t_s
         self._started = True
 
     def update(self, frame: SensorFrame) -> np.ndarray:
         """tau_ext [Nm] (7,) = -r; a non-finite frame holds the last value (and is counted)."""
+        step = self._step_kernel
+        if step is not None and self._started:
+            q, qd, tau, t = frame.q_rad, frame.qd_rad_s, frame.tau_sensed_nm, frame.t_s
+            if (
+                type(q) is np.ndarray
+                and type(qd) is np.ndarray
+                and type(tau) is np.ndarray
+                and q.dtype == qd.dtype == tau.dtype == np.float64
+                and q.ndim == qd.ndim == tau.ndim == 1
+                and math.isfinite(t)
+            ):
+                dt = t - self._t_prev
+                if not (dt > 0.0):
+                    dt = self._T
+                gain, kd = self._kd_nominal
+                if dt != self._T or gain != self.gain_1_s:
+                    kd = self.discrete_gain_1_s(dt)
+                status = step(q, qd, tau, self._pack, dt, kd)
+                if status == 0:  # STEP_DONE
+                    self._t_prev = t
+                    return -self._r
+                if status == 1:  # STEP_NOT_FINITE: as `_finite_frame` would have found
+                    self.rejected_frames += 1
+                    return -self._r
+                # STEP_GENERAL: the general path below
         if not _finite_frame(frame):
             self.rejected_frames += 1
             return -self._r
@@ -456,6 +536,12 @@ class MomentumObserver:
     def _finish_update(
         self, frame: SensorFrame, mass: np.ndarray, bias: np.ndarray, qd: np.ndarray
     ) -> np.ndarray:
+        if self._step_kernel is not None:  # the pack points at the *_prev arrays: keep them
+            np.copyto(self._m_prev, mass)
+            np.copyto(self._bias_prev, bias)
+            np.copyto(self._qd_prev, qd)
+            self._t_prev = frame.t_s
+            return -self._r
         # the buffers of this step become the previous ones; the previous ones the next
         self._mass_next, self._m_prev = self._m_prev, mass
         self._bias_next, self._bias_prev = self._bias_prev, bias

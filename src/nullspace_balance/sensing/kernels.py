@@ -1,4 +1,5 @@
-"""numba kernel of the momentum observer's update (`MomentumObserver`, `[performance] kernels`).
+# mypy: disable-error-code="call-arg"
+"""numba kernels of the momentum observer's update (`MomentumObserver`, `[performance] kernels`).
 
 The operations of the numpy path, element by element and in the same order (the two matrix-vector
 products as plain sums over j, which may round differently from BLAS: the paths agree to
@@ -10,6 +11,7 @@ from __future__ import annotations
 import numpy as np
 
 from nullspace_balance.kernels import jit
+from nullspace_balance.native.calls import c_call, float_array, float_matrix
 
 
 @jit
@@ -45,3 +47,80 @@ def momentum_update(
         for j in range(n):
             p += mass[i, j] * qd[j]
         r[i] = ((p - p0[i]) - sigma[i]) * kd
+
+
+# `momentum_step`'s int64 pack (`MomentumObserver._fused_pack`): pointers, sizes, C functions
+P_MODEL, P_DATA, P_QPOS, P_QVEL, P_FULL_M, P_BIAS, P_PASSIVE, P_QFRC_BIAS = range(8)
+P_SIGMA, P_R, P_BIAS_PREV, P_M_PREV, P_QD_PREV, P_P0 = range(8, 14)
+P_NV, P_DOF, P_N = range(14, 17)
+P_KINEMATICS, P_COM_POS, P_MAKE_M, P_COM_VEL, P_PASSIVE_FN, P_RNE, P_FULL_M_FN = range(17, 24)
+PACK_SIZE = 24
+
+STEP_DONE, STEP_NOT_FINITE, STEP_GENERAL = 0, 1, 2
+
+
+@jit
+def momentum_step(
+    q: np.ndarray, qd: np.ndarray, tau: np.ndarray, pack: np.ndarray, dt: float, kd: float
+) -> int:
+    """`MomentumObserver.update`'s step after the dt / K_d logic, in one call (`[performance]
+    kernels` with libmujoco's functions, `native.mujoco_c()`).
+
+    STEP_GENERAL (nothing touched) if q, qd, tau are not n long; STEP_NOT_FINITE (nothing touched)
+    if an entry is not finite; else STEP_DONE after: q, qd into the nominal MjData's arm block;
+    mj_kinematics, mj_comPos, mj_makeM, mj_comVel, mj_passive, mj_rne(flg_acc=0, qfrc_bias),
+    mj_fullM (`_NominalDynamics.evaluate_into`'s light path: the same C functions on the same
+    data); M the arm's block of the full matrix, b = qfrc_bias - qfrc_passive; `momentum_update`'s
+    arithmetic on them; then M, b, qd become the previous step's (`_finish_update`)."""
+    n = pack[P_N]
+    if q.shape[0] != n or qd.shape[0] != n or tau.shape[0] != n:
+        return STEP_GENERAL
+    for i in range(n):
+        if not (np.isfinite(q[i]) and np.isfinite(qd[i]) and np.isfinite(tau[i])):
+            return STEP_NOT_FINITE
+    nv, dof = pack[P_NV], pack[P_DOF]
+    qpos = float_array(pack[P_QPOS], n)
+    qvel = float_array(pack[P_QVEL], n)
+    for i in range(n):
+        qpos[i] = q[i]
+        qvel[i] = qd[i]
+    m, d = pack[P_MODEL], pack[P_DATA]
+    c_call(pack[P_KINEMATICS], (m, d))
+    c_call(pack[P_COM_POS], (m, d))
+    c_call(pack[P_MAKE_M], (m, d))
+    c_call(pack[P_COM_VEL], (m, d))
+    c_call(pack[P_PASSIVE_FN], (m, d))
+    c_call(pack[P_RNE], (m, d, np.int32(0), pack[P_QFRC_BIAS]))
+    c_call(pack[P_FULL_M_FN], (m, d, pack[P_FULL_M]))
+    full_m = float_matrix(pack[P_FULL_M], nv, nv)
+    qfrc_bias = float_array(pack[P_BIAS], n)
+    qfrc_passive = float_array(pack[P_PASSIVE], n)
+    sigma = float_array(pack[P_SIGMA], n)
+    r = float_array(pack[P_R], n)
+    bias_prev = float_array(pack[P_BIAS_PREV], n)
+    mass_prev = float_matrix(pack[P_M_PREV], n, n)
+    qd_prev = float_array(pack[P_QD_PREV], n)
+    p0 = float_array(pack[P_P0], n)
+    # momentum_update's operations, with mass = the block of full_m and bias computed per entry
+    half_dt = 0.5 * dt
+    for i in range(n):
+        mdot_qd = 0.0
+        for j in range(n):
+            mdot_qd += (0.5 * (full_m[dof + i, dof + j] - mass_prev[i, j])) * (qd[j] + qd_prev[j])
+        b = qfrc_bias[i] - qfrc_passive[i]
+        s = sigma[i] + tau[i] * dt
+        s = s - (b + bias_prev[i]) * half_dt
+        s = s + mdot_qd
+        s = s + r[i] * dt
+        sigma[i] = s
+        bias_prev[i] = b  # row i's last use of the previous b
+    for i in range(n):
+        p = 0.0
+        for j in range(n):
+            p += full_m[dof + i, dof + j] * qd[j]
+        r[i] = ((p - p0[i]) - sigma[i]) * kd
+    for i in range(n):
+        for j in range(n):
+            mass_prev[i, j] = full_m[dof + i, dof + j]
+        qd_prev[i] = qd[i]
+    return STEP_DONE

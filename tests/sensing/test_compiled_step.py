@@ -1,0 +1,157 @@
+"""The momentum observer's compiled step (`sensing.kernels.momentum_step`, `[performance] kernels`):
+libmujoco called from the kernel computes what the numpy path computes, to round-off.
+
+The kernel does `_NominalDynamics.evaluate_into`'s MuJoCo calls (the same C functions on the same
+MjData: bitwise the bindings' results) and `momentum_update`'s arithmetic, so it equals the numba
+path without it bitwise and the numpy path (BLAS products) to round-off.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+
+import mujoco
+import numpy as np
+import pytest
+
+from nullspace_balance.config import EXACT_PLANT_OVERRIDES, Config, load_config
+from nullspace_balance.model.build import build_model
+from nullspace_balance.robot import JointCommand, SensorFrame
+from nullspace_balance.sensing.external_torque import MomentumObserver
+from nullspace_balance.sim.plant import SimulatedRobot
+
+pytest.importorskip("numba")
+
+K_O_1_S = 50.0
+PUSH_N = np.array([0.0, 20.0, 0.0])
+PUSH_POINT_M = np.array([0.0, 0.1, 0.0])
+
+
+@pytest.fixture(scope="module")
+def locked() -> Config:
+    return load_config(overrides=[*EXACT_PLANT_OVERRIDES, "pendulum.locked=true"])
+
+
+@pytest.fixture(scope="module")
+def nominal(locked: Config) -> mujoco.MjModel:
+    return build_model(locked, rod_as_pivot_load=True)
+
+
+@pytest.fixture(scope="module")
+def frames(locked: Config) -> list[SensorFrame]:
+    """A moving arm (0.2 rad at 0.5 Hz on joints 1, 2, 4), pushed from 0.3 s on, with dt jitter."""
+    robot = SimulatedRobot(locked, seed=5)
+    q_home = robot.truth().q_rad
+    out = [robot.read()]
+    T = locked.control.sample_time_s
+    for k in range(200):
+        t = (k + 1) * T
+        q = q_home.copy()
+        q[[0, 1, 3]] += 0.2 * min(t / 0.3, 1.0) * np.sin(np.pi * t)
+        if t >= 0.3:
+            robot.apply_force("push", "link4", PUSH_N, PUSH_POINT_M)
+        robot.write(JointCommand(q))
+        robot.wait_for_next_cycle()
+        out.append(robot.read())
+    # a repeated time stamp and a longer period: the dt fallback and K_d(dt) in the compiled step
+    out[50] = dataclasses.replace(out[50], t_s=out[49].t_s)
+    out[80] = dataclasses.replace(out[80], t_s=out[80].t_s + 0.003)
+    return out
+
+
+def _run(observer: MomentumObserver, frames: list[SensorFrame]) -> np.ndarray:
+    observer.reset(frames[0])
+    return np.array([observer.update(f) for f in frames[1:]])
+
+
+def test_compiled_step_is_used(nominal: mujoco.MjModel) -> None:
+    observer = MomentumObserver(nominal, 0.006, K_O_1_S, kernels="numba")
+    assert observer._step_kernel is not None
+    assert MomentumObserver(nominal, 0.006, K_O_1_S, kernels="python")._step_kernel is None
+
+
+def test_compiled_step_equals_numpy_path(
+    nominal: mujoco.MjModel, frames: list[SensorFrame]
+) -> None:
+    numpy_path = _run(MomentumObserver(nominal, 0.006, K_O_1_S, kernels="python"), frames)
+    compiled = _run(MomentumObserver(nominal, 0.006, K_O_1_S, kernels="numba"), frames)
+    assert np.max(np.abs(numpy_path)) > 1.0  # the push and the motion: a real signal
+    scale = np.max(np.abs(numpy_path))
+    np.testing.assert_allclose(compiled, numpy_path, rtol=0, atol=1e-10 * scale)
+
+
+def test_compiled_step_equals_kernel_without_native_bitwise(
+    nominal: mujoco.MjModel, frames: list[SensorFrame]
+) -> None:
+    """The MuJoCo calls from the kernel give the bindings' values bit for bit."""
+    plain = MomentumObserver(nominal, 0.006, K_O_1_S, kernels="numba")
+    plain._step_kernel = None  # `momentum_update` after the bindings' calls
+    compiled = MomentumObserver(nominal, 0.006, K_O_1_S, kernels="numba")
+    assert np.array_equal(_run(compiled, frames), _run(plain, frames))
+    for name in ("_sigma", "_r", "_bias_prev", "_m_prev", "_qd_prev", "_p0"):
+        assert np.array_equal(getattr(compiled, name), getattr(plain, name)), name
+    assert compiled._t_prev == plain._t_prev
+
+
+def test_without_libmujoco_functions_the_bindings_path_runs(
+    monkeypatch: pytest.MonkeyPatch, nominal: mujoco.MjModel, frames: list[SensorFrame]
+) -> None:
+    import nullspace_balance.native as native
+
+    monkeypatch.setattr(native, "mujoco_c", lambda: None)
+    fallback = MomentumObserver(nominal, 0.006, K_O_1_S, kernels="numba")
+    monkeypatch.undo()
+    assert fallback._step_kernel is None and fallback._kernel is not None
+    compiled = MomentumObserver(nominal, 0.006, K_O_1_S, kernels="numba")
+    assert np.array_equal(_run(fallback, frames), _run(compiled, frames))
+
+
+def _with(frame: SensorFrame, field: str, value: object) -> SensorFrame:
+    return dataclasses.replace(frame, **{field: value})
+
+
+@pytest.mark.parametrize("field", ["q_rad", "qd_rad_s", "tau_sensed_nm", "t_s"])
+def test_compiled_step_rejects_non_finite_frames_untouched(
+    nominal: mujoco.MjModel, frames: list[SensorFrame], field: str
+) -> None:
+    """A non-finite entry anywhere: the last estimate held, counted, no state changed; then the
+    same as an observer that never saw the frame."""
+    compiled = MomentumObserver(nominal, 0.006, K_O_1_S, kernels="numba")
+    reference = MomentumObserver(nominal, 0.006, K_O_1_S, kernels="numba")
+    compiled.reset(frames[0])
+    reference.reset(frames[0])
+    for f in frames[1:60]:
+        compiled.update(f)
+        reference.update(f)
+    if field == "t_s":
+        bad = _with(frames[60], field, float("inf"))
+    else:
+        values = np.array(getattr(frames[60], field))
+        values[3] = np.nan
+        bad = _with(frames[60], field, values)
+    held = compiled.update(bad)
+    assert np.array_equal(held, reference.estimate_nm) and compiled.rejected_frames == 1
+    for f in frames[61:]:
+        assert np.array_equal(compiled.update(f), reference.update(f))
+
+
+def test_other_inputs_take_the_general_path(
+    nominal: mujoco.MjModel, frames: list[SensorFrame]
+) -> None:
+    """A list (the general path's conversions) and a strided view (the kernel's other layout):
+    the estimate of the plain float64 arrays; the compiled step resumes afterwards."""
+    compiled = MomentumObserver(nominal, 0.006, K_O_1_S, kernels="numba")
+    reference = MomentumObserver(nominal, 0.006, K_O_1_S, kernels="numba")
+    compiled.reset(frames[0])
+    reference.reset(frames[0])
+    for k, f in enumerate(frames[1:], start=1):
+        expected = reference.update(f)
+        if k % 3 == 0:
+            g = _with(f, "tau_sensed_nm", f.tau_sensed_nm.tolist())
+        elif k % 3 == 1:
+            qd = np.zeros(2 * f.qd_rad_s.size)
+            qd[::2] = f.qd_rad_s
+            g = _with(f, "qd_rad_s", qd[::2])
+        else:
+            g = f
+        np.testing.assert_allclose(compiled.update(g), expected, rtol=0, atol=1e-12)
