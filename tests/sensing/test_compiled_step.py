@@ -155,3 +155,72 @@ def test_other_inputs_take_the_general_path(
         else:
             g = f
         np.testing.assert_allclose(compiled.update(g), expected, rtol=0, atol=1e-12)
+
+
+class _Replay:
+    """A scripted raw estimate (the rest-offset learner's logic only)."""
+
+    def __init__(self, values: list[np.ndarray]) -> None:
+        self.values, self.k = values, 0
+
+    @property
+    def estimate_nm(self) -> np.ndarray:
+        return self.values[max(self.k - 1, 0)].copy()
+
+    def reset(self, frame: SensorFrame) -> None:
+        self.k = 1
+
+    def update(self, frame: SensorFrame) -> np.ndarray:
+        self.k += 1
+        return self.values[self.k - 1].copy()
+
+
+def _rest_script() -> list[tuple[np.ndarray, SensorFrame]]:
+    """Start-up while moving, rests, a push at rest, moves, non-finite and odd frames, rests."""
+    rng = np.random.default_rng(2)
+    out: list[tuple[np.ndarray, SensorFrame]] = []
+    q = np.zeros(7)
+    for k in range(900):
+        phase = k // 50
+        speed = 0.3 if phase in (0, 5, 11) else 0.01 * rng.standard_normal()
+        if phase in (5, 11):
+            q = q + 0.01
+        raw = np.full(7, 4.0) + 0.05 * rng.standard_normal(7) + (3.0 if phase in (3, 4) else 0.0)
+        qd = np.full(7, speed)
+        q_k: object = q + 1e-4 * rng.standard_normal(7)
+        if k in (300, 420):
+            qd = qd.copy()
+            qd[2] = np.nan
+        if k in (310, 615):
+            q_k = np.array(q_k)
+            q_k[1] = np.inf  # type: ignore[index]
+        if 700 <= k < 760 and k % 2:
+            q_k = list(np.asarray(q_k))  # a list: the general path
+        frame = SensorFrame(
+            t_s=k * 0.006, q_rad=q_k, qd_rad_s=qd, tau_sensed_nm=np.zeros(7),  # type: ignore[arg-type]
+            tilt_rad=np.zeros(2), tilt_fresh=True,
+        )  # fmt: skip
+        out.append((raw, frame))
+    return out
+
+
+def test_rest_offset_compiled_step_equals_numpy_path_bitwise() -> None:
+    """The same learner decisions and values bit for bit (the subtraction is the only
+    arithmetic; the window's mean is numpy's on both paths)."""
+    from nullspace_balance.sensing.rest_offset import RestOffsetEstimator, RestOffsetSettings
+
+    settings = RestOffsetSettings(window_s=0.3, speed_rad_s=0.05, relearn_rad=0.05)
+    script = _rest_script()
+    runs = {}
+    for kernels in ("python", "numba"):
+        est = RestOffsetEstimator(_Replay([s[0] for s in script]), settings, 0.006, kernels=kernels)
+        assert (est._kernel is not None) == (kernels == "numba")
+        est.reset(script[0][1])
+        out = [est.update(frame) for _, frame in script[1:]]
+        runs[kernels] = (np.array(out), est)
+    (a, pa), (b, nb) = runs["python"], runs["numba"]
+    assert np.array_equal(a, b)
+    assert pa.learned_count == nb.learned_count >= 4  # start-up, first rest, two new poses
+    assert np.array_equal(pa.offset_nm, nb.offset_nm)
+    assert np.array_equal(np.asarray(pa.q_learned_rad), np.asarray(nb.q_learned_rad))
+    assert np.array_equal(pa._state, nb._state) and np.array_equal(pa._ring, nb._ring)

@@ -17,6 +17,7 @@ import pytest
 from nullspace_balance.config import EXACT_PLANT_OVERRIDES, Config, load_config
 from nullspace_balance.errors import NullspaceBalanceError
 from nullspace_balance.ik.kinematics import ArmKinematics
+from nullspace_balance.kernels import numba_available
 from nullspace_balance.model.build import build_nominal_model, robot_spec
 from nullspace_balance.robot import JointCommand, SensorFrame
 from nullspace_balance.sensing.external_torque import (
@@ -69,7 +70,7 @@ def _frame(t_s: float, q: np.ndarray, speed: float) -> SensorFrame:
     )
 
 
-def test_learner_logic_startup_touch_kept_new_pose_relearned() -> None:
+def test_learner_logic_startup_touch_kept_new_pose_relearned(kernels: str) -> None:
     """Start-up low-pass while moving, replaced at the first rest; at the same pose a step is a touch;
     a new rest pose relearns."""
     n_win = round(SETTINGS.window_s / T_S)  # 50 frames
@@ -81,7 +82,7 @@ def test_learner_logic_startup_touch_kept_new_pose_relearned() -> None:
     script += [(residual0 + touch, q0, 0.0)] * (2 * n_win)  # a push that does not move the arm
     script += [(residual1, q1, 0.5)] * 10  # moves to a new pose
     script += [(residual1, q1, 0.0)] * (2 * n_win)  # rests there
-    est = RestOffsetEstimator(Replay([s[0] for s in script]), SETTINGS, T_S)
+    est = RestOffsetEstimator(Replay([s[0] for s in script]), SETTINGS, T_S, kernels=kernels)
     out = []
     for k, (_, q, speed) in enumerate(script):
         frame = _frame(k * T_S, q, speed)
@@ -158,7 +159,12 @@ def heavier_run(locked: Config) -> dict[str, np.ndarray]:
     nominal = build_nominal_model(locked)
     raw = MomentumObserver(nominal, T_S, 50.0)
     corrected = RestOffsetEstimator(MomentumObserver(nominal, T_S, 50.0), SETTINGS, T_S)
-    run = _hold_then_move(robot, locked, {"raw": raw, "rest": corrected})
+    estimators: dict[str, object] = {"raw": raw, "rest": corrected}
+    if numba_available():  # the same on the compiled path (`[performance] kernels`)
+        estimators["rest_numba"] = RestOffsetEstimator(
+            MomentumObserver(nominal, T_S, 50.0, kernels="numba"), SETTINGS, T_S, kernels="numba"
+        )
+    run = _hold_then_move(robot, locked, estimators)
     kin = ArmKinematics(nominal)
     kin.update(robot.truth().q_rad)
     body = kin.model.body("link4").id
@@ -178,6 +184,13 @@ def test_model_error_reads_at_rest_and_is_removed(heavier_run: dict[str, np.ndar
     assert np.max(np.abs(raw[second])) > 2.0  # measured 5.0 Nm (joint 2)
     assert np.max(np.abs(rest[home])) < 0.3  # measured 0.11 Nm
     assert np.max(np.abs(rest[second])) < 0.3  # measured 0.15 Nm
+
+
+@pytest.mark.skipif(not numba_available(), reason="numba is not installed")
+def test_compiled_path_equals_numpy_path(heavier_run: dict[str, np.ndarray]) -> None:
+    """The numba kernels (observer step with libmujoco, rest-offset step): round-off."""
+    rest, fast = heavier_run["rest"], heavier_run["rest_numba"]
+    np.testing.assert_allclose(fast, rest, rtol=0, atol=1e-10 * np.max(np.abs(rest)))
 
 
 def test_push_at_a_rest_pose_is_not_learned(heavier_run: dict[str, np.ndarray]) -> None:

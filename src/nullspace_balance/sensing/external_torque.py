@@ -618,7 +618,10 @@ def external_torque_estimator_from_config(
         )
     if rest_offset_enabled(config):
         estimator = RestOffsetEstimator(
-            estimator, rest_offset_settings_from_config(config), config.control.sample_time_s
+            estimator,
+            rest_offset_settings_from_config(config),
+            config.control.sample_time_s,
+            kernels=config.performance.kernels,
         )
     return estimator
 

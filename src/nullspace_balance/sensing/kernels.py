@@ -124,3 +124,82 @@ def momentum_step(
             mass_prev[i, j] = full_m[dof + i, dof + j]
         qd_prev[i] = qd[i]
     return STEP_DONE
+
+
+# `rest_offset_step`'s state (`RestOffsetEstimator._state`, float64): window count and head,
+# the start-up offset still provisional (1.0 / 0.0), the settings' speed and relearn bounds
+S_COUNT, S_HEAD, S_PROVISIONAL, S_SPEED, S_RELEARN = range(5)
+STATE_SIZE = 5
+
+REST_DONE, REST_LEARN, REST_GENERAL = 0, 1, 2
+
+
+@jit
+def rest_offset_step(
+    raw: np.ndarray,
+    q: np.ndarray,
+    qd: np.ndarray,
+    offset: np.ndarray,
+    q_learned: np.ndarray,
+    estimate: np.ndarray,
+    ring: np.ndarray,
+    state: np.ndarray,
+) -> int:
+    """`RestOffsetEstimator.update` after the start-up, on float64 arrays (`[performance] kernels`).
+
+    REST_GENERAL (nothing touched) if a size differs from raw's. Else the frame counts as rest when
+    every qd is finite with max |qd| < speed and every q is finite: raw goes into the window (the
+    ring's row `head`), otherwise a non-empty window is emptied. A full window at a provisional
+    offset, or at a pose more than `relearn` (largest joint) from `q_learned`: REST_LEARN (the
+    caller learns the window's mean, then subtracts). Else estimate = raw - offset: REST_DONE."""
+    n = raw.shape[0]
+    rows = ring.shape[0]
+    if (
+        q.shape[0] != n
+        or qd.shape[0] != n
+        or offset.shape[0] != n
+        or q_learned.shape[0] != n
+        or estimate.shape[0] != n
+        or ring.shape[1] != n
+    ):
+        return REST_GENERAL
+    still = True
+    fastest = -np.inf
+    for i in range(n):
+        v = qd[i]
+        if not np.isfinite(v):
+            still = False
+            break
+        fastest = max(fastest, abs(v))
+    still = still and fastest < state[S_SPEED]
+    if still:
+        for i in range(n):
+            if not np.isfinite(q[i]):
+                still = False
+                break
+    count, head = int(state[S_COUNT]), int(state[S_HEAD])
+    if still:
+        for i in range(n):
+            ring[head, i] = raw[i]
+        head = (head + 1) % rows
+        count = min(count + 1, rows)
+    elif count > 0:
+        count = 0
+    state[S_COUNT] = count
+    state[S_HEAD] = head
+    if count == rows:
+        if state[S_PROVISIONAL] != 0.0:
+            return REST_LEARN
+        # float(np.max(np.abs(q - q_learned))) > relearn: a NaN difference makes the max NaN
+        farthest = -np.inf
+        for i in range(n):
+            gap = abs(q[i] - q_learned[i])
+            if np.isnan(gap):
+                farthest = np.nan
+                break
+            farthest = max(farthest, gap)
+        if farthest > state[S_RELEARN]:
+            return REST_LEARN
+    for i in range(n):
+        estimate[i] = raw[i] - offset[i]
+    return REST_DONE

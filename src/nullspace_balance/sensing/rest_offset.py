@@ -35,13 +35,13 @@ from __future__ import annotations
 
 import dataclasses
 import math
-from collections import deque
 from dataclasses import dataclass
-from typing import Protocol
+from typing import Any, Protocol
 
 import numpy as np
 
 from nullspace_balance.errors import DesignError
+from nullspace_balance.kernels import use_numba, warm_up
 from nullspace_balance.robot import SensorFrame
 
 
@@ -98,6 +98,10 @@ class SensorOffsetCorrection:
 
     def _corrected(self, frame: SensorFrame) -> SensorFrame:
         tau = np.asarray(frame.tau_sensed_nm, dtype=float) - self.torque_offset_nm
+        if type(frame) is SensorFrame:  # = dataclasses.replace without the frozen __init__'s
+            corrected = object.__new__(SensorFrame)  # per-field object.__setattr__
+            corrected.__dict__.update(frame.__dict__, tau_sensed_nm=tau)
+            return corrected
         return dataclasses.replace(frame, tau_sensed_nm=tau)
 
     def reset(self, frame: SensorFrame) -> None:
@@ -113,7 +117,12 @@ class RestOffsetEstimator:
     """tau_ext = raw - offset (eq. 25 sign), the offset learned while the arm is still."""
 
     def __init__(
-        self, inner: _Estimator, settings: RestOffsetSettings, sample_time_s: float
+        self,
+        inner: _Estimator,
+        settings: RestOffsetSettings,
+        sample_time_s: float,
+        *,
+        kernels: str = "python",
     ) -> None:
         if not (math.isfinite(sample_time_s) and sample_time_s > 0.0):
             raise DesignError(f"sample time must be positive, got {sample_time_s}")
@@ -121,15 +130,33 @@ class RestOffsetEstimator:
         self.settings = settings
         self._T = sample_time_s
         self._window_frames = max(1, round(settings.window_s / sample_time_s))
-        self._window: deque[np.ndarray] = deque(
-            maxlen=max(1, round(settings.window_s / sample_time_s))
-        )
         self.offset_nm = np.zeros_like(inner.estimate_nm)
         self.q_learned_rad: np.ndarray | None = None
         self.learned_count = 0  # offsets taken: the start-up one, then one per new rest pose
         self._estimate = np.zeros_like(inner.estimate_nm)
         self._startup_count = 0
-        self._provisional = True  # the start-up offset, until the first rest window replaces it
+        # the rest window: the last `_window_frames` raw estimates of a rest, oldest at row
+        # head - count (mod rows); count, head, whether the start-up offset is still provisional
+        # (until the first rest window replaces it) and the settings' bounds in `_state`
+        # (`sensing.kernels.S_*`), which the compiled step reads and writes
+        self._ring = np.zeros((self._window_frames, self.offset_nm.size))
+        self._state = np.array([0.0, 0.0, 1.0, settings.speed_rad_s, settings.relearn_rad])
+        # `[performance] kernels`: the update's logic after the start-up in one numba kernel
+        self._kernel: Any = None
+        if use_numba(kernels) and self.offset_nm.ndim == 1:
+            from nullspace_balance.sensing.kernels import rest_offset_step
+
+            self._kernel = rest_offset_step
+            v = self.offset_nm.astype(float)
+            warm_up(rest_offset_step, v, v, v, v, v, v, self._ring, self._state)
+
+    @property
+    def _provisional(self) -> bool:
+        return bool(self._state[2] != 0.0)
+
+    @_provisional.setter
+    def _provisional(self, value: bool) -> None:
+        self._state[2] = 1.0 if value else 0.0
 
     @property
     def rejected_frames(self) -> int:
@@ -167,7 +194,7 @@ class RestOffsetEstimator:
     def reset(self, frame: SensorFrame) -> None:
         """Reset the wrapped estimator and start the start-up mean at `frame`."""
         self.inner.reset(frame)
-        self._window.clear()
+        self._state[0] = 0.0  # the window emptied
         self.offset_nm = np.zeros_like(self.inner.estimate_nm)
         self.q_learned_rad = None
         self._startup_count = 0
@@ -195,19 +222,52 @@ class RestOffsetEstimator:
         if self._startup_count < self._window_frames:  # starting_up
             self._estimate = self._startup(raw, frame)
             return self._estimate.copy()
-        window = self._window
+        kernel = self._kernel
+        q, qd, learned = frame.q_rad, frame.qd_rad_s, self.q_learned_rad
+        if (
+            kernel is not None
+            and learned is not None
+            and type(raw) is np.ndarray
+            and type(q) is np.ndarray
+            and type(qd) is np.ndarray
+            and raw.dtype == q.dtype == qd.dtype == np.float64
+            and raw.ndim == q.ndim == qd.ndim == 1
+        ):
+            status = kernel(
+                raw, q, qd, self.offset_nm, learned, self._estimate, self._ring, self._state
+            )
+            if status == 0:  # REST_DONE: raw - offset in `_estimate`
+                return self._estimate.copy()
+            if status == 1:  # REST_LEARN: the window is in the ring, learn and subtract
+                self._learn(self._window_mean(), np.asarray(q, dtype=float))
+                self._provisional = False
+                estimate = raw - self.offset_nm
+                self._estimate = estimate
+                return estimate.copy()
+            # REST_GENERAL: below
+        state = self._state
         if self._still(frame) and _all_finite(frame.q_rad):
-            window.append(raw)
-        elif window:
-            window.clear()
-        if len(window) == window.maxlen:
+            head = int(state[1])
+            self._ring[head] = raw
+            state[1] = (head + 1) % self._window_frames
+            state[0] = min(int(state[0]) + 1, self._window_frames)
+        elif state[0] > 0.0:
+            state[0] = 0.0
+        if state[0] == self._window_frames:
             q = np.asarray(frame.q_rad, dtype=float)
             if self._provisional or self._moved(q):
-                self._learn(np.mean(np.array(window), axis=0), q)
+                self._learn(self._window_mean(), q)
                 self._provisional = False
         estimate = raw - self.offset_nm
         self._estimate = estimate
         return estimate.copy()
+
+    def _window_mean(self) -> np.ndarray:
+        """The mean of the full window's raw estimates, oldest first (`np.mean(axis=0)` of the
+        rows in the order they came)."""
+        head = int(self._state[1])
+        rows = self._ring if head == 0 else np.concatenate((self._ring[head:], self._ring[:head]))
+        return np.mean(rows, axis=0)
 
     def _moved(self, q: np.ndarray) -> bool:
         """The (finite) pose `q` is more than `relearn_rad` (largest joint) from the last rest
