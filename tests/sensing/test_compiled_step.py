@@ -17,7 +17,7 @@ import pytest
 from nullspace_balance.config import EXACT_PLANT_OVERRIDES, Config, load_config
 from nullspace_balance.model.build import build_model
 from nullspace_balance.robot import JointCommand, SensorFrame
-from nullspace_balance.sensing.external_torque import MomentumObserver
+from nullspace_balance.sensing.external_torque import InverseDynamicsEstimator, MomentumObserver
 from nullspace_balance.sim.plant import SimulatedRobot
 
 pytest.importorskip("numba")
@@ -224,3 +224,50 @@ def test_rest_offset_compiled_step_equals_numpy_path_bitwise() -> None:
     assert np.array_equal(pa.offset_nm, nb.offset_nm)
     assert np.array_equal(np.asarray(pa.q_learned_rad), np.asarray(nb.q_learned_rad))
     assert np.array_equal(pa._state, nb._state) and np.array_equal(pa._ring, nb._ring)
+
+
+def _inverse_dynamics(nominal: mujoco.MjModel, kernels: str) -> InverseDynamicsEstimator:
+    return InverseDynamicsEstimator(nominal, 0.006, 15.0, kernels=kernels)
+
+
+def test_inverse_dynamics_compiled_step_equals_numpy_path_bitwise(
+    nominal: mujoco.MjModel, frames: list[SensorFrame]
+) -> None:
+    """Entry-wise arithmetic only (the low-passes, the trapezoid of b) and the same mj_inverse on
+    the same data: bit for bit."""
+    compiled = _inverse_dynamics(nominal, "numba")
+    assert compiled._step_kernel is not None
+    assert _inverse_dynamics(nominal, "python")._step_kernel is None
+    numpy_path = _inverse_dynamics(nominal, "python")
+    a, b = _run(numpy_path, frames), _run(compiled, frames)  # type: ignore[arg-type]
+    assert np.max(np.abs(a)) > 1.0
+    assert np.array_equal(a, b)
+    for name in ("_qd_prev", "_bias_prev", "_estimate"):
+        assert np.array_equal(getattr(numpy_path, name), getattr(compiled, name)), name
+    for lp in ("_acc_lp", "_meas_lp"):
+        for z in ("_z1", "_z2"):
+            x, y = getattr(getattr(numpy_path, lp), z), getattr(getattr(compiled, lp), z)
+            assert np.array_equal(x, y), (lp, z)
+
+
+@pytest.mark.parametrize("field", ["q_rad", "tau_sensed_nm", "t_s"])
+def test_inverse_dynamics_compiled_step_rejects_and_falls_back(
+    nominal: mujoco.MjModel, frames: list[SensorFrame], field: str
+) -> None:
+    """A non-finite frame: held, counted, nothing changed; a list: the general path; the same as
+    the numpy path throughout."""
+    compiled, reference = _inverse_dynamics(nominal, "numba"), _inverse_dynamics(nominal, "python")
+    compiled.reset(frames[0])
+    reference.reset(frames[0])
+    for k, f in enumerate(frames[1:], start=1):
+        if k == 60:
+            if field == "t_s":
+                bad = _with(f, field, float("nan"))
+            else:
+                values = np.array(getattr(f, field))
+                values[0] = np.inf
+                bad = _with(f, field, values)
+            assert np.array_equal(compiled.update(bad), reference.update(bad))
+            assert compiled.rejected_frames == reference.rejected_frames == 1
+        g = _with(f, "q_rad", f.q_rad.tolist()) if k % 4 == 0 else f
+        assert np.array_equal(compiled.update(g), reference.update(f))

@@ -191,19 +191,25 @@ class _LowPass:
         self._z1 = np.zeros(width)
         self._z2 = np.zeros(width)
 
+    @property
+    def coefficients(self) -> tuple[float, float, float, float, float]:
+        """(b0, b1, b2, a1, a2)."""
+        return (*self._b, *self._a)
+
     def reset(self, steady_value: np.ndarray) -> None:
         """Steady state for a constant input `steady_value` (transposed direct form II)."""
         b0, _, b2 = self._b
         _, a2 = self._a
-        self._z1 = (1.0 - b0) * steady_value
-        self._z2 = (b2 - a2) * steady_value
+        # in place: the state arrays are owned (a compiled step may hold their addresses)
+        np.copyto(self._z1, (1.0 - b0) * steady_value)
+        np.copyto(self._z2, (b2 - a2) * steady_value)
 
     def __call__(self, x: np.ndarray) -> np.ndarray:
         b0, b1, b2 = self._b
         a1, a2 = self._a
         y = b0 * x + self._z1
-        self._z1 = b1 * x - a1 * y + self._z2
-        self._z2 = b2 * x - a2 * y
+        np.copyto(self._z1, b1 * x - a1 * y + self._z2)
+        np.copyto(self._z2, b2 * x - a2 * y)
         return y
 
 
@@ -233,6 +239,7 @@ class InverseDynamicsEstimator:
         acceleration_filter_hz: float,
         *,
         filter_order: int = 2,
+        kernels: str = "python",
     ) -> None:
         if not (math.isfinite(sample_time_s) and sample_time_s > 0.0):
             raise DesignError(f"sample time must be positive, got {sample_time_s}")
@@ -241,12 +248,65 @@ class InverseDynamicsEstimator:
         self._T = sample_time_s
         self._acc_lp = _LowPass(acceleration_filter_hz, sample_time_s, filter_order, self._n)
         self._meas_lp = _LowPass(acceleration_filter_hz, sample_time_s, filter_order, self._n)
+        # the state is written in place (owned arrays): the compiled step holds their addresses
         self._qd_prev = np.zeros(self._n)
         self._bias_prev = np.zeros(self._n)
         self._t_prev = math.nan
         self._estimate = np.zeros(self._n)
         self._started = False
         self.rejected_frames = 0
+        # `[performance] kernels` with libmujoco's functions (`native.mujoco_c()`) and contiguous
+        # arm addresses: the update's step in one call (`sensing.kernels.inverse_dynamics_step`)
+        self._step_kernel: Any = None
+        self._coeffs = np.array(self._acc_lp.coefficients)
+        self._pack = np.zeros(0, dtype=np.int64)
+        if use_numba(kernels):
+            self._pack = self._fused_pack()
+            if self._pack.size:
+                from nullspace_balance.sensing.kernels import inverse_dynamics_step
+
+                self._step_kernel = inverse_dynamics_step
+                v = self._estimate
+                warm_up(inverse_dynamics_step, v, v, v, self._pack, sample_time_s)
+
+    def _fused_pack(self) -> np.ndarray:
+        """`inverse_dynamics_step`'s int64 pack (`sensing.kernels.I_*`), empty when it cannot run."""
+        from nullspace_balance.native import address, mujoco_c
+        from nullspace_balance.sensing import kernels as k
+
+        mj, dyn = mujoco_c(), self._dyn
+        qpos_index, dof = dyn._qpos_index, dyn._dof_index
+        if mj is None or not (isinstance(qpos_index, slice) and isinstance(dof, slice)):
+            return np.zeros(0, dtype=np.int64)
+        d = dyn.data
+        pack = np.zeros(k.INVERSE_PACK_SIZE, dtype=np.int64)
+        pointers = {
+            k.I_MODEL: address(dyn.model),
+            k.I_DATA: address(d),
+            k.I_QPOS: d.qpos.ctypes.data,
+            k.I_QVEL: d.qvel.ctypes.data,
+            k.I_QACC: d.qacc.ctypes.data,
+            k.I_INVERSE_OUT: d.qfrc_inverse[dof].ctypes.data,
+            k.I_BIAS: d.qfrc_bias[dof].ctypes.data,
+            k.I_PASSIVE: d.qfrc_passive[dof].ctypes.data,
+            k.I_QD_PREV: self._qd_prev.ctypes.data,
+            k.I_BIAS_PREV: self._bias_prev.ctypes.data,
+            k.I_ESTIMATE: self._estimate.ctypes.data,
+            k.I_ACC_Z1: self._acc_lp._z1.ctypes.data,
+            k.I_ACC_Z2: self._acc_lp._z2.ctypes.data,
+            k.I_MEAS_Z1: self._meas_lp._z1.ctypes.data,
+            k.I_MEAS_Z2: self._meas_lp._z2.ctypes.data,
+            k.I_COEFFS: self._coeffs.ctypes.data,
+            k.I_NQ: dyn.model.nq,
+            k.I_NV: dyn.model.nv,
+            k.I_QPOS_START: qpos_index.start,
+            k.I_DOF: dof.start,
+            k.I_N: self._n,
+            k.I_INVERSE_FN: mj.inverse,
+        }
+        for i, value in pointers.items():
+            pack[i] = value
+        return pack
 
     @property
     def estimate_nm(self) -> np.ndarray:
@@ -255,7 +315,7 @@ class InverseDynamicsEstimator:
 
     def reset(self, frame: SensorFrame) -> None:
         """Filters at steady state for the arm at rest in `frame`: estimate tau_sens - g(q)."""
-        self._estimate = np.zeros(self._n)
+        self._estimate[:] = 0.0
         self._started = False
         if not _finite_frame(frame):
             self.rejected_frames += 1
@@ -264,14 +324,36 @@ class InverseDynamicsEstimator:
         _, bias = self._dyn.inverse(np.zeros(self._n))
         self._meas_lp.reset(frame.tau_sensed_nm - bias)
         self._acc_lp.reset(np.zeros(self._n))
-        self._estimate = np.asarray(frame.tau_sensed_nm, dtype=float) - bias
-        self._bias_prev = bias
-        self._qd_prev = np.array(frame.qd_rad_s, dtype=float)
+        np.copyto(self._estimate, np.asarray(frame.tau_sensed_nm, dtype=float) - bias)
+        np.copyto(self._bias_prev, bias)
+        np.copyto(self._qd_prev, np.asarray(frame.qd_rad_s, dtype=float))
         self._t_prev = frame.t_s
         self._started = True
 
     def update(self, frame: SensorFrame) -> np.ndarray:
         """tau_ext [Nm] (7,) = tau_sens - tau_nom; a non-finite frame holds the last value."""
+        step = self._step_kernel
+        if step is not None and self._started:
+            q, qd, tau, t = frame.q_rad, frame.qd_rad_s, frame.tau_sensed_nm, frame.t_s
+            if (
+                type(q) is np.ndarray
+                and type(qd) is np.ndarray
+                and type(tau) is np.ndarray
+                and q.dtype == qd.dtype == tau.dtype == np.float64
+                and q.ndim == qd.ndim == tau.ndim == 1
+                and math.isfinite(t)
+            ):
+                dt = t - self._t_prev
+                if not (dt > 0.0):
+                    dt = self._T
+                status = step(q, qd, tau, self._pack, dt)
+                if status == 0:  # STEP_DONE
+                    self._t_prev = t
+                    return self._estimate.copy()
+                if status == 1:  # STEP_NOT_FINITE: as `_finite_frame` would have found
+                    self.rejected_frames += 1
+                    return self._estimate.copy()
+                # STEP_GENERAL: the general path below
         if not _finite_frame(frame):
             self.rejected_frames += 1
             return self._estimate.copy()
@@ -283,14 +365,14 @@ class InverseDynamicsEstimator:
             dt = self._T
         qd = np.asarray(frame.qd_rad_s, dtype=float)
         qdd_raw = (qd - self._qd_prev) / dt
-        self._qd_prev = qd.copy()
+        np.copyto(self._qd_prev, qd)
         self._t_prev = frame.t_s
         qdd_est = self._acc_lp(qdd_raw)
         self._dyn.set_state(frame.q_rad, qd)
         tau_nom, bias = self._dyn.inverse(qdd_est)
         measured = self._meas_lp(frame.tau_sensed_nm - 0.5 * (bias + self._bias_prev))
-        self._estimate = measured - (tau_nom - bias)
-        self._bias_prev = bias
+        np.copyto(self._estimate, measured - (tau_nom - bias))
+        np.copyto(self._bias_prev, bias)
         return self._estimate.copy()
 
 
@@ -560,11 +642,13 @@ def make_external_torque_estimator(
     kernels: str = "python",
 ) -> ExternalTorqueEstimator:
     """The estimator named by `kind` (config `interaction.touch_estimator`): one of ESTIMATOR_KINDS;
-    `kernels` is `[performance] kernels` (the momentum observer's update)."""
+    `kernels` is `[performance] kernels` (the estimators' update)."""
     if kind == "momentum":
         return MomentumObserver(nominal_model, sample_time_s, momentum_gain_1_s, kernels=kernels)
     if kind == "inverse_dynamics":
-        return InverseDynamicsEstimator(nominal_model, sample_time_s, acceleration_filter_hz)
+        return InverseDynamicsEstimator(
+            nominal_model, sample_time_s, acceleration_filter_hz, kernels=kernels
+        )
     raise ConfigError(
         f"unknown external torque estimator '{kind}'; accepted: {', '.join(ESTIMATOR_KINDS)}"
     )
