@@ -207,9 +207,14 @@ class _LowPass:
     def __call__(self, x: np.ndarray) -> np.ndarray:
         b0, b1, b2 = self._b
         a1, a2 = self._a
-        y = b0 * x + self._z1
-        np.copyto(self._z1, b1 * x - a1 * y + self._z2)
-        np.copyto(self._z2, b2 * x - a2 * y)
+        z1, z2 = self._z1, self._z2
+        y = b0 * x + z1
+        # z1 = b1 x - a1 y + z2, z2 = b2 x - a2 y, in place (the same operations)
+        np.multiply(x, b1, out=z1)
+        z1 -= a1 * y
+        z1 += z2
+        np.multiply(x, b2, out=z2)
+        z2 -= a2 * y
         return y
 
 
