@@ -271,3 +271,68 @@ def test_inverse_dynamics_compiled_step_rejects_and_falls_back(
             assert compiled.rejected_frames == reference.rejected_frames == 1
         g = _with(f, "q_rad", f.q_rad.tolist()) if k % 4 == 0 else f
         assert np.array_equal(compiled.update(g), reference.update(f))
+
+
+@pytest.fixture(scope="module")
+def rest_frames(locked: Config) -> list[SensorFrame]:
+    """Held at home 1.2 s, moved for 0.6 s, held 1.2 s (pushed from 2.4 s); a NaN torque, a NaN
+    velocity and an infinite encoder while held; some frames with list arrays."""
+    robot = SimulatedRobot(locked, seed=7)
+    q_home = robot.truth().q_rad.copy()
+    q_other = q_home + np.array([0.2, 0.15, 0.1, -0.2, 0.1, 0.1, 0.0])
+    T = locked.control.sample_time_s
+    out = [robot.read()]
+    for k in range(500):
+        t = (k + 1) * T
+        s = min(max((t - 1.2) / 0.6, 0.0), 1.0)
+        if t >= 2.4:
+            robot.apply_force("push", "link4", PUSH_N, PUSH_POINT_M)
+        robot.write(JointCommand(q_home + s * s * (3 - 2 * s) * (q_other - q_home)))
+        robot.wait_for_next_cycle()
+        out.append(robot.read())
+    for k, field in ((150, "tau_sensed_nm"), (160, "qd_rad_s"), (170, "q_rad"), (420, "qd_rad_s")):
+        values = np.array(getattr(out[k], field))
+        values[4] = np.nan if field != "q_rad" else np.inf
+        out[k] = _with(out[k], field, values)
+    for k in range(330, 345):
+        out[k] = _with(out[k], "qd_rad_s", out[k].qd_rad_s.tolist())
+    return out
+
+
+def test_observer_and_rest_offset_in_one_call(
+    nominal: mujoco.MjModel, rest_frames: list[SensorFrame]
+) -> None:
+    """`momentum_rest_step` (one call) = the two compiled steps one after the other, bit for bit;
+    = the numpy path to round-off; the same offsets learned and frames rejected."""
+    from nullspace_balance.sensing.rest_offset import RestOffsetEstimator, RestOffsetSettings
+
+    settings = RestOffsetSettings(window_s=0.3, speed_rad_s=0.05, relearn_rad=0.05)
+
+    def make(kernels: str) -> RestOffsetEstimator:
+        observer = MomentumObserver(nominal, 0.006, K_O_1_S, kernels=kernels)
+        return RestOffsetEstimator(observer, settings, 0.006, kernels=kernels)
+
+    fused, separate, numpy_path = make("numba"), make("numba"), make("python")
+    assert fused._fused is not None and numpy_path._fused is None
+    separate._fused = None
+    statuses: list[int] = []
+    call = fused._fused
+
+    def counted(frame: SensorFrame, pack: np.ndarray) -> int:
+        statuses.append(call(frame, pack))
+        return statuses[-1]
+
+    fused._fused = counted
+    runs = []
+    for est in (fused, separate, numpy_path):
+        est.reset(rest_frames[0])
+        runs.append(np.array([est.update(f) for f in rest_frames[1:]]))
+    assert statuses.count(0) > 300 and statuses.count(1) >= 1 and statuses.count(-1) >= 15
+    assert np.array_equal(runs[0], runs[1])
+    scale = np.max(np.abs(runs[2]))
+    assert scale > 1.0  # the push
+    np.testing.assert_allclose(runs[0], runs[2], rtol=0, atol=1e-10 * scale)
+    assert fused.learned_count == separate.learned_count == numpy_path.learned_count >= 3
+    assert fused.rejected_frames == numpy_path.rejected_frames == 4
+    assert np.array_equal(fused.offset_nm, separate.offset_nm)
+    np.testing.assert_allclose(fused.offset_nm, numpy_path.offset_nm, rtol=0, atol=1e-10 * scale)

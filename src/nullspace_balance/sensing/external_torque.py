@@ -515,6 +515,42 @@ class MomentumObserver:
         """The last tau_ext = -r [Nm] (a copy)."""
         return -self._r
 
+    def compiled_update_with_rest_offset(self, frame: SensorFrame, rest_pack: np.ndarray) -> int:
+        """`update(frame)` with its raw estimate passed on to the rest offset's compiled step in
+        the same call (`sensing.kernels.momentum_rest_step`; `rest_pack`: `RestOffsetEstimator`'s,
+        whose raw array receives -r). Returns the rest step's status (`REST_*`), or -1 when the
+        compiled step cannot take the frame (nothing done: call `update`)."""
+        step = self._step_kernel
+        if step is None or not self._started:
+            return -1
+        q, qd, tau, t = frame.q_rad, frame.qd_rad_s, frame.tau_sensed_nm, frame.t_s
+        if not (
+            type(q) is np.ndarray
+            and type(qd) is np.ndarray
+            and type(tau) is np.ndarray
+            and q.dtype == qd.dtype == tau.dtype == np.float64
+            and q.ndim == qd.ndim == tau.ndim == 1
+            and math.isfinite(t)
+        ):
+            return -1
+        dt = t - self._t_prev
+        if not (dt > 0.0):
+            dt = self._T
+        gain, kd = self._kd_nominal
+        if dt != self._T or gain != self.gain_1_s:
+            kd = self.discrete_gain_1_s(dt)
+        from nullspace_balance.sensing.kernels import momentum_rest_step
+
+        status = momentum_rest_step(q, qd, tau, self._pack, dt, kd, rest_pack)
+        observer = status >> 2
+        if observer == 0:  # STEP_DONE
+            self._t_prev = t
+        elif observer == 1:  # STEP_NOT_FINITE: the estimate held
+            self.rejected_frames += 1
+        else:  # STEP_GENERAL
+            return -1
+        return status & 3
+
     def discrete_gain_1_s(self, dt_s: float) -> float:
         """K_d = (1 - exp(-K_O dt)) / dt: the gain whose discrete pole is exp(-K_O dt)."""
         return -math.expm1(-self.gain_1_s * dt_s) / dt_s

@@ -130,39 +130,27 @@ def momentum_step(
 # the start-up offset still provisional (1.0 / 0.0), the settings' speed and relearn bounds
 S_COUNT, S_HEAD, S_PROVISIONAL, S_SPEED, S_RELEARN = range(5)
 STATE_SIZE = 5
+# its int64 pack (`RestOffsetEstimator._pack`): the estimator's owned arrays and their sizes
+R_OFFSET, R_Q_LEARNED, R_ESTIMATE, R_RAW, R_RING, R_STATE, R_N, R_ROWS = range(8)
+REST_PACK_SIZE = 8
 
 REST_DONE, REST_LEARN, REST_GENERAL = 0, 1, 2
 
 
 @jit
-def rest_offset_step(
-    raw: np.ndarray,
-    q: np.ndarray,
-    qd: np.ndarray,
-    offset: np.ndarray,
-    q_learned: np.ndarray,
-    estimate: np.ndarray,
-    ring: np.ndarray,
-    state: np.ndarray,
-) -> int:
+def rest_offset_step(raw: np.ndarray, q: np.ndarray, qd: np.ndarray, pack: np.ndarray) -> int:
     """`RestOffsetEstimator.update` after the start-up, on float64 arrays (`[performance] kernels`).
 
-    REST_GENERAL (nothing touched) if a size differs from raw's. Else the frame counts as rest when
-    every qd is finite with max |qd| < speed and every q is finite: raw goes into the window (the
-    ring's row `head`), otherwise a non-empty window is emptied. A full window at a provisional
-    offset, or at a pose more than `relearn` (largest joint) from `q_learned`: REST_LEARN (the
-    caller learns the window's mean, then subtracts). Else estimate = raw - offset: REST_DONE."""
-    n = raw.shape[0]
-    rows = ring.shape[0]
-    if (
-        q.shape[0] != n
-        or qd.shape[0] != n
-        or offset.shape[0] != n
-        or q_learned.shape[0] != n
-        or estimate.shape[0] != n
-        or ring.shape[1] != n
-    ):
+    REST_GENERAL (nothing touched) if a size differs from the estimator's n. Else the frame counts
+    as rest when every qd is finite with max |qd| < speed and every q is finite: raw goes into the
+    window (the ring's row `head`), otherwise a non-empty window is emptied. A full window at a
+    provisional offset, or at a pose more than `relearn` (largest joint) from the learned one:
+    REST_LEARN (the caller learns the window's mean, then subtracts). Else estimate = raw -
+    offset: REST_DONE."""
+    n, rows = pack[R_N], pack[R_ROWS]
+    if raw.shape[0] != n or q.shape[0] != n or qd.shape[0] != n:
         return REST_GENERAL
+    state = float_array(pack[R_STATE], STATE_SIZE)
     still = True
     fastest = -np.inf
     for i in range(n):
@@ -179,6 +167,7 @@ def rest_offset_step(
                 break
     count, head = int(state[S_COUNT]), int(state[S_HEAD])
     if still:
+        ring = float_matrix(pack[R_RING], rows, n)
         for i in range(n):
             ring[head, i] = raw[i]
         head = (head + 1) % rows
@@ -191,6 +180,7 @@ def rest_offset_step(
         if state[S_PROVISIONAL] != 0.0:
             return REST_LEARN
         # float(np.max(np.abs(q - q_learned))) > relearn: a NaN difference makes the max NaN
+        q_learned = float_array(pack[R_Q_LEARNED], n)
         farthest = -np.inf
         for i in range(n):
             gap = abs(q[i] - q_learned[i])
@@ -200,9 +190,38 @@ def rest_offset_step(
             farthest = max(farthest, gap)
         if farthest > state[S_RELEARN]:
             return REST_LEARN
+    offset = float_array(pack[R_OFFSET], n)
+    estimate = float_array(pack[R_ESTIMATE], n)
     for i in range(n):
         estimate[i] = raw[i] - offset[i]
     return REST_DONE
+
+
+@jit
+def momentum_rest_step(
+    q: np.ndarray,
+    qd: np.ndarray,
+    tau: np.ndarray,
+    pack: np.ndarray,
+    dt: float,
+    kd: float,
+    rest_pack: np.ndarray,
+) -> int:
+    """`momentum_step`, then (unless it returned STEP_GENERAL) `rest_offset_step` on its raw
+    estimate -r (into the rest pack's raw array; also when the frame was rejected and r held):
+    what `RestOffsetEstimator.update` does around `MomentumObserver.update`, in one call.
+    Returns 4 * momentum status + rest status (4 * STEP_GENERAL alone: nothing touched)."""
+    status = momentum_step(q, qd, tau, pack, dt, kd)
+    if status == STEP_GENERAL:
+        return 4 * STEP_GENERAL
+    n = pack[P_N]
+    r = float_array(pack[P_R], n)
+    raw = float_array(rest_pack[R_RAW], rest_pack[R_N])
+    if raw.shape[0] != n:
+        return 4 * status + REST_GENERAL
+    for i in range(n):
+        raw[i] = -r[i]
+    return 4 * status + rest_offset_step(raw, q, qd, rest_pack)
 
 
 # `inverse_dynamics_step`'s int64 pack (`InverseDynamicsEstimator._pack`)

@@ -130,25 +130,49 @@ class RestOffsetEstimator:
         self.settings = settings
         self._T = sample_time_s
         self._window_frames = max(1, round(settings.window_s / sample_time_s))
-        self.offset_nm = np.zeros_like(inner.estimate_nm)
-        self.q_learned_rad: np.ndarray | None = None
+        # owned arrays, written in place (the compiled step holds their addresses): the offset,
+        # the pose it was learned at (`_has_learned_pose`: q_learned_rad is not None), the last
+        # estimate, the wrapped observer's raw estimate (fused compiled step)
+        self._offset = np.zeros_like(inner.estimate_nm, dtype=float)
+        self._q_learned = np.zeros_like(self._offset)
+        self._has_learned_pose = False
+        self._estimate = np.zeros_like(self._offset)
+        self._raw = np.zeros_like(self._offset)
         self.learned_count = 0  # offsets taken: the start-up one, then one per new rest pose
-        self._estimate = np.zeros_like(inner.estimate_nm)
         self._startup_count = 0
         # the rest window: the last `_window_frames` raw estimates of a rest, oldest at row
         # head - count (mod rows); count, head, whether the start-up offset is still provisional
         # (until the first rest window replaces it) and the settings' bounds in `_state`
-        # (`sensing.kernels.S_*`), which the compiled step reads and writes
-        self._ring = np.zeros((self._window_frames, self.offset_nm.size))
+        # (`sensing.kernels.S_*`)
+        self._ring = np.zeros((self._window_frames, self._offset.size))
         self._state = np.array([0.0, 0.0, 1.0, settings.speed_rad_s, settings.relearn_rad])
-        # `[performance] kernels`: the update's logic after the start-up in one numba kernel
+        # `[performance] kernels`: the update's logic after the start-up in one numba kernel on
+        # the addresses in `_pack` (`sensing.kernels.R_*`); and in the same call as the wrapped
+        # observer's compiled step where it has one (`compiled_update_with_rest_offset`)
         self._kernel: Any = None
-        if use_numba(kernels) and self.offset_nm.ndim == 1:
-            from nullspace_balance.sensing.kernels import rest_offset_step
+        self._fused: Any = None
+        self._pack = np.zeros(0, dtype=np.int64)
+        if use_numba(kernels) and self._offset.ndim == 1:
+            from nullspace_balance.sensing import kernels as k
 
-            self._kernel = rest_offset_step
-            v = self.offset_nm.astype(float)
-            warm_up(rest_offset_step, v, v, v, v, v, v, self._ring, self._state)
+            pack = np.zeros(k.REST_PACK_SIZE, dtype=np.int64)
+            pack[k.R_OFFSET] = self._offset.ctypes.data
+            pack[k.R_Q_LEARNED] = self._q_learned.ctypes.data
+            pack[k.R_ESTIMATE] = self._estimate.ctypes.data
+            pack[k.R_RAW] = self._raw.ctypes.data
+            pack[k.R_RING] = self._ring.ctypes.data
+            pack[k.R_STATE] = self._state.ctypes.data
+            pack[k.R_N] = self._offset.size
+            pack[k.R_ROWS] = self._window_frames
+            self._pack = pack
+            self._kernel = k.rest_offset_step
+            v = self._raw
+            warm_up(k.rest_offset_step, v, v, v, pack)
+            fused = getattr(inner, "compiled_update_with_rest_offset", None)
+            if fused is not None and getattr(inner, "_step_kernel", None) is not None:
+                self._fused = fused
+                inner_pack = inner._pack  # type: ignore[attr-defined]
+                warm_up(k.momentum_rest_step, v, v, v, inner_pack, 0.006, 0.006, pack)
 
     @property
     def _provisional(self) -> bool:
@@ -157,6 +181,16 @@ class RestOffsetEstimator:
     @_provisional.setter
     def _provisional(self, value: bool) -> None:
         self._state[2] = 1.0 if value else 0.0
+
+    @property
+    def offset_nm(self) -> np.ndarray:
+        """The offset subtracted from the raw estimate [Nm] (a copy)."""
+        return self._offset.copy()
+
+    @property
+    def q_learned_rad(self) -> np.ndarray | None:
+        """The pose the offset was learned at (a copy; None before the first frame)."""
+        return self._q_learned.copy() if self._has_learned_pose else None
 
     @property
     def rejected_frames(self) -> int:
@@ -182,9 +216,13 @@ class RestOffsetEstimator:
         return max(map(abs, qd.tolist()), default=-math.inf) < self.settings.speed_rad_s
 
     def _learn(self, offset_nm: np.ndarray, q_rad: np.ndarray) -> None:
-        self.offset_nm = np.array(offset_nm, dtype=float)
-        self.q_learned_rad = np.array(q_rad, dtype=float)
+        np.copyto(self._offset, offset_nm)
+        self._learn_pose(q_rad)
         self.learned_count += 1
+
+    def _learn_pose(self, q_rad: np.ndarray) -> None:
+        np.copyto(self._q_learned, np.asarray(q_rad, dtype=float))
+        self._has_learned_pose = True
 
     @property
     def starting_up(self) -> bool:
@@ -195,55 +233,72 @@ class RestOffsetEstimator:
         """Reset the wrapped estimator and start the start-up mean at `frame`."""
         self.inner.reset(frame)
         self._state[0] = 0.0  # the window emptied
-        self.offset_nm = np.zeros_like(self.inner.estimate_nm)
-        self.q_learned_rad = None
+        self._offset[:] = 0.0
+        self._has_learned_pose = False
         self._startup_count = 0
         self._provisional = True
-        self._estimate = self._startup(self.inner.estimate_nm, frame)
+        np.copyto(self._estimate, self._startup(self.inner.estimate_nm, frame))
 
     def _startup(self, raw: np.ndarray, frame: SensorFrame) -> np.ndarray:
         if _all_finite(frame.q_rad) and _all_finite(raw):
             if self._startup_count == 0:
-                self.offset_nm = np.array(raw, dtype=float)
+                np.copyto(self._offset, raw)
             else:
                 tau_s = self.settings.window_s / 4.0
-                self.offset_nm = self.offset_nm + (raw - self.offset_nm) * (
-                    self._T / (tau_s + self._T)
-                )
+                offset = self._offset
+                np.copyto(offset, offset + (raw - offset) * (self._T / (tau_s + self._T)))
             self._startup_count += 1
-            self.q_learned_rad = np.array(frame.q_rad, dtype=float)
+            self._learn_pose(frame.q_rad)
             if not self.starting_up:
                 self.learned_count += 1
-        return raw - self.offset_nm
+        return raw - self._offset
 
     def update(self, frame: SensorFrame) -> np.ndarray:
         """tau_ext [Nm] (7,) = raw - offset; learns a new offset after `window_s` of rest."""
-        raw = self.inner.update(frame)
+        fused = self._fused
+        if (
+            fused is not None
+            and self._has_learned_pose
+            and self._startup_count >= self._window_frames
+        ):
+            # the wrapped observer's compiled step and this one's in one call
+            status = fused(frame, self._pack)
+            if status == 0:  # REST_DONE: raw - offset in `_estimate`
+                return self._estimate.copy()
+            if status == 1:  # REST_LEARN: the window is in the ring, learn and subtract
+                return self._learn_and_subtract(self._raw.copy(), frame.q_rad)
+            if status == 2:  # REST_GENERAL: the observer's step is done, this one's below
+                return self._update_after(self._raw.copy(), frame)
+        return self._update_after(self.inner.update(frame), frame)
+
+    def _learn_and_subtract(self, raw: np.ndarray, q: np.ndarray) -> np.ndarray:
+        self._learn(self._window_mean(), np.asarray(q, dtype=float))
+        self._provisional = False
+        estimate = raw - self._offset
+        np.copyto(self._estimate, estimate)
+        return estimate
+
+    def _update_after(self, raw: np.ndarray, frame: SensorFrame) -> np.ndarray:
+        """`update` once the wrapped estimator returned `raw`."""
         if self._startup_count < self._window_frames:  # starting_up
-            self._estimate = self._startup(raw, frame)
+            np.copyto(self._estimate, self._startup(raw, frame))
             return self._estimate.copy()
         kernel = self._kernel
-        q, qd, learned = frame.q_rad, frame.qd_rad_s, self.q_learned_rad
+        q, qd = frame.q_rad, frame.qd_rad_s
         if (
             kernel is not None
-            and learned is not None
+            and self._has_learned_pose
             and type(raw) is np.ndarray
             and type(q) is np.ndarray
             and type(qd) is np.ndarray
             and raw.dtype == q.dtype == qd.dtype == np.float64
             and raw.ndim == q.ndim == qd.ndim == 1
         ):
-            status = kernel(
-                raw, q, qd, self.offset_nm, learned, self._estimate, self._ring, self._state
-            )
+            status = kernel(raw, q, qd, self._pack)
             if status == 0:  # REST_DONE: raw - offset in `_estimate`
                 return self._estimate.copy()
             if status == 1:  # REST_LEARN: the window is in the ring, learn and subtract
-                self._learn(self._window_mean(), np.asarray(q, dtype=float))
-                self._provisional = False
-                estimate = raw - self.offset_nm
-                self._estimate = estimate
-                return estimate.copy()
+                return self._learn_and_subtract(raw, q)
             # REST_GENERAL: below
         state = self._state
         if self._still(frame) and _all_finite(frame.q_rad):
@@ -258,9 +313,9 @@ class RestOffsetEstimator:
             if self._provisional or self._moved(q):
                 self._learn(self._window_mean(), q)
                 self._provisional = False
-        estimate = raw - self.offset_nm
-        self._estimate = estimate
-        return estimate.copy()
+        estimate = raw - self._offset
+        np.copyto(self._estimate, estimate)
+        return estimate
 
     def _window_mean(self) -> np.ndarray:
         """The mean of the full window's raw estimates, oldest first (`np.mean(axis=0)` of the
@@ -273,10 +328,9 @@ class RestOffsetEstimator:
         """The (finite) pose `q` is more than `relearn_rad` (largest joint) from the last rest
         pose: `float(np.max(np.abs(q - q_learned))) > relearn_rad`, on Python floats for finite
         values (abs and max are exact)."""
-        learned = self.q_learned_rad
-        if learned is None:
+        if not self._has_learned_pose:
             return True
-        diff = q - learned
+        diff = q - self._q_learned
         if type(diff) is np.ndarray and diff.ndim == 1 and diff.size and _all_finite(diff):
             return max(map(abs, diff.tolist())) > self.settings.relearn_rad
         return float(np.max(np.abs(diff))) > self.settings.relearn_rad
