@@ -454,6 +454,7 @@ class MomentumObserver:
         # whole step (MuJoCo calls included) in one call: `sensing.kernels.momentum_step` on the
         # addresses in `_pack` (of arrays this object owns and never replaces), or None
         self._step_kernel: Any = None
+        self._rest_step_kernel: Any = None
         self._pack = np.zeros(0, dtype=np.int64)
         if use_numba(kernels):
             from nullspace_balance.sensing.kernels import momentum_update
@@ -463,10 +464,12 @@ class MomentumObserver:
             warm_up(momentum_update, v, v, v, v, v, self._dm, self._dm, v, v, v, dt, dt)
             self._pack = self._fused_pack()
             if self._pack.size:
-                from nullspace_balance.sensing.kernels import momentum_step
+                from nullspace_balance.sensing.kernels import momentum_rest_step, momentum_step
 
                 self._step_kernel = momentum_step
                 warm_up(momentum_step, v, v, v, self._pack, dt, dt)
+                # `compiled_update_with_rest_offset`'s (warmed up by the RestOffsetEstimator)
+                self._rest_step_kernel = momentum_rest_step
 
     def _fused_pack(self) -> np.ndarray:
         """`momentum_step`'s int64 pack (`sensing.kernels.P_*`), empty when it cannot run."""
@@ -515,39 +518,45 @@ class MomentumObserver:
         """The last tau_ext = -r [Nm] (a copy)."""
         return -self._r
 
-    def compiled_update_with_rest_offset(self, frame: SensorFrame, rest_pack: np.ndarray) -> int:
-        """`update(frame)` with its raw estimate passed on to the rest offset's compiled step in
-        the same call (`sensing.kernels.momentum_rest_step`; `rest_pack`: `RestOffsetEstimator`'s,
-        whose raw array receives -r). Returns the rest step's status (`REST_*`), or -1 when the
-        compiled step cannot take the frame (nothing done: call `update`)."""
-        step = self._step_kernel
-        if step is None or not self._started:
-            return -1
+    def _compiled_timing(self, frame: SensorFrame) -> tuple[float, float] | None:
+        """(dt, K_d) of `frame` for the compiled step, None when it cannot take the frame (not
+        started, not three float64 vectors, or t not finite: the general path)."""
         q, qd, tau, t = frame.q_rad, frame.qd_rad_s, frame.tau_sensed_nm, frame.t_s
         if not (
-            type(q) is np.ndarray
+            self._started
+            and type(q) is np.ndarray
             and type(qd) is np.ndarray
             and type(tau) is np.ndarray
             and q.dtype == qd.dtype == tau.dtype == np.float64
             and q.ndim == qd.ndim == tau.ndim == 1
             and math.isfinite(t)
         ):
-            return -1
+            return None
         dt = t - self._t_prev
         if not (dt > 0.0):
             dt = self._T
         gain, kd = self._kd_nominal
         if dt != self._T or gain != self.gain_1_s:
             kd = self.discrete_gain_1_s(dt)
-        from nullspace_balance.sensing.kernels import momentum_rest_step
+        return dt, kd
 
-        status = momentum_rest_step(q, qd, tau, self._pack, dt, kd, rest_pack)
+    def compiled_update_with_rest_offset(self, frame: SensorFrame, rest_pack: np.ndarray) -> int:
+        """`update(frame)` with its raw estimate passed on to the rest offset's compiled step in
+        the same call (`sensing.kernels.momentum_rest_step`; `rest_pack`: `RestOffsetEstimator`'s,
+        whose raw array receives -r). Returns the rest step's status (`REST_*`), or -1 when the
+        compiled step cannot take the frame (nothing done: call `update`)."""
+        timing = None if self._step_kernel is None else self._compiled_timing(frame)
+        if timing is None:
+            return -1
+        status = self._rest_step_kernel(
+            frame.q_rad, frame.qd_rad_s, frame.tau_sensed_nm, self._pack, *timing, rest_pack
+        )
         observer = status >> 2
         if observer == 0:  # STEP_DONE
-            self._t_prev = t
+            self._t_prev = frame.t_s
         elif observer == 1:  # STEP_NOT_FINITE: the estimate held
             self.rejected_frames += 1
-        else:  # STEP_GENERAL
+        else:  # STEP_GENERAL: nothing touched
             return -1
         return status & 3
 
@@ -587,30 +596,16 @@ class MomentumObserver:
     def update(self, frame: SensorFrame) -> np.ndarray:
         """tau_ext [Nm] (7,) = -r; a non-finite frame holds the last value (and is counted)."""
         step = self._step_kernel
-        if step is not None and self._started:
-            q, qd, tau, t = frame.q_rad, frame.qd_rad_s, frame.tau_sensed_nm, frame.t_s
-            if (
-                type(q) is np.ndarray
-                and type(qd) is np.ndarray
-                and type(tau) is np.ndarray
-                and q.dtype == qd.dtype == tau.dtype == np.float64
-                and q.ndim == qd.ndim == tau.ndim == 1
-                and math.isfinite(t)
-            ):
-                dt = t - self._t_prev
-                if not (dt > 0.0):
-                    dt = self._T
-                gain, kd = self._kd_nominal
-                if dt != self._T or gain != self.gain_1_s:
-                    kd = self.discrete_gain_1_s(dt)
-                status = step(q, qd, tau, self._pack, dt, kd)
-                if status == 0:  # STEP_DONE
-                    self._t_prev = t
-                    return -self._r
-                if status == 1:  # STEP_NOT_FINITE: as `_finite_frame` would have found
-                    self.rejected_frames += 1
-                    return -self._r
-                # STEP_GENERAL: the general path below
+        timing = None if step is None else self._compiled_timing(frame)
+        if timing is not None:
+            status = step(frame.q_rad, frame.qd_rad_s, frame.tau_sensed_nm, self._pack, *timing)
+            if status == 0:  # STEP_DONE
+                self._t_prev = frame.t_s
+                return -self._r
+            if status == 1:  # STEP_NOT_FINITE: as `_finite_frame` would have found
+                self.rejected_frames += 1
+                return -self._r
+            # STEP_GENERAL (nothing touched): the general path below
         if not _finite_frame(frame):
             self.rejected_frames += 1
             return -self._r

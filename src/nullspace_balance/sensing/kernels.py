@@ -1,9 +1,19 @@
 # mypy: disable-error-code="call-arg"
-"""numba kernels of the momentum observer's update (`MomentumObserver`, `[performance] kernels`).
+"""numba kernels of the external-torque estimators' updates (`[performance] kernels`).
 
-The operations of the numpy path, element by element and in the same order (the two matrix-vector
-products as plain sums over j, which may round differently from BLAS: the paths agree to
-round-off). Imported only when the kernels are selected (it imports numba).
+- `momentum_update`: `MomentumObserver`'s arithmetic after the bindings' MuJoCo calls;
+- `momentum_step`: its whole step in one call, the MuJoCo calls included (libmujoco's functions by
+  address, `native`; the same C functions on the same MjData: bitwise the bindings' values);
+- `rest_offset_step`: `RestOffsetEstimator`'s per-step logic after the start-up (the learning
+  itself, a window mean, stays in numpy); `momentum_rest_step`: both steps in one call;
+- `inverse_dynamics_step`: `InverseDynamicsEstimator`'s step with mj_inverse.
+
+The operations of the numpy path, element by element and in the same order (the matrix-vector
+products as plain sums over j, which may round differently from BLAS: the momentum observer's
+paths agree to round-off, the others bit for bit). The persistent arrays are reached through one
+int64 pack of addresses per object (numba's dispatch costs ~90 ns per array argument); their owners
+keep them alive and write them only in place. Imported only when the kernels are selected (it
+imports numba).
 """
 
 from __future__ import annotations
