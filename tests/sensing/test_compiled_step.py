@@ -1,9 +1,12 @@
-"""The momentum observer's compiled step (`sensing.kernels.momentum_step`, `[performance] kernels`):
-libmujoco called from the kernel computes what the numpy path computes, to round-off.
+"""The estimators' compiled steps (`sensing.kernels`, `[performance] kernels`): libmujoco called
+from the kernels computes what the numpy path computes.
 
-The kernel does `_NominalDynamics.evaluate_into`'s MuJoCo calls (the same C functions on the same
-MjData: bitwise the bindings' results) and `momentum_update`'s arithmetic, so it equals the numba
-path without it bitwise and the numpy path (BLAS products) to round-off.
+`momentum_step` does `_NominalDynamics.evaluate_into`'s MuJoCo calls (the same C functions on the
+same MjData: bitwise the bindings' results) and `momentum_update`'s arithmetic, so it equals the
+numba path without it bitwise and the numpy path (BLAS products) to round-off; the rest offset's
+step (alone or in the same call, `momentum_rest_step`) and the inverse-dynamics estimator's step
+(mj_inverse) do entry-wise arithmetic only: bit for bit. Non-finite frames are rejected untouched,
+other inputs take the general path, and without libmujoco's functions the bindings' path runs.
 """
 
 from __future__ import annotations

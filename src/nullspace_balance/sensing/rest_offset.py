@@ -172,7 +172,7 @@ class RestOffsetEstimator:
             if fused is not None and getattr(inner, "_step_kernel", None) is not None:
                 self._fused = fused
                 inner_pack = inner._pack  # type: ignore[attr-defined]
-                warm_up(k.momentum_rest_step, v, v, v, inner_pack, 0.006, 0.006, pack)
+                warm_up(k.momentum_rest_step, v, v, v, inner_pack, self._T, self._T, pack)
 
     @property
     def _provisional(self) -> bool:
