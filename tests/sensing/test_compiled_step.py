@@ -339,3 +339,12 @@ def test_observer_and_rest_offset_in_one_call(
     assert fused.rejected_frames == numpy_path.rejected_frames == 4
     assert np.array_equal(fused.offset_nm, separate.offset_nm)
     np.testing.assert_allclose(fused.offset_nm, numpy_path.offset_nm, rtol=0, atol=1e-10 * scale)
+
+
+def test_inverse_dynamics_kernel_is_loaded_by_its_owner(nominal: mujoco.MjModel) -> None:
+    """Constructing the estimator loads its kernel (tests/scenarios/test_kernel_warm_up.py checks
+    `sensing.kernels`, whose kernels the default momentum estimator loads)."""
+    from nullspace_balance.sensing.inverse_kernels import inverse_dynamics_step
+
+    _inverse_dynamics(nominal, "numba")
+    assert inverse_dynamics_step.signatures

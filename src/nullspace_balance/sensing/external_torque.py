@@ -261,23 +261,25 @@ class InverseDynamicsEstimator:
         self._started = False
         self.rejected_frames = 0
         # `[performance] kernels` with libmujoco's functions (`native.mujoco_c()`) and contiguous
-        # arm addresses: the update's step in one call (`sensing.kernels.inverse_dynamics_step`)
+        # arm addresses: the update's step in one call
+        # (`sensing.inverse_kernels.inverse_dynamics_step`)
         self._step_kernel: Any = None
         self._coeffs = np.array(self._acc_lp.coefficients)
         self._pack = np.zeros(0, dtype=np.int64)
         if use_numba(kernels):
             self._pack = self._fused_pack()
             if self._pack.size:
-                from nullspace_balance.sensing.kernels import inverse_dynamics_step
+                from nullspace_balance.sensing.inverse_kernels import inverse_dynamics_step
 
                 self._step_kernel = inverse_dynamics_step
                 v = self._estimate
                 warm_up(inverse_dynamics_step, v, v, v, self._pack, sample_time_s)
 
     def _fused_pack(self) -> np.ndarray:
-        """`inverse_dynamics_step`'s int64 pack (`sensing.kernels.I_*`), empty when it cannot run."""
+        """`inverse_dynamics_step`'s int64 pack (`sensing.inverse_kernels.I_*`), empty when it
+        cannot run."""
         from nullspace_balance.native import address, mujoco_c
-        from nullspace_balance.sensing import kernels as k
+        from nullspace_balance.sensing import inverse_kernels as k
 
         mj, dyn = mujoco_c(), self._dyn
         qpos_index, dof = dyn._qpos_index, dyn._dof_index

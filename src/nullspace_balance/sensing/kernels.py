@@ -6,7 +6,8 @@
   address, `native`; the same C functions on the same MjData: bitwise the bindings' values);
 - `rest_offset_step`: `RestOffsetEstimator`'s per-step logic after the start-up (the learning
   itself, a window mean, stays in numpy); `momentum_rest_step`: both steps in one call;
-- `inverse_dynamics_step`: `InverseDynamicsEstimator`'s step with mj_inverse.
+- `inverse_kernels.inverse_dynamics_step`: `InverseDynamicsEstimator`'s step with mj_inverse (its
+  own module: loaded only where that estimator is constructed).
 
 The operations of the numpy path, element by element and in the same order (the matrix-vector
 products as plain sums over j, which may round differently from BLAS: the momentum observer's
@@ -21,7 +22,7 @@ from __future__ import annotations
 import numpy as np
 
 from nullspace_balance.kernels import jit
-from nullspace_balance.native.calls import c_call, float_array, float_matrix
+from nullspace_balance.native import calls  # (a module: its helpers are no kernels here)
 
 
 @jit
@@ -89,28 +90,28 @@ def momentum_step(
         if not (np.isfinite(q[i]) and np.isfinite(qd[i]) and np.isfinite(tau[i])):
             return STEP_NOT_FINITE
     nv, dof = pack[P_NV], pack[P_DOF]
-    qpos = float_array(pack[P_QPOS], n)
-    qvel = float_array(pack[P_QVEL], n)
+    qpos = calls.float_array(pack[P_QPOS], n)
+    qvel = calls.float_array(pack[P_QVEL], n)
     for i in range(n):
         qpos[i] = q[i]
         qvel[i] = qd[i]
     m, d = pack[P_MODEL], pack[P_DATA]
-    c_call(pack[P_KINEMATICS], (m, d))
-    c_call(pack[P_COM_POS], (m, d))
-    c_call(pack[P_MAKE_M], (m, d))
-    c_call(pack[P_COM_VEL], (m, d))
-    c_call(pack[P_PASSIVE_FN], (m, d))
-    c_call(pack[P_RNE], (m, d, np.int32(0), pack[P_QFRC_BIAS]))
-    c_call(pack[P_FULL_M_FN], (m, d, pack[P_FULL_M]))
-    full_m = float_matrix(pack[P_FULL_M], nv, nv)
-    qfrc_bias = float_array(pack[P_BIAS], n)
-    qfrc_passive = float_array(pack[P_PASSIVE], n)
-    sigma = float_array(pack[P_SIGMA], n)
-    r = float_array(pack[P_R], n)
-    bias_prev = float_array(pack[P_BIAS_PREV], n)
-    mass_prev = float_matrix(pack[P_M_PREV], n, n)
-    qd_prev = float_array(pack[P_QD_PREV], n)
-    p0 = float_array(pack[P_P0], n)
+    calls.c_call(pack[P_KINEMATICS], (m, d))
+    calls.c_call(pack[P_COM_POS], (m, d))
+    calls.c_call(pack[P_MAKE_M], (m, d))
+    calls.c_call(pack[P_COM_VEL], (m, d))
+    calls.c_call(pack[P_PASSIVE_FN], (m, d))
+    calls.c_call(pack[P_RNE], (m, d, np.int32(0), pack[P_QFRC_BIAS]))
+    calls.c_call(pack[P_FULL_M_FN], (m, d, pack[P_FULL_M]))
+    full_m = calls.float_matrix(pack[P_FULL_M], nv, nv)
+    qfrc_bias = calls.float_array(pack[P_BIAS], n)
+    qfrc_passive = calls.float_array(pack[P_PASSIVE], n)
+    sigma = calls.float_array(pack[P_SIGMA], n)
+    r = calls.float_array(pack[P_R], n)
+    bias_prev = calls.float_array(pack[P_BIAS_PREV], n)
+    mass_prev = calls.float_matrix(pack[P_M_PREV], n, n)
+    qd_prev = calls.float_array(pack[P_QD_PREV], n)
+    p0 = calls.float_array(pack[P_P0], n)
     # momentum_update's operations, with mass = the block of full_m and bias computed per entry
     half_dt = 0.5 * dt
     for i in range(n):
@@ -160,7 +161,7 @@ def rest_offset_step(raw: np.ndarray, q: np.ndarray, qd: np.ndarray, pack: np.nd
     n, rows = pack[R_N], pack[R_ROWS]
     if raw.shape[0] != n or q.shape[0] != n or qd.shape[0] != n:
         return REST_GENERAL
-    state = float_array(pack[R_STATE], STATE_SIZE)
+    state = calls.float_array(pack[R_STATE], STATE_SIZE)
     still = True
     fastest = -np.inf
     for i in range(n):
@@ -177,7 +178,7 @@ def rest_offset_step(raw: np.ndarray, q: np.ndarray, qd: np.ndarray, pack: np.nd
                 break
     count, head = int(state[S_COUNT]), int(state[S_HEAD])
     if still:
-        ring = float_matrix(pack[R_RING], rows, n)
+        ring = calls.float_matrix(pack[R_RING], rows, n)
         for i in range(n):
             ring[head, i] = raw[i]
         head = (head + 1) % rows
@@ -190,7 +191,7 @@ def rest_offset_step(raw: np.ndarray, q: np.ndarray, qd: np.ndarray, pack: np.nd
         if state[S_PROVISIONAL] != 0.0:
             return REST_LEARN
         # float(np.max(np.abs(q - q_learned))) > relearn: a NaN difference makes the max NaN
-        q_learned = float_array(pack[R_Q_LEARNED], n)
+        q_learned = calls.float_array(pack[R_Q_LEARNED], n)
         farthest = -np.inf
         for i in range(n):
             gap = abs(q[i] - q_learned[i])
@@ -200,8 +201,8 @@ def rest_offset_step(raw: np.ndarray, q: np.ndarray, qd: np.ndarray, pack: np.nd
             farthest = max(farthest, gap)
         if farthest > state[S_RELEARN]:
             return REST_LEARN
-    offset = float_array(pack[R_OFFSET], n)
-    estimate = float_array(pack[R_ESTIMATE], n)
+    offset = calls.float_array(pack[R_OFFSET], n)
+    estimate = calls.float_array(pack[R_ESTIMATE], n)
     for i in range(n):
         estimate[i] = raw[i] - offset[i]
     return REST_DONE
@@ -225,76 +226,10 @@ def momentum_rest_step(
     if status == STEP_GENERAL:
         return 4 * STEP_GENERAL
     n = pack[P_N]
-    r = float_array(pack[P_R], n)
-    raw = float_array(rest_pack[R_RAW], rest_pack[R_N])
+    r = calls.float_array(pack[P_R], n)
+    raw = calls.float_array(rest_pack[R_RAW], rest_pack[R_N])
     if raw.shape[0] != n:
         return 4 * status + REST_GENERAL
     for i in range(n):
         raw[i] = -r[i]
     return 4 * status + rest_offset_step(raw, q, qd, rest_pack)
-
-
-# `inverse_dynamics_step`'s int64 pack (`InverseDynamicsEstimator._pack`)
-I_MODEL, I_DATA, I_QPOS, I_QVEL, I_QACC, I_INVERSE_OUT, I_BIAS, I_PASSIVE = range(8)
-I_QD_PREV, I_BIAS_PREV, I_ESTIMATE, I_ACC_Z1, I_ACC_Z2, I_MEAS_Z1, I_MEAS_Z2, I_COEFFS = range(
-    8, 16
-)
-I_NQ, I_NV, I_QPOS_START, I_DOF, I_N, I_INVERSE_FN = range(16, 22)
-INVERSE_PACK_SIZE = 22
-
-
-@jit
-def inverse_dynamics_step(
-    q: np.ndarray, qd: np.ndarray, tau: np.ndarray, pack: np.ndarray, dt: float
-) -> int:
-    """`InverseDynamicsEstimator.update`'s step after the dt logic, in one call: STEP_GENERAL or
-    STEP_NOT_FINITE with nothing touched (as `momentum_step`), else STEP_DONE after the numpy
-    path's operations entry by entry: qdd = (qd - qd_prev) / dt through the acceleration low-pass
-    (coefficients b0, b1, b2, a1, a2); the nominal MjData at (q, qd) with hinge positions,
-    velocities and accelerations 0; mj_inverse; tau_nom = qfrc_inverse, b = qfrc_bias -
-    qfrc_passive (arm block); the measured part tau - (b + b_prev) / 2 through the same low-pass;
-    estimate = measured - (tau_nom - b); qd, b become the previous step's."""
-    n = pack[I_N]
-    if q.shape[0] != n or qd.shape[0] != n or tau.shape[0] != n:
-        return STEP_GENERAL
-    for i in range(n):
-        if not (np.isfinite(q[i]) and np.isfinite(qd[i]) and np.isfinite(tau[i])):
-            return STEP_NOT_FINITE
-    nq, nv, qpos_start, dof = pack[I_NQ], pack[I_NV], pack[I_QPOS_START], pack[I_DOF]
-    coeffs = float_array(pack[I_COEFFS], 5)
-    b0, b1, b2, a1, a2 = coeffs[0], coeffs[1], coeffs[2], coeffs[3], coeffs[4]
-    qd_prev = float_array(pack[I_QD_PREV], n)
-    acc_z1 = float_array(pack[I_ACC_Z1], n)
-    acc_z2 = float_array(pack[I_ACC_Z2], n)
-    qpos = float_array(pack[I_QPOS], nq)
-    qvel = float_array(pack[I_QVEL], nv)
-    qacc = float_array(pack[I_QACC], nv)
-    qpos[:] = 0.0
-    qvel[:] = 0.0
-    qacc[:] = 0.0
-    for i in range(n):
-        x = (qd[i] - qd_prev[i]) / dt
-        y = b0 * x + acc_z1[i]
-        acc_z1[i] = b1 * x - a1 * y + acc_z2[i]
-        acc_z2[i] = b2 * x - a2 * y
-        qd_prev[i] = qd[i]
-        qpos[qpos_start + i] = q[i]
-        qvel[dof + i] = qd[i]
-        qacc[dof + i] = y
-    c_call(pack[I_INVERSE_FN], (pack[I_MODEL], pack[I_DATA]))
-    tau_nom = float_array(pack[I_INVERSE_OUT], n)
-    qfrc_bias = float_array(pack[I_BIAS], n)
-    qfrc_passive = float_array(pack[I_PASSIVE], n)
-    bias_prev = float_array(pack[I_BIAS_PREV], n)
-    meas_z1 = float_array(pack[I_MEAS_Z1], n)
-    meas_z2 = float_array(pack[I_MEAS_Z2], n)
-    estimate = float_array(pack[I_ESTIMATE], n)
-    for i in range(n):
-        b = qfrc_bias[i] - qfrc_passive[i]
-        x = tau[i] - 0.5 * (b + bias_prev[i])
-        y = b0 * x + meas_z1[i]
-        meas_z1[i] = b1 * x - a1 * y + meas_z2[i]
-        meas_z2[i] = b2 * x - a2 * y
-        estimate[i] = y - (tau_nom[i] - b)
-        bias_prev[i] = b
-    return STEP_DONE
