@@ -56,6 +56,14 @@ class JointCommand:
 
     q_target_rad: np.ndarray  # (n,)
 
+    @classmethod
+    def of(cls, q_target_rad: np.ndarray) -> JointCommand:
+        """``JointCommand(q_target_rad)`` without the frozen dataclass's ``object.__setattr__``
+        (the hot path)."""
+        command = object.__new__(cls)
+        command.__dict__["q_target_rad"] = q_target_rad
+        return command
+
 
 class RobotInterface(Protocol):
     """A torque-controlled arm with position interface, joint torque sensors and a tilt sensor."""

@@ -412,22 +412,24 @@ class BalanceController:
         )  # fmt: skip
         if clipped < 0:
             return None
-        return self._commit_compiled(out, clipped, clipped_xy)
+        return self._commit_compiled(out, clipped, clipped_xy, state_written=True)
 
     def _commit_compiled(
-        self, out: np.ndarray, clipped: int, clipped_xy: np.ndarray
+        self, out: np.ndarray, clipped: int, clipped_xy: np.ndarray, state_written: bool = False
     ) -> BalanceCommand:
         """The state and the command of a compiled step from its `out` (layout in
-        `pendulum.kernels`): views of that one new array (distinct entries)."""
+        `pendulum.kernels`): views of that one new array (distinct entries); the state is left
+        as it is when the kernel wrote it in place (`state_written`)."""
         k = self._kernel_layout
         obs_a, obs_b = self._obs_alpha, self._obs_beta
-        obs_a._x = out[k.X_ALPHA : k.X_ALPHA + 4]
-        obs_b._x = out[k.X_BETA : k.X_BETA + 4]
+        if not state_written:
+            obs_a._x = out[k.X_ALPHA : k.X_ALPHA + 4]
+            obs_b._x = out[k.X_BETA : k.X_BETA + 4]
+            self._x_d = out[k.X_D : k.X_D + 2]
+            self._xd_dot = out[k.XD_DOT : k.XD_DOT + 2]
+            self._u_prev = out[k.U : k.U + 2]
         obs_a.last_measurement_used = obs_b.last_measurement_used = True
         obs_a.consecutive_predict_only = obs_b.consecutive_predict_only = 0
-        self._x_d = out[k.X_D : k.X_D + 2]
-        self._xd_dot = out[k.XD_DOT : k.XD_DOT + 2]
-        self._u_prev = out[k.U : k.U + 2]
         if clipped:
             self.clip_count += 1
         cmd = BalanceCommand.of(

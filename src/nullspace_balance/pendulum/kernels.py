@@ -129,9 +129,10 @@ def balance_step_reading(
     """`balance_step` from the inclination as the sensor reports it: a fresh reading (flagged
     fresh, not bit-identical to `last`) and finite is rotated into world axes with the flange's
     rotation `R_rows` (9 entries, row by row: `tilt.tilt_in_world_floats`' operations), then one
-    finite step with the flange position p_flange[:2]. On success `last` = the reading and
-    clipped_xy = the clipped axes; -1 when anything is unusable or not finite (nothing written but
-    `out`: the caller's general path decides)."""
+    finite step with the flange position p_flange[:2]. On success `last` = the reading,
+    clipped_xy = the clipped axes and the state (x_alpha, x_beta, x_d, xd_dot, u_prev) the new one,
+    in place; -1 when anything is unusable or not finite (nothing written but `out`: the caller's
+    general path decides)."""
     a = reading[0]
     b = reading[1]
     if not fresh or (a == last[0] and b == last[1]) or not (math.isfinite(a) and math.isfinite(b)):
@@ -155,4 +156,11 @@ def balance_step_reading(
     last[1] = b
     clipped_xy[0] = clipped & 1 != 0
     clipped_xy[1] = clipped & 2 != 0
+    for i in range(4):  # the new state, in place (the command keeps its own copies in `out`)
+        x_alpha[i] = out[X_ALPHA + i]
+        x_beta[i] = out[X_BETA + i]
+    for i in range(2):
+        x_d[i] = out[X_D + i]
+        xd_dot[i] = out[XD_DOT + i]
+        u_prev[i] = out[U + i]
     return clipped

@@ -193,7 +193,7 @@ class Supervisor:
                 self._non_finite = 0
                 self._last_good = q_out
                 return SupervisedCommand.of(
-                    JointCommand(q_out.copy()), False, self.reason, code == 1
+                    JointCommand.of(q_out.copy()), False, self.reason, code == 1
                 )
         return self.check(
             q_cmd_rad + dq_rad,
@@ -224,7 +224,7 @@ class Supervisor:
             return None
         self._non_finite = 0
         self._last_good = q_out
-        return SupervisedCommand.of(JointCommand(q_out.copy()), False, self.reason, code == 1)
+        return SupervisedCommand.of(JointCommand.of(q_out.copy()), False, self.reason, code == 1)
 
 
 def _is_vector(x: object) -> bool:
