@@ -403,19 +403,24 @@ class BalanceController:
         k = self._kernel_layout
         obs_a, obs_b = self._obs_alpha, self._obs_beta
         out = np.empty(k.OUT_SIZE)
-        clipped_xy = np.empty(2, dtype=bool)
+        flags = np.empty(4, dtype=bool)  # the command's clipped_xy and measurement_used
         clipped = k.balance_step_reading(
             obs_a._G, obs_b._G, self.lqr_alpha.k, self.lqr_beta.k, obs_a._x, obs_b._x, self._r0,
             self._u_prev, self._x_d, self._xd_dot, reading_rad, last_rad, fresh,
             R_rows_world_flange, p_world_flange_m, self._settings.max_accel_m_s2, self._T, out,
-            clipped_xy,
+            flags,
         )  # fmt: skip
         if clipped < 0:
             return None
-        return self._commit_compiled(out, clipped, clipped_xy, state_written=True)
+        return self._commit_compiled(out, clipped, flags[:2], flags[2:], state_written=True)
 
     def _commit_compiled(
-        self, out: np.ndarray, clipped: int, clipped_xy: np.ndarray, state_written: bool = False
+        self,
+        out: np.ndarray,
+        clipped: int,
+        clipped_xy: np.ndarray,
+        measurement_used: np.ndarray,
+        state_written: bool = False,
     ) -> BalanceCommand:
         """The state and the command of a compiled step from its `out` (layout in
         `pendulum.kernels`): views of that one new array (distinct entries); the state is left
@@ -440,7 +445,7 @@ class BalanceController:
             clipped_xy=clipped_xy,
             state_alpha=out[k.CMD_ALPHA : k.CMD_ALPHA + 4],
             state_beta=out[k.CMD_BETA : k.CMD_BETA + 4],
-            measurement_used=np.ones(2, dtype=bool),
+            measurement_used=measurement_used,
             step_index=self._step_index,
         )
         self._step_index += 1
@@ -465,4 +470,6 @@ class BalanceController:
         )  # fmt: skip
         if clipped < 0:
             return None
-        return self._commit_compiled(out, clipped, np.array([clipped & 1 != 0, clipped & 2 != 0]))
+        return self._commit_compiled(
+            out, clipped, np.array([clipped & 1 != 0, clipped & 2 != 0]), np.array([True, True])
+        )

@@ -156,6 +156,9 @@ def balance_step_reading(
     last[1] = b
     clipped_xy[0] = clipped & 1 != 0
     clipped_xy[1] = clipped & 2 != 0
+    if clipped_xy.shape[0] == 4:  # [clipped x, y; measurement used alpha, beta]
+        clipped_xy[2] = True
+        clipped_xy[3] = True
     for i in range(4):  # the new state, in place (the command keeps its own copies in `out`)
         x_alpha[i] = out[X_ALPHA + i]
         x_beta[i] = out[X_BETA + i]
