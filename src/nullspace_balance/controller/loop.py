@@ -153,6 +153,8 @@ class NullspaceBalanceController:
             balance_settings_from_config(config), kernels=config.performance.kernels
         )
         self.ik = RedundantIk(config, description, subtasks)
+        kin = self.ik.kinematics  # built once with the IK: its data's arrays stay where they are
+        self._flange_xmat = kin.data.site_xmat[kin.index.flange_site]
         self._T = config.control.sample_time_s
         comp = compensator_settings_from_config(config)
         self._compensator = None if comp is None else CartesianCompensator(comp)
@@ -323,8 +325,7 @@ class NullspaceBalanceController:
         """One control period Ta."""
         t0 = time.perf_counter()
         p_flange = self.ik.flange_position(frame.q_rad)  # kinematics at the measured q
-        kin = self.kinematics
-        xmat = kin.data.site_xmat[kin.index.flange_site]  # = flange.R_world, row by row
+        xmat = self._flange_xmat  # = flange.R_world, row by row (a view of the kinematics' data)
         last = self._last_tilt
         bal = None
         if last is not None:  # a usable reading in one compiled call (None: the general path)
@@ -332,6 +333,9 @@ class NullspaceBalanceController:
         if bal is None:
             tilt_world = self._tilt_world(frame, xmat)
             bal = self.balance.step(tilt_world, p_flange[:2])  # its x_d is due at t_{k+1}
+            predict_only = self.balance.consecutive_predict_only
+        else:
+            predict_only = 0  # a compiled step used both planes' measurements
         tau_ext = self.external_torque.update(frame)  # eq. 25's tau_sens - tau_nom
         ik, x_target = self.follow(frame, bal.x_d_xy_m, tau_ext)
         verdict = self.supervisor.check_step(
@@ -339,7 +343,7 @@ class NullspaceBalanceController:
             ik.dq_rad,
             bal.state_alpha,
             bal.state_beta,
-            self.balance.consecutive_predict_only,
+            predict_only,
             tau_ext,
         )
         self.ik.q_cmd_rad = np.array(verdict.command.q_target_rad)

@@ -38,6 +38,9 @@ class SupervisorSettings:
     reflex_torque_nm: float = 0.0  # |tau_ext| above this on any joint stops (0: no reflex)
 
 
+_FLOAT64 = np.dtype(np.float64)
+
+
 @dataclass(frozen=True, eq=False)
 class SupervisedCommand:
     """The command actually sent and the supervisor's verdict."""
@@ -78,6 +81,11 @@ class Supervisor:
 
             self._kernel = check_command
             self._step_kernel = check_step
+            self._step_settings = (
+                float(settings.reflex_torque_nm),
+                float(settings.fall_threshold_rad),
+                int(settings.max_predict_only_cycles),
+            )
             self._no_torque = np.zeros(0)
             self._q_min = np.ascontiguousarray(description.q_min_rad, dtype=np.float64)
             self._q_max = np.ascontiguousarray(description.q_max_rad, dtype=np.float64)
@@ -171,23 +179,26 @@ class Supervisor:
         """`check(q_cmd + dq, [state_alpha[0], state_beta[0]], predict_only_cycles, tau_ext)`:
         the proposed command of an IK step and the tilt estimates of the balance command's
         plane states; a running step that passes or is clipped in one compiled call."""
-        kernel = self._step_kernel if self._kernel is not None else None
+        kernel = self._step_kernel
+        array, f64 = np.ndarray, _FLOAT64
         if (
             kernel is not None
             and self.reason is StopReason.NONE
-            and _is_vector(q_cmd_rad)
-            and _is_vector(dq_rad)
-            and _is_vector(state_alpha)
-            and _is_vector(state_beta)
-            and _is_vector(tau_ext_nm)
+            and type(q_cmd_rad) is array
+            and type(dq_rad) is array
+            and type(state_alpha) is array
+            and type(state_beta) is array
+            and type(tau_ext_nm) is array
+            and q_cmd_rad.dtype == dq_rad.dtype == state_alpha.dtype == f64
+            and state_beta.dtype == tau_ext_nm.dtype == f64
             and q_cmd_rad.shape == dq_rad.shape == self._q_min.shape
-        ):
-            settings = self._settings
+            and state_alpha.ndim == state_beta.ndim == tau_ext_nm.ndim == 1
+        ):  # `_is_vector` of the five, in one test
+            reflex_nm, fall_rad, max_predict = self._step_settings
             q_out = np.empty(q_cmd_rad.shape[0])
             code = kernel(
-                q_cmd_rad, dq_rad, self._q_min, self._q_max, tau_ext_nm,
-                settings.reflex_torque_nm, state_alpha, state_beta, settings.fall_threshold_rad,
-                predict_only_cycles, settings.max_predict_only_cycles, self._q_proposed, q_out,
+                q_cmd_rad, dq_rad, self._q_min, self._q_max, tau_ext_nm, reflex_nm, state_alpha,
+                state_beta, fall_rad, predict_only_cycles, max_predict, self._q_proposed, q_out,
             )  # fmt: skip
             if code == 0 or code == 1:  # passed or clipped; anything else: `check` decides
                 self._non_finite = 0
