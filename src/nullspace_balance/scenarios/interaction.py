@@ -87,9 +87,17 @@ def obstacle_position(t_s: float, plane: ArmPlane) -> np.ndarray:
     """The scripted tracker: the sphere's center [m] over time."""
     s_in = _smooth_step(t_s, *OBSTACLE_APPROACH)
     s_out = _smooth_step(t_s, *OBSTACLE_LEAVE)
-    offset = OBSTACLE_START_OFFSET_M + s_in * (OBSTACLE_STOP_OFFSET_M - OBSTACLE_START_OFFSET_M)
-    offset = offset + s_out * (OBSTACLE_START_OFFSET_M - OBSTACLE_STOP_OFFSET_M)
-    return plane.p_world_elbow_m + plane.to_world(offset)
+    return _obstacle_at(s_in, s_out, plane)
+
+
+def _obstacle_at(s_in: float, s_out: float, plane: ArmPlane) -> np.ndarray:
+    """The sphere's center for the ramps' values: start + s_in (stop - start) + s_out (start -
+    stop) in the plane, in world coordinates. The offset's entries on floats (numpy's element-wise
+    operations, the same IEEE results), the rotation through `to_world`."""
+    start, stop = OBSTACLE_START_OFFSET_M.tolist(), OBSTACLE_STOP_OFFSET_M.tolist()
+    offset = [a + s_in * (b - a) for a, b in zip(start, stop, strict=True)]
+    offset = [o + s_out * (a - b) for o, a, b in zip(offset, start, stop, strict=True)]
+    return plane.p_world_elbow_m + plane.to_world(np.array(offset))
 
 
 def _obstacle_script(plane: ArmPlane) -> Callable[[float], np.ndarray]:
@@ -102,7 +110,7 @@ def _obstacle_script(plane: ArmPlane) -> Callable[[float], np.ndarray]:
         s_out = _smooth_step(t_s, *OBSTACLE_LEAVE)
         if last and last[0][0] == s_in and last[0][1] == s_out:
             return last[0][2]
-        value = obstacle_position(t_s, plane)
+        value = _obstacle_at(s_in, s_out, plane)  # = obstacle_position(t_s, plane)
         value.setflags(write=False)
         last[:] = [(s_in, s_out, value)]
         return value
