@@ -275,11 +275,9 @@ class NullspaceBalanceController:
         self._x_d_now = np.array(x_next, dtype=float)
         return self.ik.step(frame, x_d, xd_dot, tau_ext_nm), self._x_d_now.copy()
 
-    def _usable_tilt(self, frame: SensorFrame) -> np.ndarray:
-        """The inclination sample, or NaN (the observer then predicts) when it is not new: flagged
-        stale, or bit-identical to the previous one (a hung sensor repeating its last value; a
-        live, noisy sensor never does)."""
-        tilt = frame.tilt_rad
+    def _float_pairs(self, tilt: object) -> tuple[float, float, float, float] | None:
+        """The reading and the previous one as floats (a, b, a0, b0) when both are float64
+        pairs, else None."""
         last = self._last_tilt
         if (
             type(tilt) is np.ndarray
@@ -287,9 +285,20 @@ class NullspaceBalanceController:
             and tilt.shape == (2,)
             and last is not None
             and last.shape == (2,)
-        ):  # np.array_equal on the two floats (== as there: NaN never equals, -0.0 == 0.0)
+        ):
             a, b = tilt.tolist()
             a0, b0 = last.tolist()
+            return a, b, a0, b0
+        return None
+
+    def _usable_tilt(self, frame: SensorFrame) -> np.ndarray:
+        """The inclination sample, or NaN (the observer then predicts) when it is not new: flagged
+        stale, or bit-identical to the previous one (a hung sensor repeating its last value; a
+        live, noisy sensor never does)."""
+        tilt, last = frame.tilt_rad, self._last_tilt
+        pairs = self._float_pairs(tilt)
+        if pairs is not None:  # np.array_equal on the floats (NaN never equals, -0.0 == 0.0)
+            a, b, a0, b0 = pairs
             repeated = a == a0 and b == b0
         else:
             repeated = last is not None and bool(np.array_equal(tilt, last))
@@ -301,25 +310,18 @@ class NullspaceBalanceController:
     def _tilt_world(self, frame: SensorFrame, xmat: np.ndarray) -> np.ndarray:
         """The usable inclination (`_usable_tilt`) in world axes (`tilt_in_world`); for a pair of
         float64, on the floats (the same operations), else through the arrays."""
-        tilt = frame.tilt_rad
-        last = self._last_tilt
-        if (
-            type(tilt) is np.ndarray
-            and tilt.dtype == np.float64
-            and tilt.shape == (2,)
-            and last is not None
-            and last.shape == (2,)
-        ):
-            a, b = tilt.tolist()
-            a0, b0 = last.tolist()
-            last[0] = a  # = np.array(tilt) of `_usable_tilt`, in the array it owns
-            last[1] = b
-            if not frame.tilt_fresh or (a == a0 and b == b0):
-                return np.full(2, np.nan)  # = tilt_in_world of the NaN pair
-            if math.isfinite(a) and math.isfinite(b):
-                return np.array(tilt_in_world_floats(a, b, xmat.tolist()))
-            return tilt_in_world(tilt, xmat.reshape(3, 3))
-        return tilt_in_world(self._usable_tilt(frame), xmat.reshape(3, 3))
+        tilt, last = frame.tilt_rad, self._last_tilt
+        pairs = self._float_pairs(tilt)
+        if pairs is None or last is None:
+            return tilt_in_world(self._usable_tilt(frame), xmat.reshape(3, 3))
+        a, b, a0, b0 = pairs
+        last[0] = a  # = np.array(tilt) of `_usable_tilt`, in the array it owns
+        last[1] = b
+        if not frame.tilt_fresh or (a == a0 and b == b0):
+            return np.full(2, np.nan)  # = tilt_in_world of the NaN pair
+        if math.isfinite(a) and math.isfinite(b):
+            return np.array(tilt_in_world_floats(a, b, xmat.tolist()))
+        return tilt_in_world(tilt, xmat.reshape(3, 3))
 
     def step(self, frame: SensorFrame) -> ControlStep:
         """One control period Ta."""

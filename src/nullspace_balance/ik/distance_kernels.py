@@ -13,15 +13,11 @@ Imported only when the kernels are selected (it imports numba).
 from __future__ import annotations
 
 import math
-from typing import Any
 
 import numpy as np
-from llvmlite import ir
-from numba import types
-from numba.extending import intrinsic
 
 from nullspace_balance.kernels import jit
-from nullspace_balance.native.calls import c_call, float_matrix
+from nullspace_balance.native.calls import c_call, c_call_double, float_matrix
 
 MIN_WITNESS_SEPARATION_M = 1e-9  # = distance._MIN_WITNESS_SEPARATION_M
 
@@ -31,39 +27,6 @@ H_MOCAP_POS, H_GEOM_XPOS, H_NMOCAP, H_NGEOM, H_NV = 6, 7, 8, 9, 10
 HEADER_SIZE = 11
 # columns of the output rows: distance, p_robot (3), p_obstacle (3), geom, body, then dd/dq (n)
 OUT_FIXED = 9
-
-
-@intrinsic
-def c_call_double(typingctx: Any, fn: Any, args: Any) -> Any:
-    """double fn(args...): int64 entries as void*, int32 as int, float64 as double (e.g.
-    mj_geomDistance, which `native.calls.c_call` (void functions) cannot call)."""
-    if not isinstance(fn, types.Integer) or not isinstance(args, types.BaseTuple):
-        return None
-    kinds = []
-    for t in args:
-        if t in (types.int64, types.uint64):
-            kinds.append("p")
-        elif t == types.int32:
-            kinds.append("i")
-        elif t == types.float64:
-            kinds.append("d")
-        else:
-            return None
-    sig = types.float64(fn, args)
-
-    def codegen(context: Any, builder: Any, signature: Any, llargs: Any) -> Any:
-        fn_address, packed = llargs
-        void_p = ir.IntType(8).as_pointer()
-        lltypes = {"p": void_p, "i": ir.IntType(32), "d": ir.DoubleType()}
-        values = []
-        for i, k in enumerate(kinds):
-            v = builder.extract_value(packed, i)
-            values.append(builder.inttoptr(v, void_p) if k == "p" else v)
-        fn_type = ir.FunctionType(ir.DoubleType(), [lltypes[k] for k in kinds])
-        fn_ptr = builder.inttoptr(fn_address, fn_type.as_pointer())
-        return builder.call(fn_ptr, values)
-
-    return sig, codegen
 
 
 @jit

@@ -16,16 +16,7 @@ from llvmlite import ir
 from numba import types
 from numba.extending import intrinsic
 
-
-@intrinsic
-def pointer(typingctx: Any, address: Any) -> Any:
-    if not isinstance(address, types.Integer):
-        return None
-
-    def codegen(context: Any, builder: Any, signature: Any, llargs: Any) -> Any:
-        return builder.inttoptr(llargs[0], ir.IntType(8).as_pointer())
-
-    return types.voidptr(address), codegen
+from nullspace_balance.native.calls import void_pointer as pointer
 
 
 @intrinsic

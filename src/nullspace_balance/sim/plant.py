@@ -226,17 +226,7 @@ class SimulatedRobot:
             tau_commanded = np.empty(n)
             nc.state[nc.tau_steps_index] = self._tau_steps
             nc.read_frame(nc.pack, nc.state, z, tau_commanded)
-            frame = object.__new__(SensorFrame)
-            frame.__dict__.update(
-                t_s=float(self.data.time),
-                q_rad=z[2 : 2 + n],
-                qd_rad_s=z[2 + n : 2 + 2 * n],
-                tau_sensed_nm=z[2 + 2 * n :],
-                tilt_rad=z[:2],
-                tilt_fresh=True,
-                tau_commanded_nm=tau_commanded,
-            )
-            return frame
+            return self._fused_frame(z, tau_commanded)
         base = self._read_base
         np.add(self._tilt_sensor.delayed_true_rad(), self._noise.tilt_offset_rad, out=base[:2])
         np.copyto(base[2 : 2 + 2 * n], self._joints)
@@ -253,7 +243,12 @@ class SimulatedRobot:
         z = self._rng.standard_normal(2 + 3 * n)
         np.multiply(z, self._read_std, out=z)
         np.add(base, z, out=z)
-        # = SensorFrame(...) without the frozen dataclass's per-field object.__setattr__
+        return self._fused_frame(z, tau_commanded)
+
+    def _fused_frame(self, z: np.ndarray, tau_commanded: np.ndarray) -> SensorFrame:
+        """The frame of a fused read: [tilt (2), q, qd, tau_sensed] views of `z`; = SensorFrame(...)
+        without the frozen dataclass's per-field object.__setattr__."""
+        n = self._n
         frame = object.__new__(SensorFrame)
         frame.__dict__.update(
             t_s=float(self.data.time),
