@@ -5,8 +5,11 @@
 Prints median and p99 [us] of the whole step and of each stage, measured by replaying the recorded
 sensor frames into a fresh controller (the same inputs for every variant); then the plant's control
 period (`SimulatedRobot.wait_for_next_cycle`: 6 physics steps with the joint controller, sensor
-models and interpolation) next to MuJoCo's own calls in it (mj_step1 + mj_step2 of the plant and
-mj_inverse of the joint controller, 6 times), whose difference is the Python of the 1 kHz loop.
+models and interpolation) next to MuJoCo's own calls in it made through the Python bindings (mj_step1
++ mj_step2 of the plant and mj_inverse of the joint controller, 6 times): on the numpy path the
+difference is the Python of the 1 kHz loop; the compiled cycle (`sim.kernels.physics_cycle`, which
+calls libmujoco directly and the joint controller's `mj_inverseSkip` without sensors) can be faster
+than the bindings' calls alone.
 The machine is noisy: compare medians and ratios, not single numbers. Everything runs with the
 cyclic garbage collector paused when `[performance] pause_gc_in_loop` (as the scenario loops run).
 """
@@ -23,7 +26,6 @@ import numpy as np
 from nullspace_balance.config import load_config
 from nullspace_balance.controller.loop import NullspaceBalanceController
 from nullspace_balance.controller.stack import StackRequest
-from nullspace_balance.ik.subtasks import SubtaskContext
 from nullspace_balance.realtime import paused_gc
 from nullspace_balance.robot import JointCommand, SensorFrame
 from nullspace_balance.sim.plant import SimulatedRobot
@@ -68,52 +70,43 @@ def main(n_steps: int) -> None:
     # whole step
     c = fresh_controller(robot, first)
     whole = [timed(lambda f=f: c.step(f)) for f in rest]
-    # stages, on the same replay
+    # stages, on the same replay: the calls of `NullspaceBalanceController.step`, one by one
     c = fresh_controller(robot, first)
-    stages: dict[str, list[float]] = {
-        k: []
-        for k in (
-            "flange FK (measured q)",
-            "balance (Kalman + LQR)",
-            "external torque (sensing)",
-            "main task rows",
-            "subtask rows",
-            "joint-step bounds + solve",
-            "supervisor",
-        )
-    }
+    names = (
+        "flange FK (measured q)",
+        "balance (reading -> Kalman + LQR)",
+        "external torque (sensing)",
+        "IK (follow: eq. 7, rows, bounds, daqp)",
+        "supervisor",
+    )
+    stages: dict[str, list[float]] = {k: [] for k in names}
+    clock = time.perf_counter_ns
     for f in rest:
-        stages["flange FK (measured q)"].append(timed(lambda f=f: c.ik.flange_position(f.q_rad)))
-        ee = c.ik.flange_position(f.q_rad)[:2]
-        t0 = time.perf_counter_ns()
-        bal = c.balance.step(f.tilt_rad, ee)
-        stages["balance (Kalman + LQR)"].append((time.perf_counter_ns() - t0) / 1e3)
-        t0 = time.perf_counter_ns()
-        c.external_torque.update(f)
-        stages["external torque (sensing)"].append((time.perf_counter_ns() - t0) / 1e3)
-        kin = c.ik.kinematics
-        kin.update(c.ik.q_cmd_rad)
-        task = c.ik._main_task
-        assert task is not None
-        x_d, xd_dot = bal.x_d_xy_m, bal.xd_dot_xy_m_s
-        kernel = getattr(
-            c.ik._stepper, "_main_kernel", None
-        )  # the step's own rows (numba or numpy)
-        stages["main task rows"].append(
-            timed(lambda task=task, kin=kin, x_d=x_d, v=xd_dot, k=kernel: task.rows(kin, x_d, v, k))
+        t0 = clock()
+        p_flange = c.ik.flange_position(f.q_rad)
+        t1 = clock()
+        bal = None
+        if c._last_tilt is not None:
+            bal = c.balance.step_reading(
+                f.tilt_rad, f.tilt_fresh, c._last_tilt, c._flange_xmat, p_flange
+            )
+        if bal is None:
+            bal = c.balance.step(c._tilt_world(f, c._flange_xmat), p_flange[:2])
+            predict_only = c.balance.consecutive_predict_only
+        else:
+            predict_only = 0
+        t2 = clock()
+        tau_ext = c.external_torque.update(f)
+        t3 = clock()
+        ik, _ = c.follow(f, bal.x_d_xy_m, tau_ext)
+        t4 = clock()
+        verdict = c.supervisor.check_step(
+            c.ik.q_cmd_rad, ik.dq_rad, bal.state_alpha, bal.state_beta, predict_only, tau_ext
         )
-        ctx = SubtaskContext(f.t_s, c.ik.q_cmd_rad, kin, f, 0.006)
-        stages["subtask rows"].append(timed(lambda ctx=ctx: [s.rows(ctx) for s in c.subtasks]))
-        t0 = time.perf_counter_ns()
-        ik, _ = c.follow(f, bal.x_d_xy_m)
-        total_follow = (time.perf_counter_ns() - t0) / 1e3
-        stages["joint-step bounds + solve"].append(
-            total_follow - stages["main task rows"][-1] - stages["subtask rows"][-1]
-        )
-        t0 = time.perf_counter_ns()
-        verdict = c.supervisor.check(c.ik.q_cmd_rad + ik.dq_rad, np.zeros(2), 0)
-        stages["supervisor"].append((time.perf_counter_ns() - t0) / 1e3)
+        t5 = clock()
         c.ik.q_cmd_rad = np.array(verdict.command.q_target_rad)
+        for name, a, b in zip(names, (t0, t1, t2, t3, t4), (t1, t2, t3, t4, t5), strict=True):
+            stages[name].append((b - a) / 1e3)
     from nullspace_balance.kernels import use_numba
 
     kernels = load_config(overrides=OVERRIDES).performance.kernels
@@ -122,10 +115,10 @@ def main(n_steps: int) -> None:
         f"control step of the default `stabilize` stack, {len(rest)} recorded frames "
         f"([performance] kernels = {kernels!r}: {path})"
     )
-    print(f"{'stage':32s} {'median us':>10s} {'p99 us':>10s}")
+    print(f"{'stage':40s} {'median us':>10s} {'p99 us':>10s}")
     for name, values in [("whole step", whole), *stages.items()]:
         v = np.array(values)
-        print(f"{name:32s} {np.median(v):10.1f} {np.percentile(v, 99):10.1f}")
+        print(f"{name:40s} {np.median(v):10.1f} {np.percentile(v, 99):10.1f}")
 
 
 def plant_period(robot: SimulatedRobot, n_periods: int) -> None:
@@ -152,9 +145,12 @@ def plant_period(robot: SimulatedRobot, n_periods: int) -> None:
             mujoco.mj_step2(m, d)
         floor.append((time.perf_counter_ns() - t0) / 1e3)
     print(f"plant, one control period ({steps} physics steps)")
-    for name, values in (("wait_for_next_cycle", period), ("MuJoCo calls alone", floor)):
+    for name, values in (
+        ("wait_for_next_cycle", period),
+        ("MuJoCo calls alone, through the bindings", floor),
+    ):
         v = np.array(values)
-        print(f"{name:32s} {np.median(v):10.1f} {np.percentile(v, 99):10.1f}")
+        print(f"{name:40s} {np.median(v):10.1f} {np.percentile(v, 99):10.1f}")
 
 
 if __name__ == "__main__":
