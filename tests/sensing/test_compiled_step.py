@@ -160,24 +160,6 @@ def test_other_inputs_take_the_general_path(
         np.testing.assert_allclose(compiled.update(g), expected, rtol=0, atol=1e-12)
 
 
-class _Replay:
-    """A scripted raw estimate (the rest-offset learner's logic only)."""
-
-    def __init__(self, values: list[np.ndarray]) -> None:
-        self.values, self.k = values, 0
-
-    @property
-    def estimate_nm(self) -> np.ndarray:
-        return self.values[max(self.k - 1, 0)].copy()
-
-    def reset(self, frame: SensorFrame) -> None:
-        self.k = 1
-
-    def update(self, frame: SensorFrame) -> np.ndarray:
-        self.k += 1
-        return self.values[self.k - 1].copy()
-
-
 def _rest_script() -> list[tuple[np.ndarray, SensorFrame]]:
     """Start-up while moving, rests, a push at rest, moves, non-finite and odd frames, rests."""
     rng = np.random.default_rng(2)
@@ -207,7 +189,7 @@ def _rest_script() -> list[tuple[np.ndarray, SensorFrame]]:
     return out
 
 
-def test_rest_offset_compiled_step_equals_numpy_path_bitwise() -> None:
+def test_rest_offset_compiled_step_equals_numpy_path_bitwise(replay_estimator: type) -> None:
     """The same learner decisions and values bit for bit (the subtraction is the only
     arithmetic; the window's mean is numpy's on both paths)."""
     from nullspace_balance.sensing.rest_offset import RestOffsetEstimator, RestOffsetSettings
@@ -216,7 +198,9 @@ def test_rest_offset_compiled_step_equals_numpy_path_bitwise() -> None:
     script = _rest_script()
     runs = {}
     for kernels in ("python", "numba"):
-        est = RestOffsetEstimator(_Replay([s[0] for s in script]), settings, 0.006, kernels=kernels)
+        est = RestOffsetEstimator(
+            replay_estimator([s[0] for s in script]), settings, 0.006, kernels=kernels
+        )
         assert (est._kernel is not None) == (kernels == "numba")
         est.reset(script[0][1])
         out = [est.update(frame) for _, frame in script[1:]]

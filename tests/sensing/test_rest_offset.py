@@ -40,25 +40,6 @@ PUSH_POINT_M = np.array([0.0, 0.09, 0.0])  # link 4, as in `touch`
 Q_SECOND_REST_RAD = np.array([0.3, 0.5, 0.4, -1.2, 0.3, -0.9, 0.2])  # off home by up to 0.5 rad
 
 
-class Replay:
-    """A stand-in estimator returning a scripted raw estimate (the learner's logic only)."""
-
-    def __init__(self, values: list[np.ndarray]) -> None:
-        self.values = values
-        self.k = 0
-
-    @property
-    def estimate_nm(self) -> np.ndarray:
-        return self.values[max(self.k - 1, 0)].copy()
-
-    def reset(self, frame: SensorFrame) -> None:
-        self.k = 1
-
-    def update(self, frame: SensorFrame) -> np.ndarray:
-        self.k += 1
-        return self.values[self.k - 1].copy()
-
-
 def _frame(t_s: float, q: np.ndarray, speed: float) -> SensorFrame:
     return SensorFrame(
         t_s=t_s,
@@ -70,7 +51,9 @@ def _frame(t_s: float, q: np.ndarray, speed: float) -> SensorFrame:
     )
 
 
-def test_learner_logic_startup_touch_kept_new_pose_relearned(kernels: str) -> None:
+def test_learner_logic_startup_touch_kept_new_pose_relearned(
+    kernels: str, replay_estimator: type
+) -> None:
     """Start-up low-pass while moving, replaced at the first rest; at the same pose a step is a touch;
     a new rest pose relearns."""
     n_win = round(SETTINGS.window_s / T_S)  # 50 frames
@@ -82,7 +65,9 @@ def test_learner_logic_startup_touch_kept_new_pose_relearned(kernels: str) -> No
     script += [(residual0 + touch, q0, 0.0)] * (2 * n_win)  # a push that does not move the arm
     script += [(residual1, q1, 0.5)] * 10  # moves to a new pose
     script += [(residual1, q1, 0.0)] * (2 * n_win)  # rests there
-    est = RestOffsetEstimator(Replay([s[0] for s in script]), SETTINGS, T_S, kernels=kernels)
+    est = RestOffsetEstimator(
+        replay_estimator([s[0] for s in script]), SETTINGS, T_S, kernels=kernels
+    )
     out = []
     for k, (_, q, speed) in enumerate(script):
         frame = _frame(k * T_S, q, speed)
