@@ -14,6 +14,7 @@ import math
 import time
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, replace
+from typing import Any
 
 import numpy as np
 
@@ -22,9 +23,10 @@ from nullspace_balance.controller.ik_stage import RedundantIk, ik_solver_setting
 from nullspace_balance.controller.stack import StackRequest, build_stack
 from nullspace_balance.errors import ConfigError, NullspaceBalanceError
 from nullspace_balance.ik.kinematics import ArmKinematics
-from nullspace_balance.ik.linear import IkStep
+from nullspace_balance.ik.linear import IkMode, IkStep
 from nullspace_balance.ik.solve import IkSolver
 from nullspace_balance.ik.subtasks import Subtask
+from nullspace_balance.kernels import use_numba, warm_up
 from nullspace_balance.model.build import (
     check_start_configuration,
     robot_spec,
@@ -36,7 +38,13 @@ from nullspace_balance.pendulum.observer import NoiseParameters
 from nullspace_balance.pendulum.tilt import tilt_in_world, tilt_in_world_floats
 from nullspace_balance.robot import JointCommand, RobotDescription, SensorFrame
 from nullspace_balance.safety.supervisor import StopReason, Supervisor, SupervisorSettings
-from nullspace_balance.sensing.external_torque import external_torque_estimator_from_config
+from nullspace_balance.sensing.external_torque import (
+    MomentumObserver,
+    external_torque_estimator_from_config,
+)
+from nullspace_balance.sensing.rest_offset import RestOffsetEstimator
+
+_FLOAT64 = np.dtype(np.float64)
 
 
 def balance_settings_from_config(config: Config) -> BalanceSettings:
@@ -170,6 +178,33 @@ class NullspaceBalanceController:
         )
         # sensing (sec. 3.3): the touch subtask and the supervisor's reflex read the same estimate
         self.external_torque = external_torque_estimator_from_config(config)
+        # `[performance] kernels` with libmujoco's functions: the whole step in one call where
+        # every stage is on its compiled path (`controller.kernels.control_step`, `_step_fused`)
+        self.fused_steps = 0  # steps the fused kernel decided entirely
+        self._q_shape = (description.n_joints,)
+        self._fused: Any = None
+        self._setup_fused(config.performance.kernels)
+
+    def _setup_fused(self, kernels: str) -> None:
+        """Load the fused step's kernel (warmed up here, outside any timed loop) and allocate its
+        packs; they are filled at the first step that can take the fused path (`_fill_packs`)."""
+        if not use_numba(kernels):
+            return
+        from nullspace_balance import native
+
+        if native.mujoco_c() is None or self.balance._kernel is None:
+            return
+        from nullspace_balance.controller import kernels as k
+
+        n = self._description.n_joints
+        layout = k.layout(n)
+        ipack = np.zeros(k.INT_PACK_SIZE, dtype=np.int64)
+        fpack = np.zeros(k.FLOAT_PACK_SIZE)
+        v, f = np.zeros(n), 0.0  # the frame's arrays and q_cmd: owned float64
+        warm_up(k.control_step, v, v, v, np.zeros(2), v, ipack, fpack, np.empty(layout[-1]),
+                np.empty(4, dtype=bool), True, f, f, 0, f, f, f, f, f, f, f, f)  # fmt: skip
+        self._fused = (k, layout, ipack, fpack)
+        self._fused_refs: tuple[object, ...] | None = None
 
     @property
     def kinematics(self) -> ArmKinematics:
@@ -323,9 +358,253 @@ class NullspaceBalanceController:
             return np.array(tilt_in_world_floats(a, b, xmat.tolist()))
         return tilt_in_world(tilt, xmat.reshape(3, 3))
 
+    def _fill_packs(
+        self, ik_iw: np.ndarray, ik_fw: np.ndarray, refs: tuple[object, ...]
+    ) -> bool:
+        """Write the fused kernel's packs (addresses of the arrays in `refs` and of the stages'
+        own packs, the constant settings); False when an array is not what the kernel indexes
+        (then the staged step runs)."""
+        k, _, ipack, fpack = self._fused
+        b = self.balance
+        oa, ob = b._obs_alpha, b._obs_beta
+        last, x_a, x_b, x_d, xd_dot, u_prev, r0, k_a, k_b, R, rotvec = refs[:11]
+        rows = int(oa._G.shape[0])
+        sup, n = self.supervisor, self._q_shape
+        arrays: tuple[tuple[int, object, tuple[int, ...], bool], ...] = (  # (.., written)
+            (k.K_LAST_TILT, last, (2,), True), (k.K_X_ALPHA, x_a, (rows,), True),
+            (k.K_X_BETA, x_b, (rows,), True), (k.K_X_D, x_d, (2,), True),
+            (k.K_XD_DOT, xd_dot, (2,), True), (k.K_U_PREV, u_prev, (2,), True),
+            (k.K_R0, r0, (2,), False), (k.K_K_ALPHA, k_a, (rows,), False),
+            (k.K_K_BETA, k_b, (rows,), False), (k.K_G_ALPHA, oa._G, (rows, rows + 3), False),
+            (k.K_G_BETA, ob._G, (rows, rows + 3), False), (k.K_R_DESIRED, R, (3, 3), False),
+            (k.K_ROTVEC, rotvec, (3,), True), (k.K_Q_MIN, sup._q_min, n, False),
+            (k.K_Q_MAX, sup._q_max, n, False), (k.K_Q_PROPOSED, sup._q_proposed, n, True),
+            (k.K_IK_FW, ik_fw, ik_fw.shape, False),
+        )  # fmt: skip
+        for index, array, shape, written in arrays:
+            if not (
+                type(array) is np.ndarray
+                and array.dtype == np.float64
+                and array.shape == shape
+                and array.flags.c_contiguous
+                and (array.flags.writeable or not written)
+            ):
+                return False
+            ipack[index] = array.ctypes.data
+        if not (ik_iw.dtype == np.int64 and ik_iw.flags.c_contiguous):
+            return False
+        ipack[k.K_IK_IW] = ik_iw.ctypes.data
+        ipack[k.K_IK_IW_SIZE] = ik_iw.size
+        ipack[k.K_IK_FW_SIZE] = ik_fw.size
+        ipack[k.K_G_ROWS] = rows
+        ipack[k.K_G_COLS] = rows + 3
+        ipack[k.K_N] = self._q_shape[0]
+        mo, rest = refs[11], refs[12]
+        assert isinstance(mo, MomentumObserver)
+        ipack[k.K_MOMENTUM] = mo._pack.ctypes.data
+        if isinstance(rest, RestOffsetEstimator):
+            ipack[k.K_REST] = rest._pack.ctypes.data
+            fpack[k.F_STARTUP_ALPHA] = rest._T / (rest.settings.window_s / 4.0 + rest._T)
+        else:
+            ipack[k.K_REST] = 0
+        comp = self._compensator
+        ipack[k.K_COMPENSATOR] = 0 if comp is None else 1
+        if comp is not None:
+            fpack[k.F_B0 : k.F_B2 + 1] = comp._bf
+            fpack[k.F_A1] = comp._af[1]
+            fpack[k.F_A2] = comp._af[2]
+        fpack[k.F_LIM] = b._settings.max_accel_m_s2
+        fpack[k.F_T_BALANCE] = b._T
+        fpack[k.F_T] = self._T
+        fpack[k.F_EQ_TOL] = self.ik._stepper._eq_tol
+        reflex_nm, fall_rad, max_predict = self.supervisor._step_settings
+        fpack[k.F_REFLEX] = reflex_nm
+        fpack[k.F_FALL] = fall_rad
+        fpack[k.F_MAX_PREDICT] = max_predict
+        self._fused_refs = refs
+        return True
+
+    def _fused_estimator(self) -> tuple[MomentumObserver, RestOffsetEstimator | None] | None:
+        """The momentum observer on its compiled step, and the rest offset around it (or None),
+        when the external-torque estimate is one of those; else None."""
+        est = self.external_torque
+        rest = None
+        if type(est) is RestOffsetEstimator:
+            rest = est
+            est = est.inner  # type: ignore[assignment]
+            if rest._fused is None:
+                return None
+        if type(est) is not MomentumObserver or est._step_kernel is None or not est._started:
+            return None
+        return est, rest
+
+    def _step_fused(self, frame: SensorFrame, t0: float) -> ControlStep | None:
+        """`step` in one kernel call (`controller.kernels.control_step`) when every stage is on
+        its compiled path; a stage that the kernel cannot decide is finished here by the staged
+        step's own calls. None (nothing changed) when the whole staged step must run."""
+        k, layout, ipack, fpack = self._fused
+        last = self._last_tilt
+        q, qd, tau, tilt = frame.q_rad, frame.qd_rad_s, frame.tau_sensed_nm, frame.tilt_rad
+        fresh, t = frame.tilt_fresh, frame.t_s
+        array, f64, shape = np.ndarray, _FLOAT64, self._q_shape
+        ik = self.ik
+        q_cmd = ik.q_cmd_rad
+        if not (
+            last is not None
+            and type(q) is array
+            and type(qd) is array
+            and type(tau) is array
+            and type(tilt) is array
+            and type(q_cmd) is array
+            and q.dtype == qd.dtype == tau.dtype == tilt.dtype == q_cmd.dtype == f64
+            and q.shape == qd.shape == tau.shape == q_cmd.shape == shape
+            and tilt.shape == (2,)
+            and type(fresh) is bool
+            and math.isfinite(t)
+        ):
+            return None
+        b, comp, sup = self.balance, self._compensator, self.supervisor
+        main_task = ik._main_task
+        if (
+            not b._initialized
+            or (comp is not None and not comp._initialized)
+            or sup._step_kernel is None
+            or sup.reason is not StopReason.NONE
+            or main_task is None
+            or self._x_d_now.shape != (2,)
+        ):
+            return None
+        estimator = self._fused_estimator()
+        workspaces = ik._stepper.fused_pack(main_task, ik.subtasks)
+        if estimator is None or workspaces is None:
+            return None
+        mo, rest = estimator
+        oa, ob = b._obs_alpha, b._obs_beta
+        refs = self._fused_refs
+        if (
+            refs is None
+            or last is not refs[0]
+            or oa._x is not refs[1]
+            or ob._x is not refs[2]
+            or b._x_d is not refs[3]
+            or b._xd_dot is not refs[4]
+            or b._u_prev is not refs[5]
+            or b._r0 is not refs[6]
+            or b.lqr_alpha.k is not refs[7]
+            or b.lqr_beta.k is not refs[8]
+            or main_task.R_desired is not refs[9]
+            or main_task._rotvec is not refs[10]
+            or mo is not refs[11]
+            or rest is not refs[12]
+            or workspaces[0] is not refs[13]
+        ):
+            refs = (
+                last, oa._x, ob._x, b._x_d, b._xd_dot, b._u_prev, b._r0, b.lqr_alpha.k,
+                b.lqr_beta.k, main_task.R_desired, main_task._rotvec, mo, rest, workspaces[0],
+            )  # fmt: skip
+            if not self._fill_packs(workspaces[0], workspaces[1], refs):
+                self._fused_refs = None
+                return None
+        # the external torque: the mode, and the momentum observer's dt and K_d (`_compiled_timing`)
+        if rest is None:
+            mode = k.EST_MOMENTUM
+        elif rest._startup_count >= rest._window_frames:
+            if not rest._has_learned_pose:
+                return None
+            mode = k.EST_REST
+        else:
+            mode = k.EST_STARTUP if rest._startup_count else k.EST_STARTUP_FIRST
+        dt = t - mo._t_prev
+        if not (dt > 0.0):
+            dt = mo._T
+        gain, kd = mo._kd_nominal
+        if dt != mo._T or gain != mo.gain_1_s:
+            kd = mo.discrete_gain_1_s(dt)
+        z0 = z1 = (0.0, 0.0)
+        if comp is not None:
+            z0, z1 = comp._z0, comp._z1
+        x_d_x, x_d_y = self._x_d_now.tolist()
+        out = np.empty(layout[-1])
+        flags = np.empty(4, dtype=bool)  # the balance command's clipped_xy and measurement_used
+        ret = k.control_step(
+            q, qd, tau, tilt, q_cmd, ipack, fpack, out, flags, fresh, dt, kd, mode, x_d_x, x_d_y,
+            z0[0], z0[1], z1[0], z1[1], float(main_task.gain), float(main_task.sample_time_s),
+        )  # fmt: skip
+        code = ret & 15
+        if code == k.STAGED:
+            return None
+        # balance (`BalanceController.step_reading`): the state is written, the command is `out`'s
+        bal = b._commit_compiled(out, ret >> 4, flags[:2], flags[2:], state_written=True)
+        # external torque
+        mo._t_prev = t
+        o_target, o_now, o_vel, o_z, o_res, o_q, o_dq, o_good, o_cmd, o_qcmd, _ = layout
+        n = shape[0]
+        if code == k.LEARN:
+            assert rest is not None
+            tau_ext = rest._learn_and_subtract(rest._raw.copy(), q)
+        elif code == k.REST:
+            assert rest is not None
+            tau_ext = rest._update_after(-mo._r, frame)
+        else:
+            tau_ext = out[k.O_TAU : k.O_TAU + n]
+            if rest is not None and mode != k.EST_REST:  # `RestOffsetEstimator._startup`
+                rest._startup_count += 1
+                rest._has_learned_pose = True
+                if not rest.starting_up:
+                    rest.learned_count += 1
+        # compensator, target, IK
+        if code <= k.FOLLOW:
+            ik_step, x_target = self.follow(frame, bal.x_d_xy_m, tau_ext)
+        else:
+            z00, z01, z10, z11, residual = out[o_z : o_res + 1].tolist()
+            if comp is not None:
+                comp._z0[0], comp._z0[1], comp._z1[0], comp._z1[1] = z00, z01, z10, z11
+            x_d = self._x_d_now
+            self._x_d_now = out[o_now : o_now + 2]
+            x_target = out[o_target : o_target + 2]
+            if code == k.IK:  # not an accepted HARD step: the IK's own step decides
+                ik_step = ik.step(frame, x_d, out[o_vel : o_vel + 2], tau_ext)
+            else:
+                ik.kinematics.updated_natively(out[o_q : o_q + n])
+                if ik.tracker is not None:  # measured once per step, as on the staged path
+                    ik._obstacles(t)
+                ik.mode_counts["hard"] += 1
+                iterations = int(workspaces[0][k.ik_kernels.IW_QP_ITER])
+                ik_step = IkStep.of(
+                    out[o_dq : o_dq + n], IkMode.HARD, residual, "daqp: optimal", iterations
+                )
+        # supervisor
+        if code <= k.DONE_CLIPPED:
+            sup._non_finite = 0
+            sup._last_good = out[o_good : o_good + n]
+            command = JointCommand.of(out[o_cmd : o_cmd + n])
+            stopped, reason = False, sup.reason
+            ik.q_cmd_rad = out[o_qcmd : o_qcmd + n]
+            self.fused_steps += 1
+        else:
+            verdict = sup.check_step(
+                q_cmd, ik_step.dq_rad, bal.state_alpha, bal.state_beta, 0, tau_ext
+            )
+            command, stopped, reason = verdict.command, verdict.stopped, verdict.reason
+            ik.q_cmd_rad = np.array(command.q_target_rad)
+        return ControlStep.of(
+            command=command,
+            balance=bal,
+            ik=ik_step,
+            x_d_xy_m=x_target,
+            stopped=stopped,
+            stop_reason=reason,
+            step_time_us=1e6 * (time.perf_counter() - t0),
+            tau_ext_nm=tau_ext,
+        )
+
     def step(self, frame: SensorFrame) -> ControlStep:
         """One control period Ta."""
         t0 = time.perf_counter()
+        if self._fused is not None:
+            fused = self._step_fused(frame, t0)
+            if fused is not None:
+                return fused
         p_flange = self.ik.flange_position(frame.q_rad)  # kinematics at the measured q
         xmat = self._flange_xmat  # = flange.R_world, row by row (a view of the kinematics' data)
         last = self._last_tilt

@@ -437,6 +437,36 @@ class IkStepper:
             frame.t_s, q_rad, self.kinematics, frame, self.sample_time_s, tau_ext_nm, measured
         )
 
+    def fused_pack(
+        self, main_task: MainTask, subtasks: Sequence[Subtask]
+    ) -> tuple[np.ndarray, np.ndarray] | None:
+        """The native workspaces (iw, fw) of the direct fused step (`ik.kernels.native_step`)
+        that `step(q, main_task, subtasks, ...)` would call for a float64 (n,) q, for a caller
+        that runs that kernel itself (`controller.kernels.control_step`); None when `step` would
+        take another path (a new stack, a subtask left to Python, no direct daqp, per-step stage
+        inputs). Records the main task's arrays as `step` does."""
+        native = self._native
+        if (
+            native is None
+            or self._direct is None
+            or not self._fused
+            or getattr(self, "_stage_inputs", ())
+            or self._plan is None
+            or self.bounds is not self._native_bounds
+            or self.solver is not self._native_owners[0]
+            or self.kinematics is not self._native_owners[1]
+            or tuple(map(id, subtasks)) != self._stack_ids
+        ):
+            return None
+        R, rotvec = main_task.R_desired, main_task._rotvec
+        known = self._task_arrays
+        if main_task is not self._task or R is not known[0] or rotvec is not known[1]:
+            if not _native_task_arrays(R, rotvec):
+                return None
+            self._task = main_task
+            self._task_arrays = (R, rotvec)
+        return native[3], native[4]
+
 
 def _native_task_arrays(R: object, rotvec: object) -> bool:
     """Whether a main task's R_desired and rotation-vector work array are what the kernel
