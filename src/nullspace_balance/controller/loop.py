@@ -553,7 +553,7 @@ class NullspaceBalanceController:
                 if not rest.starting_up:
                     rest.learned_count += 1
         # compensator, target, IK
-        if code <= k.FOLLOW:
+        if k.LEARN <= code <= k.FOLLOW:  # the compensator has not run
             ik_step, x_target = self.follow(frame, bal.x_d_xy_m, tau_ext)
         else:
             z00, z01, z10, z11, residual = out[o_z : o_res + 1].tolist()
