@@ -2,8 +2,10 @@
 
     python benchmarks/bench_control_step.py [n_steps] [--kernels auto|python|numba]
 
-Prints median and p99 [us] of the whole step and of each stage, measured by replaying the recorded
-sensor frames into a fresh controller (the same inputs for every variant); then the plant's control
+Prints median and p99 [us] of the whole step (fused into one kernel call where every stage is on its
+compiled path, `controller.kernels.control_step`; and staged, with the fused step off), of the fused
+kernel call alone and of each stage of the staged step, measured by replaying the recorded sensor
+frames into a fresh controller (the same inputs for every variant); then the plant's control
 period (`SimulatedRobot.wait_for_next_cycle`: 6 physics steps with the joint controller, sensor
 models and interpolation) next to MuJoCo's own calls in it made through the Python bindings (mj_step1
 + mj_step2 of the plant and mj_inverse of the joint controller, 6 times): on the numpy path the
@@ -64,14 +66,45 @@ def timed(fn: Callable[[], object], repeats: int = 1) -> float:
     return (time.perf_counter_ns() - t0) / 1e3 / repeats
 
 
+def fused_kernel_times(robot: SimulatedRobot, frames: list[SensorFrame]) -> list[float]:
+    """The fused step's kernel call alone (`controller.kernels.control_step`), in the whole
+    steps of a replay; empty when the fused step is off (python kernels, no libmujoco)."""
+    c = fresh_controller(robot, frames[0])
+    if c._fused is None:
+        return []
+    from nullspace_balance.controller import kernels
+
+    kernel, times = kernels.control_step, []
+
+    def timed_kernel(*args: object) -> int:
+        t0 = time.perf_counter_ns()
+        code = kernel(*args)
+        times.append((time.perf_counter_ns() - t0) / 1e3)
+        return int(code)
+
+    kernels.control_step = timed_kernel
+    try:
+        for f in frames[1:]:
+            c.step(f)
+    finally:
+        kernels.control_step = kernel
+    return times
+
+
 def main(n_steps: int) -> None:
     frames, robot = record(n_steps)
     first, rest = frames[0], frames[1:]
-    # whole step
+    # whole step: fused where it can be (`controller.kernels.control_step`), and staged
     c = fresh_controller(robot, first)
     whole = [timed(lambda f=f: c.step(f)) for f in rest]
-    # stages, on the same replay: the calls of `NullspaceBalanceController.step`, one by one
+    fused_steps = c.fused_steps
     c = fresh_controller(robot, first)
+    c._fused = None  # every step staged: the stages below, one call each
+    whole_staged = [timed(lambda f=f: c.step(f)) for f in rest]
+    kernel = fused_kernel_times(robot, frames)
+    # stages, on the same replay: the calls of the staged `NullspaceBalanceController.step`
+    c = fresh_controller(robot, first)
+    c._fused = None
     names = (
         "flange FK (measured q)",
         "balance (reading -> Kalman + LQR)",
@@ -113,12 +146,19 @@ def main(n_steps: int) -> None:
     path = "numba" if use_numba(kernels) else "python"
     print(
         f"control step of the default `stabilize` stack, {len(rest)} recorded frames "
-        f"([performance] kernels = {kernels!r}: {path})"
+        f"([performance] kernels = {kernels!r}: {path}; {fused_steps} steps fused)"
     )
-    print(f"{'stage':40s} {'median us':>10s} {'p99 us':>10s}")
-    for name, values in [("whole step", whole), *stages.items()]:
+    print(f"{'stage':44s} {'median us':>10s} {'p99 us':>10s}")
+    lines = [("whole step", whole), ("whole step, staged (fused off)", whole_staged)]
+    if kernel:
+        lines.append(("  fused kernel call alone", kernel))
+    lines.append(("stages of the staged step:", []))
+    for name, values in [*lines, *(("  " + k, v) for k, v in stages.items())]:
+        if not values:
+            print(name)
+            continue
         v = np.array(values)
-        print(f"{name:40s} {np.median(v):10.1f} {np.percentile(v, 99):10.1f}")
+        print(f"{name:44s} {np.median(v):10.1f} {np.percentile(v, 99):10.1f}")
 
 
 def plant_period(robot: SimulatedRobot, n_periods: int) -> None:
@@ -150,7 +190,7 @@ def plant_period(robot: SimulatedRobot, n_periods: int) -> None:
         ("MuJoCo calls alone, through the bindings", floor),
     ):
         v = np.array(values)
-        print(f"{name:40s} {np.median(v):10.1f} {np.percentile(v, 99):10.1f}")
+        print(f"{name:44s} {np.median(v):10.1f} {np.percentile(v, 99):10.1f}")
 
 
 if __name__ == "__main__":

@@ -76,14 +76,14 @@ O_TAU = balance_kernels.OUT_SIZE  # tau_ext (n,)
 @jit
 def layout(n: int) -> tuple[int, ...]:
     """Offsets in `out` after tau_ext: (x_target, x_d_now, xd_dot, z state [z0_0, z0_1, z1_0,
-    z1_1], residual, q copy, dq, last good, command, q_cmd, size); two floats each but the
-    z state (4), the residual (1) and the joint vectors (n)."""
+    z1_1], [residual, daqp's iterations], q copy, dq, last good, command, q_cmd, size); two
+    floats each but the z state (4) and the joint vectors (n)."""
     x_target = O_TAU + n
     x_d_now = x_target + 2
     xd_dot = x_d_now + 2
     z = xd_dot + 2
     residual = z + 4
-    q_copy = residual + 1
+    q_copy = residual + 2
     dq = q_copy + n
     last_good = dq + n
     command = last_good + n
@@ -247,6 +247,7 @@ def control_step(
         T_main,
     )
     out[o_res] = residual
+    out[o_res + 1] = iw[ik_kernels.IW_QP_ITER]
     if not (0.0 <= residual <= fpack[F_EQ_TOL]):  # -1: bound violation; NaN: non-finite
         return IK + tag
     # supervisor (`Supervisor.check_step` of a running step)

@@ -556,7 +556,7 @@ class NullspaceBalanceController:
         if k.LEARN <= code <= k.FOLLOW:  # the compensator has not run
             ik_step, x_target = self.follow(frame, bal.x_d_xy_m, tau_ext)
         else:
-            z00, z01, z10, z11, residual = out[o_z : o_res + 1].tolist()
+            z00, z01, z10, z11, residual, iterations = out[o_z : o_res + 2].tolist()
             if comp is not None:
                 comp._z0[0], comp._z0[1], comp._z1[0], comp._z1[1] = z00, z01, z10, z11
             x_d = self._x_d_now
@@ -569,9 +569,8 @@ class NullspaceBalanceController:
                 if ik.tracker is not None:  # measured once per step, as on the staged path
                     ik._obstacles(t)
                 ik.mode_counts["hard"] += 1
-                iterations = int(workspaces[0][k.ik_kernels.IW_QP_ITER])
                 ik_step = IkStep.of(
-                    out[o_dq : o_dq + n], IkMode.HARD, residual, "daqp: optimal", iterations
+                    out[o_dq : o_dq + n], IkMode.HARD, residual, "daqp: optimal", int(iterations)
                 )
         # supervisor
         if code <= k.DONE_CLIPPED:

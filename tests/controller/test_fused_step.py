@@ -1,0 +1,182 @@
+"""The fused control step (`controller.kernels.control_step`) equals the staged step bit for bit.
+
+Frames recorded from short runs of `stabilize`, `equilibrium` and `hold` (as in
+test_step_reference.py) are replayed into two controllers with the default stack and numba
+kernels: one takes the fused path, the other has it switched off (`_fused = None`: the staged
+step, each stage on its own compiled path). Faults are injected into the replay so that steps fall
+back: a stale and a repeated tilt reading, a NaN encoder, a NaN torque, an infinite velocity, and
+at the end a supervisor stop (a torque spike: reflex; or a large tilt: fallen). Two more
+fallbacks are forced by handing the kernel a settings pack that its IK or its supervisor refuses
+(`F_EQ_TOL`, `F_MAX_PREDICT`): the staged calls then finish the step. Every field of every step
+and the controllers' state after it must be equal, and the kernel must have decided most steps.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from collections import Counter
+from collections.abc import Callable
+from typing import Any
+
+import numpy as np
+import pytest
+from test_step_reference import _record_frames
+
+from nullspace_balance.config import load_config
+from nullspace_balance.controller.loop import ControlStep, NullspaceBalanceController
+from nullspace_balance.controller.stack import StackRequest
+from nullspace_balance.kernels import numba_available
+from nullspace_balance.robot import SensorFrame
+
+pytestmark = pytest.mark.skipif(not numba_available(), reason="numba is not installed")
+
+# (scenario, seconds recorded, config overrides of the replayed controllers, the stop injected)
+CASES = (
+    ("stabilize", 1.0, (), "reflex"),
+    ("equilibrium", 4.2, (), "fallen"),
+    ("hold", 1.0, (), "reflex"),
+    (
+        "stabilize",
+        1.0,
+        ("compensation.enabled=false", "interaction.touch_rest_offset=off"),
+        "fallen",
+    ),
+)
+
+
+def _controller(overrides: tuple[str, ...], first: SensorFrame) -> NullspaceBalanceController:
+    from nullspace_balance.sim.plant import SimulatedRobot
+
+    config = load_config(overrides=["performance.kernels=numba", *overrides])
+    controller = NullspaceBalanceController(config, SimulatedRobot(config).description)
+    controller.reset(first)
+    controller.install(StackRequest())
+    return controller
+
+
+def _faulty(frames: list[SensorFrame], stop: str) -> list[SensorFrame]:
+    """The replay with faults injected (module text); the stop in the last 20 frames."""
+    out = list(frames)
+    replace = dataclasses.replace
+    for k, change in (
+        (40, lambda f: replace(f, tilt_fresh=False)),
+        (41, lambda f: replace(f, tilt_rad=out[40].tilt_rad.copy())),  # a hung sensor
+        (70, lambda f: replace(f, q_rad=np.where(np.arange(f.q_rad.size) == 3, np.nan, f.q_rad))),
+        (90, lambda f: replace(f, tau_sensed_nm=f.tau_sensed_nm + np.array([np.nan] + [0.0] * 6))),
+        (110, lambda f: replace(f, qd_rad_s=np.full_like(f.qd_rad_s, np.inf))),
+    ):
+        out[k] = change(out[k])
+    for k in range(len(out) - 20, len(out)):
+        f = out[k]
+        if stop == "reflex":
+            out[k] = replace(f, tau_sensed_nm=f.tau_sensed_nm + 300.0)
+        else:  # a rod past the fall threshold, each reading fresh
+            out[k] = replace(f, tilt_rad=np.array([0.6 + 1e-3 * k, 0.0]), tilt_fresh=True)
+    return out
+
+
+def _step_fields(step: ControlStep) -> dict[str, Any]:
+    bal, ik = step.balance, step.ik
+    fields = {f.name: getattr(bal, f.name) for f in dataclasses.fields(bal)}
+    return {
+        **{f"balance.{k}": v for k, v in fields.items()},
+        "command": step.command.q_target_rad, "dq": ik.dq_rad, "mode": ik.mode,
+        "residual": ik.main_task_residual, "status": ik.solver_status,
+        "iterations": ik.iterations, "x_d_xy_m": step.x_d_xy_m, "stopped": step.stopped,
+        "stop_reason": step.stop_reason, "tau_ext_nm": step.tau_ext_nm,
+    }  # fmt: skip
+
+
+def _state(c: NullspaceBalanceController) -> dict[str, Any]:
+    b, sup, est = c.balance, c.supervisor, c.external_torque
+    inner = getattr(est, "inner", est)
+    comp = c._compensator
+    state = {
+        "q_cmd": c.q_cmd_rad, "x_d_now": c._x_d_now, "last_tilt": c._last_tilt,
+        "kin.q": c.kinematics.q_rad, "x_alpha": b._obs_alpha._x, "x_beta": b._obs_beta._x,
+        "x_d": b._x_d, "xd_dot": b._xd_dot, "u_prev": b._u_prev, "step_index": b._step_index,
+        "clip_count": b.clip_count, "non_finite_count": b.non_finite_count,
+        "predict_only": b.consecutive_predict_only,
+        "used": (b._obs_alpha.last_measurement_used, b._obs_beta.last_measurement_used),
+        "comp": None if comp is None else (tuple(comp._z0), tuple(comp._z1)),
+        "estimate": est.estimate_nm, "r": inner._r, "sigma": inner._sigma,
+        "t_prev": inner._t_prev, "rejected": inner.rejected_frames,
+        "last_good": sup._last_good, "reason": sup.reason, "non_finite": sup._non_finite,
+        "mode_counts": dict(c.mode_counts),
+    }  # fmt: skip
+    if est is not inner:
+        state.update(
+            offset=est._offset, q_learned=est._q_learned, learned=est.learned_count,
+            startup=est._startup_count, ring=est._ring, rest_state=est._state,
+        )  # fmt: skip
+    return state
+
+
+def _assert_same(a: dict[str, Any], b: dict[str, Any], where: str) -> None:
+    assert a.keys() == b.keys()
+    for key, value in a.items():
+        other = b[key]
+        if isinstance(value, np.ndarray) or isinstance(other, np.ndarray):
+            assert isinstance(value, np.ndarray) and isinstance(other, np.ndarray), (where, key)
+            assert value.dtype == other.dtype and value.shape == other.shape, (where, key)
+            np.testing.assert_array_equal(value, other, err_msg=f"{where}: {key}")
+        else:
+            assert value == other or (value != value and other != other), (where, key)
+
+
+def _counting(kernel: Callable[..., int], codes: Counter[int], force: dict[int, str]) -> Any:
+    """`kernel`, counting its codes; at the replay's steps in `force` its float pack makes the
+    IK ("ik") or the supervisor ("supervisor") refuse the step."""
+    from nullspace_balance.controller import kernels as k
+
+    calls = [0]
+
+    def counted(*args: Any) -> int:
+        which = force.get(calls[0])
+        calls[0] += 1
+        if which is not None:
+            fpack = args[6].copy()
+            if which == "ik":
+                fpack[k.F_EQ_TOL] = -1.0  # no residual is accepted
+            else:
+                fpack[k.F_MAX_PREDICT] = -1.0  # the kernel's check says stale
+            args = (*args[:6], fpack, *args[7:])
+        code = kernel(*args)
+        codes[code & 15] += 1
+        return code
+
+    return counted
+
+
+@pytest.mark.acceptance
+@pytest.mark.parametrize(("scenario", "duration_s", "overrides", "stop"), CASES)
+def test_fused_step_equals_staged_step(
+    monkeypatch: pytest.MonkeyPatch,
+    scenario: str,
+    duration_s: float,
+    overrides: tuple[str, ...],
+    stop: str,
+) -> None:
+    from nullspace_balance.controller import kernels as k
+
+    frames = _record_frames(monkeypatch, scenario, duration_s)
+    assert len(frames) > 150
+    replay = _faulty(frames, stop)
+    fused = _controller(overrides, replay[0])
+    if fused._fused is None:
+        pytest.skip("libmujoco's functions not found: no fused step")
+    staged = _controller(overrides, replay[0])
+    staged._fused = None
+    codes: Counter[int] = Counter()
+    force = {c: "ik" for c in range(130, 135)} | {c: "supervisor" for c in range(135, 140)}
+    monkeypatch.setattr(k, "control_step", _counting(k.control_step, codes, force))
+    for i, frame in enumerate(replay[1:]):
+        where = f"{scenario} step {i}"
+        _assert_same(_step_fields(fused.step(frame)), _step_fields(staged.step(frame)), where)
+        _assert_same(_state(fused), _state(staged), where)
+    assert staged.fused_steps == 0
+    assert fused.supervisor.stopped, fused.supervisor.reason
+    n = len(replay) - 1
+    assert fused.fused_steps == codes[k.DONE_PASSED] + codes[k.DONE_CLIPPED]
+    assert fused.fused_steps > n - 60, codes  # decided in one call but the faults and the stop
+    assert codes[k.STAGED] >= 5 and codes[k.IK] >= 5 and codes[k.SUPERVISOR] >= 6, codes
