@@ -358,9 +358,7 @@ class NullspaceBalanceController:
             return np.array(tilt_in_world_floats(a, b, xmat.tolist()))
         return tilt_in_world(tilt, xmat.reshape(3, 3))
 
-    def _fill_packs(
-        self, ik_iw: np.ndarray, ik_fw: np.ndarray, refs: tuple[object, ...]
-    ) -> bool:
+    def _fill_packs(self, ik_iw: np.ndarray, ik_fw: np.ndarray, refs: tuple[object, ...]) -> bool:
         """Write the fused kernel's packs (addresses of the arrays in `refs` and of the stages'
         own packs, the constant settings); False when an array is not what the kernel indexes
         (then the staged step runs)."""
@@ -431,7 +429,7 @@ class NullspaceBalanceController:
         rest = None
         if type(est) is RestOffsetEstimator:
             rest = est
-            est = est.inner  # type: ignore[assignment]
+            est = est.inner
             if rest._fused is None:
                 return None
         if type(est) is not MomentumObserver or est._step_kernel is None or not est._started:
@@ -520,7 +518,8 @@ class NullspaceBalanceController:
         gain, kd = mo._kd_nominal
         if dt != mo._T or gain != mo.gain_1_s:
             kd = mo.discrete_gain_1_s(dt)
-        z0 = z1 = (0.0, 0.0)
+        z0: Sequence[float] = (0.0, 0.0)
+        z1: Sequence[float] = (0.0, 0.0)
         if comp is not None:
             z0, z1 = comp._z0, comp._z1
         x_d_x, x_d_y = self._x_d_now.tolist()
@@ -573,6 +572,7 @@ class NullspaceBalanceController:
                     out[o_dq : o_dq + n], IkMode.HARD, residual, "daqp: optimal", int(iterations)
                 )
         # supervisor
+        reason: StopReason
         if code <= k.DONE_CLIPPED:
             sup._non_finite = 0
             sup._last_good = out[o_good : o_good + n]

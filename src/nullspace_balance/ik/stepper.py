@@ -446,11 +446,12 @@ class IkStepper:
         take another path (a new stack, a subtask left to Python, no direct daqp, per-step stage
         inputs). Records the main task's arrays as `step` does."""
         native = self._native
+        stage_inputs: tuple[object, ...] = getattr(self, "_stage_inputs", ())
         if (
             native is None
             or self._direct is None
             or not self._fused
-            or getattr(self, "_stage_inputs", ())
+            or stage_inputs
             or self._plan is None
             or self.bounds is not self._native_bounds
             or self.solver is not self._native_owners[0]
