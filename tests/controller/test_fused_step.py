@@ -9,6 +9,8 @@ at the end a supervisor stop (a torque spike: reflex; or a large tilt: fallen). 
 fallbacks are forced by handing the kernel a settings pack that its IK or its supervisor refuses
 (`F_EQ_TOL`, `F_MAX_PREDICT`): the staged calls then finish the step. Every field of every step
 and the controllers' state after it must be equal, and the kernel must have decided most steps.
+With the touch subtask in the stack (rows written in Python) the kernel runs the stages before the
+IK, and the IK's own step and the supervisor's compiled check finish each step.
 """
 
 from __future__ import annotations
@@ -30,27 +32,32 @@ from nullspace_balance.robot import SensorFrame
 
 pytestmark = pytest.mark.skipif(not numba_available(), reason="numba is not installed")
 
-# (scenario, seconds recorded, config overrides of the replayed controllers, the stop injected)
+# (scenario, seconds recorded, config overrides of the replayed controllers, the stop injected,
+# the touch subtask in the stack: its rows are written in Python, the kernel stops before the IK)
 CASES = (
-    ("stabilize", 1.0, (), "reflex"),
-    ("equilibrium", 4.2, (), "fallen"),
-    ("hold", 1.0, (), "reflex"),
+    ("stabilize", 1.0, (), "reflex", False),
+    ("equilibrium", 4.2, (), "fallen", False),
+    ("hold", 1.0, (), "reflex", False),
     (
         "stabilize",
         1.0,
         ("compensation.enabled=false", "interaction.touch_rest_offset=off"),
         "fallen",
+        False,
     ),
+    ("interact", 3.2, (), "reflex", True),
 )
 
 
-def _controller(overrides: tuple[str, ...], first: SensorFrame) -> NullspaceBalanceController:
+def _controller(
+    overrides: tuple[str, ...], first: SensorFrame, touch: bool
+) -> NullspaceBalanceController:
     from nullspace_balance.sim.plant import SimulatedRobot
 
     config = load_config(overrides=["performance.kernels=numba", *overrides])
     controller = NullspaceBalanceController(config, SimulatedRobot(config).description)
     controller.reset(first)
-    controller.install(StackRequest())
+    controller.install(StackRequest(touch=touch))
     return controller
 
 
@@ -149,23 +156,24 @@ def _counting(kernel: Callable[..., int], codes: Counter[int], force: dict[int, 
 
 
 @pytest.mark.acceptance
-@pytest.mark.parametrize(("scenario", "duration_s", "overrides", "stop"), CASES)
+@pytest.mark.parametrize(("scenario", "duration_s", "overrides", "stop", "touch"), CASES)
 def test_fused_step_equals_staged_step(
     monkeypatch: pytest.MonkeyPatch,
     scenario: str,
     duration_s: float,
     overrides: tuple[str, ...],
     stop: str,
+    touch: bool,
 ) -> None:
     from nullspace_balance.controller import kernels as k
 
     frames = _record_frames(monkeypatch, scenario, duration_s)
     assert len(frames) > 150
     replay = _faulty(frames, stop)
-    fused = _controller(overrides, replay[0])
+    fused = _controller(overrides, replay[0], touch)
     if fused._fused is None:
         pytest.skip("libmujoco's functions not found: no fused step")
-    staged = _controller(overrides, replay[0])
+    staged = _controller(overrides, replay[0], touch)
     staged._fused = None
     codes: Counter[int] = Counter()
     force = {c: "ik" for c in range(130, 135)} | {c: "supervisor" for c in range(135, 140)}
@@ -174,9 +182,16 @@ def test_fused_step_equals_staged_step(
         where = f"{scenario} step {i}"
         _assert_same(_step_fields(fused.step(frame)), _step_fields(staged.step(frame)), where)
         _assert_same(_state(fused), _state(staged), where)
-    assert staged.fused_steps == 0
+    assert staged.fused_steps == staged.fused_partial_steps == 0
     assert fused.supervisor.stopped, fused.supervisor.reason
     n = len(replay) - 1
     assert fused.fused_steps == codes[k.DONE_PASSED] + codes[k.DONE_CLIPPED]
-    assert fused.fused_steps > n - 60, codes  # decided in one call but the faults and the stop
-    assert codes[k.STAGED] >= 5 and codes[k.IK] >= 5 and codes[k.SUPERVISOR] >= 6, codes
+    assert codes[k.STAGED] >= 5, codes  # the injected faults
+    partial = sum(codes[c] for c in range(k.LEARN, k.SUPERVISOR + 1))  # some stages staged
+    if touch:  # every step that reached the IK stopped before it
+        assert fused.fused_steps == 0
+        assert fused.fused_partial_steps == partial > n - 60, codes
+    else:  # decided in one call but the faults, the stop and the forced fallbacks
+        assert fused.fused_steps > n - 60, codes
+        assert codes[k.IK] >= 5 and codes[k.SUPERVISOR] >= 6, codes
+        assert fused.fused_partial_steps == partial

@@ -18,6 +18,7 @@ import pytest
 
 from nullspace_balance.config import load_config
 from nullspace_balance.controller.ik_stage import ik_solver_settings_from_config
+from nullspace_balance.controller.loop import NullspaceBalanceController
 from nullspace_balance.errors import IkInputError
 from nullspace_balance.ik.backends.daqp import quadprog_c
 from nullspace_balance.ik.bounds import JointStepBounds
@@ -268,6 +269,9 @@ def _record(
 
     monkeypatch.setattr(IkSolver, "solve", record_solve)
     monkeypatch.setattr(IkStepper, "step", record_step)
+    # the controller's fused step calls the IK's kernel itself, not `IkStepper.step`: off here
+    # (it equals the staged step: tests/controller/test_fused_step.py)
+    monkeypatch.setattr(NullspaceBalanceController, "_step_fused", lambda self, frame, t0: None)
     chosen = get_scenario(scenario)
     config = load_config(None, [f"robot.name={robot}"], extra=chosen.config_defaults)
     chosen.run(RunRequest(config=config, seed=0, duration_s=duration_s))

@@ -12,7 +12,9 @@
       -> supervisor (`safety.kernels.check_step`).
 
 The same operations on the same values as the stages' kernels (it calls them), so the fused step
-equals the staged one bit for bit. Whatever a stage cannot decide in the kernel stops it with a
+equals the staged one bit for bit. Where the IK is not one direct kernel call (a stack with rows
+written in Python: touch, command, avoidance), the kernel stops before it (`K_IK_DIRECT` 0) and the
+caller runs the IK's own step and the supervisor's compiled check. Whatever a stage cannot decide in the kernel stops it with a
 code that says which stages are done (their state written, as the staged step writes it); the
 caller runs the rest of the staged step (`controller.loop`). The arrays come as addresses in one
 int64 pack (`K_*`), the constant settings in one float64 pack (`F_*`); the results land in `out`
@@ -41,7 +43,9 @@ K_R0, K_U_PREV, K_X_D, K_XD_DOT, K_LAST_TILT = 14, 15, 16, 17, 18  # balance sta
 K_MOMENTUM, K_REST = 19, 20  # the momentum observer's and the rest offset's packs (0: none)
 K_Q_MIN, K_Q_MAX, K_Q_PROPOSED = 21, 22, 23  # the supervisor's arrays (n,)
 K_N, K_COMPENSATOR = 24, 25  # joints; 1: the compensator is on
-INT_PACK_SIZE = 26
+K_IK_DIRECT = 26  # 1: the IK's direct fused step here; 0: stop before it (code IK; K_IK_IW is
+# then the kinematics' own workspace, `ArmKinematics.use_native`, for the FK alone)
+INT_PACK_SIZE = 27
 
 # the float64 pack: constant settings
 F_LIM, F_T_BALANCE = 0, 1  # balance: max |u|, sample time
@@ -227,6 +231,8 @@ def control_step(
     out[o_z + 1] = z0_1
     out[o_z + 2] = z1_0
     out[o_z + 3] = z1_1
+    if ipack[K_IK_DIRECT] == 0:  # an IK with rows written in Python: the caller steps it
+        return IK + tag
     # IK (`IkStepper._native_step`, the direct fused step)
     q_copy = out[o_q : o_q + n]
     for i in range(n):

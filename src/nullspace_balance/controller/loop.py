@@ -181,6 +181,7 @@ class NullspaceBalanceController:
         # `[performance] kernels` with libmujoco's functions: the whole step in one call where
         # every stage is on its compiled path (`controller.kernels.control_step`, `_step_fused`)
         self.fused_steps = 0  # steps the fused kernel decided entirely
+        self.fused_partial_steps = 0  # ... up to the IK or the supervisor (the rest staged)
         self._q_shape = (description.n_joints,)
         self._fused: Any = None
         self._setup_fused(config.performance.kernels)
@@ -397,6 +398,7 @@ class NullspaceBalanceController:
         ipack[k.K_G_ROWS] = rows
         ipack[k.K_G_COLS] = rows + 3
         ipack[k.K_N] = self._q_shape[0]
+        ipack[k.K_IK_DIRECT] = 0 if ik_fw is fpack else 1
         mo, rest = refs[11], refs[12]
         assert isinstance(mo, MomentumObserver)
         ipack[k.K_MOMENTUM] = mo._pack.ctypes.data
@@ -473,9 +475,14 @@ class NullspaceBalanceController:
         ):
             return None
         estimator = self._fused_estimator()
-        workspaces = ik._stepper.fused_pack(main_task, ik.subtasks)
-        if estimator is None or workspaces is None:
+        if estimator is None:
             return None
+        workspaces = ik._stepper.fused_pack(main_task, ik.subtasks)
+        if workspaces is None:  # the stages before the IK in the kernel, the IK's own step after
+            kin_native = ik.kinematics._native
+            if kin_native is None:
+                return None
+            workspaces = (kin_native[1], fpack)
         mo, rest = estimator
         oa, ob = b._obs_alpha, b._obs_beta
         refs = self._fused_refs
@@ -561,7 +568,8 @@ class NullspaceBalanceController:
             x_d = self._x_d_now
             self._x_d_now = out[o_now : o_now + 2]
             x_target = out[o_target : o_target + 2]
-            if code == k.IK:  # not an accepted HARD step: the IK's own step decides
+            if code == k.IK:  # not run here, or not an accepted HARD step: the IK's own step
+                ik.kinematics.updated_natively(q.copy())  # as `flange_position` leaves it
                 ik_step = ik.step(frame, x_d, out[o_vel : o_vel + 2], tau_ext)
             else:
                 ik.kinematics.updated_natively(out[o_q : o_q + n])
@@ -581,6 +589,7 @@ class NullspaceBalanceController:
             ik.q_cmd_rad = out[o_qcmd : o_qcmd + n]
             self.fused_steps += 1
         else:
+            self.fused_partial_steps += 1
             verdict = sup.check_step(
                 q_cmd, ik_step.dq_rad, bal.state_alpha, bal.state_beta, 0, tau_ext
             )
