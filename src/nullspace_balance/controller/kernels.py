@@ -71,6 +71,7 @@ REST = 4  # balance and observer done, the rest offset's update in Python, then 
 FOLLOW = 5  # balance and external torque done: follow and the supervisor in Python
 IK = 6  # ... and the compensator and target: the IK step and the supervisor in Python
 SUPERVISOR = 7  # ... and a HARD IK step: the supervisor in Python
+ESTIMATE = 8  # balance done, the estimator's step refused the frame (untouched): from its update on
 
 # `out`: the balance kernel's layout first (`pendulum.kernels`), then (n joints)
 O_BALANCE = 0
@@ -168,8 +169,8 @@ def control_step(
     if est_mode == EST_REST:
         rest = calls.float_array(ipack[K_REST], sensing_kernels.REST_PACK_SIZE).view(np.int64)
         status = sensing_kernels.momentum_rest_step(q, qd, tau, momentum, dt, kd, rest)
-        if status >> 2 != sensing_kernels.STEP_DONE:  # (excluded above)
-            return STAGED
+        if status >> 2 != sensing_kernels.STEP_DONE:  # (excluded by the caller and above)
+            return ESTIMATE + tag
         status &= 3
         if status == sensing_kernels.REST_LEARN:
             return LEARN + tag
@@ -180,7 +181,7 @@ def control_step(
             tau_ext[i] = estimate[i]
     else:
         if sensing_kernels.momentum_step(q, qd, tau, momentum, dt, kd) != 0:
-            return STAGED  # (excluded above)
+            return ESTIMATE + tag  # (excluded by the caller and above)
         if est_mode == EST_MOMENTUM:
             for i in range(n):
                 tau_ext[i] = -r[i]

@@ -6,6 +6,13 @@
 
 The balance observer sees the *measured* EE position (encoders + kinematics, sec. 2.2), so the robot's
 tracking lag is part of what it observes; the IK works on its own commanded configuration.
+
+With `[performance] kernels` numba and libmujoco's functions found, a step whose stages are all on
+their compiled paths runs as one kernel call (`controller.kernels.control_step`, `_step_fused`): the
+same stage kernels in the same order, bit for bit the staged step; a stack whose IK rows are partly
+written in Python runs the stages before the IK in that call. Anything the kernel cannot decide (a
+stale or non-finite reading, a SOFT / HOLD step, a supervisor stop, the first step, ...) is finished
+by the staged step's own calls.
 """
 
 from __future__ import annotations
@@ -401,6 +408,8 @@ class NullspaceBalanceController:
         ipack[k.K_IK_DIRECT] = 0 if ik_fw is fpack else 1
         mo, rest = refs[11], refs[12]
         assert isinstance(mo, MomentumObserver)
+        if mo._n != n[0] or (isinstance(rest, RestOffsetEstimator) and rest._offset.shape != n):
+            return False
         ipack[k.K_MOMENTUM] = mo._pack.ctypes.data
         if isinstance(rest, RestOffsetEstimator):
             ipack[k.K_REST] = rest._pack.ctypes.data
@@ -542,16 +551,20 @@ class NullspaceBalanceController:
         # balance (`BalanceController.step_reading`): the state is written, the command is `out`'s
         bal = b._commit_compiled(out, ret >> 4, flags[:2], flags[2:], state_written=True)
         # external torque
-        mo._t_prev = t
         o_target, o_now, o_vel, o_z, o_res, o_q, o_dq, o_good, o_cmd, o_qcmd, _ = layout
         n = shape[0]
-        if code == k.LEARN:
+        if code == k.ESTIMATE:  # the observer's step refused the frame: its own update
+            tau_ext = self.external_torque.update(frame)
+        elif code == k.LEARN:  # the observer's step is done; the rest offset learns
             assert rest is not None
+            mo._t_prev = t
             tau_ext = rest._learn_and_subtract(rest._raw.copy(), q)
-        elif code == k.REST:
+        elif code == k.REST:  # ... the rest offset's update on its raw estimate
             assert rest is not None
+            mo._t_prev = t
             tau_ext = rest._update_after(-mo._r, frame)
         else:
+            mo._t_prev = t
             tau_ext = out[k.O_TAU : k.O_TAU + n]
             if rest is not None and mode != k.EST_REST:  # `RestOffsetEstimator._startup`
                 rest._startup_count += 1
@@ -559,7 +572,7 @@ class NullspaceBalanceController:
                 if not rest.starting_up:
                     rest.learned_count += 1
         # compensator, target, IK
-        if k.LEARN <= code <= k.FOLLOW:  # the compensator has not run
+        if k.LEARN <= code <= k.FOLLOW or code == k.ESTIMATE:  # the compensator has not run
             ik_step, x_target = self.follow(frame, bal.x_d_xy_m, tau_ext)
         else:
             z00, z01, z10, z11, residual, iterations = out[o_z : o_res + 2].tolist()
