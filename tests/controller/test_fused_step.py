@@ -7,8 +7,10 @@ step, each stage on its own compiled path). Faults are injected into the replay 
 back: a stale and a repeated tilt reading, a NaN encoder, a NaN torque, an infinite velocity, and
 at the end a supervisor stop (a torque spike: reflex; or a large tilt: fallen). Two more
 fallbacks are forced by handing the kernel a settings pack that its IK or its supervisor refuses
-(`F_EQ_TOL`, `F_MAX_PREDICT`): the staged calls then finish the step. Every field of every step
-and the controllers' state after it must be equal, and the kernel must have decided most steps.
+(`F_EQ_TOL`, `F_MAX_PREDICT`): the staged calls then finish the step. Between two steps the
+equilibrium and the LQR weights are changed (the arrays the kernel addresses are replaced). Every
+field of every step and the controllers' state after it must be equal, and the kernel must have
+decided most steps.
 With the touch subtask in the stack (rows written in Python) the kernel runs the stages before the
 IK, and the IK's own step and the supervisor's compiled check finish each step.
 """
@@ -180,6 +182,11 @@ def test_fused_step_equals_staged_step(
     monkeypatch.setattr(k, "control_step", _counting(k.control_step, codes, force))
     for i, frame in enumerate(replay[1:]):
         where = f"{scenario} step {i}"
+        for c in (fused, staged):  # between two steps: what the scenarios and the lab change
+            if i == 60:  # a new equilibrium (the observers' estimates shift: new arrays)
+                c.balance.set_equilibrium(c.balance.r0_xy_m + np.array([1e-3, -1e-3]))
+            if i == 100:  # new LQR gains
+                c.set_balance_weights([120.0, 1.0, 10.0, 1.0], 0.1)
         _assert_same(_step_fields(fused.step(frame)), _step_fields(staged.step(frame)), where)
         _assert_same(_state(fused), _state(staged), where)
     assert staged.fused_steps == staged.fused_partial_steps == 0
