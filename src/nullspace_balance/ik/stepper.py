@@ -444,11 +444,12 @@ class IkStepper:
         that `step(q, main_task, subtasks, ...)` would call for a float64 (n,) q, for a caller
         that runs that kernel itself (`controller.kernels.control_step`); None when `step` would
         take another path (a new stack, a subtask left to Python, no direct daqp, per-step stage
-        inputs). Records the main task's arrays as `step` does."""
+        inputs, a subclass's own `step`). Records the main task's arrays as `step` does."""
         native = self._native
         stage_inputs: tuple[object, ...] = getattr(self, "_stage_inputs", ())
         if (
-            native is None
+            type(self) is not IkStepper
+            or native is None
             or self._direct is None
             or not self._fused
             or stage_inputs
