@@ -149,9 +149,9 @@ def main(n_steps: int) -> None:
         f"([performance] kernels = {kernels!r}: {path}; {fused_steps} steps fused)"
     )
     print(f"{'stage':44s} {'median us':>10s} {'p99 us':>10s}")
-    lines = [("whole step", whole), ("whole step, staged (fused off)", whole_staged)]
-    if kernel:
-        lines.append(("  fused kernel call alone", kernel))
+    lines = [("whole step", whole)]
+    if kernel:  # the fused step is on: the staged step and the kernel call beside it
+        lines += [("whole step, staged (fused off)", whole_staged), ("  fused kernel call", kernel)]
     lines.append(("stages of the staged step:", []))
     for name, values in [*lines, *(("  " + k, v) for k, v in stages.items())]:
         if not values:
