@@ -12,10 +12,10 @@ from collections.abc import Sequence
 import numpy as np
 
 from nullspace_balance.config import Config
-from nullspace_balance.devices.base import Device, fresh_value
+from nullspace_balance.devices.base import Device
 from nullspace_balance.errors import IkInputError, NotResetError
 from nullspace_balance.ik.bounds import JointStepBounds, joint_step_bounds
-from nullspace_balance.ik.distance import ObstacleDistance, ObstacleDistanceQuery
+from nullspace_balance.ik.distance import ObstacleDistanceQuery, TrackedObstacles
 from nullspace_balance.ik.hierarchy import StrictHierarchySolver, StrictIkStepper
 from nullspace_balance.ik.kinematics import ArmKinematics
 from nullspace_balance.ik.linear import IkMode, IkStep
@@ -54,8 +54,8 @@ class RedundantIk:
         self._flange_xpos = kin.data.site_xpos[kin.index.flange_site]  # a view into the data
         self.subtasks: list[Subtask] = list(subtasks)
         # eq. 26-28's obstacles: measured once per step for every subtask (SubtaskContext.obstacles)
-        self.tracker: Device | None = None
-        # ... on the arm at q_cmd without link 1 (no self motion moves it away from anything)
+        # on the arm at q_cmd without link 1 (no self motion moves it away from anything), from
+        # the `tracker`'s fresh positions
         self._obstacle_distances = ObstacleDistanceQuery(
             self.kinematics,
             self.kinematics.index.arm_geoms[1:],
@@ -63,6 +63,7 @@ class RedundantIk:
             kernels=config.performance.kernels,
         )
         self._device_timeout_s = config.interaction.device_timeout_s
+        self._obstacles = TrackedObstacles(self._obstacle_distances, self._device_timeout_s)
         settings = ik_solver_settings_from_config(config)
         n = description.n_joints
         # ik.method / ik.priorities: the QP (eq. 14-20), the eq. 11 baseline, strict levels
@@ -125,15 +126,14 @@ class RedundantIk:
         self.kinematics.update(q_rad)
         return self._flange_xpos.copy()  # = kin.flange.p_world_m
 
-    def _obstacles(self, t_s: float) -> tuple[ObstacleDistance, ...] | None:
-        """Distances from the arm at q_cmd to the tracked obstacles (None: no tracker, or its data is
-        stale). Link 1 is left out: no self motion moves it away from anything."""
-        if self.tracker is None:
-            return None
-        positions = fresh_value(self.tracker, t_s, self._device_timeout_s)
-        if positions is None:
-            return None
-        return tuple(self._obstacle_distances(np.atleast_2d(positions)))  # one row per obstacle
+    @property
+    def tracker(self) -> Device | None:
+        """The device reporting the obstacles' positions (None: no avoidance input)."""
+        return self._obstacles.tracker
+
+    @tracker.setter
+    def tracker(self, device: Device | None) -> None:
+        self._obstacles.tracker = device
 
     def step(
         self,

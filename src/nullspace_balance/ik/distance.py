@@ -28,6 +28,7 @@ from typing import Any
 import mujoco
 import numpy as np
 
+from nullspace_balance.devices.base import Device, fresh_value
 from nullspace_balance.errors import NullspaceBalanceError
 from nullspace_balance.ik.kinematics import ArmKinematics
 from nullspace_balance.kernels import use_numba, warm_up
@@ -295,3 +296,27 @@ class MinimumGeomDistance:
         return min(
             [geom_distance(m, d, g, self._other, self.distmax_m, fromto) for g in self._geoms]
         )
+
+
+class TrackedObstacles:
+    """`obstacles(t_s)` of an IK step (`SubtaskContext.obstacles`): `query` on the tracker's fresh
+    positions, one row per obstacle (None: no tracker, or its data is stale). `IkStepper`'s native
+    step stages `positions(t_s)` and runs the query's kernel itself (the same calls)."""
+
+    def __init__(self, query: ObstacleDistanceQuery, timeout_s: float) -> None:
+        self.query = query
+        self.timeout_s = timeout_s
+        self.tracker: Device | None = None
+
+    def positions(self, t_s: float) -> np.ndarray | None:
+        """The tracker's fresh positions at `t_s`, or None (no tracker, stale or non-finite)."""
+        tracker = self.tracker
+        if tracker is None:
+            return None
+        return fresh_value(tracker, t_s, self.timeout_s)
+
+    def __call__(self, t_s: float) -> tuple[ObstacleDistance, ...] | None:
+        positions = self.positions(t_s)
+        if positions is None:
+            return None
+        return tuple(self.query(np.atleast_2d(positions)))

@@ -23,6 +23,8 @@ import math
 
 import numpy as np
 
+from nullspace_balance.ik import distance_kernels as dk
+from nullspace_balance.ik import subtask_kernels as sk
 from nullspace_balance.kernels import jit
 from nullspace_balance.native import calls
 from nullspace_balance.native.calls import c_call
@@ -261,7 +263,11 @@ IW_QP_WORK = IW_QP_FN + 3  # their copies that daqp gets (27 words; as fresh as 
 IW_QP_RESULT = IW_QP_FN + 4  # the DAQPResult (`backends.daqp.result_words`), 8 words
 IW_QP_X = IW_QP_FN + 5  # its x (n,)
 IW_QP_ITER = IW_QP_FN + 6  # out: daqp's iterations
-IW_SIZE = IW_QP_FN + 7
+# the interaction subtasks' rows (`interaction_rows`): the plan's program (int64, `P_*` / `OP_*`)
+# and its per-step inputs (float64, staged by `IkStepper._stage_inputs`); 0: none
+IW_PROGRAM = IW_QP_FN + 7
+IW_INPUTS = IW_QP_FN + 8
+IW_SIZE = IW_QP_FN + 9
 
 FW_SV_ON = 0  # 1.0: the conditioning test is on (threshold > 0)
 FW_SV_SQ = 1  # threshold^2
@@ -376,6 +382,8 @@ def native_rows(
         for j in range(n):
             W[r, j] = J[2, j] * w
         Ws[r] = gain * (z0 - p[2]) * w
+    if iw[IW_PROGRAM] != 0:
+        interaction_rows(q, iw)
     if iw[IW_FUSED] != 0:
         return native_cost(q, iw, fw)
     return True
@@ -394,6 +402,184 @@ def native_finish(x: np.ndarray, dq_out: np.ndarray, iw: np.ndarray, fw: np.ndar
         dq_out,
         fw[FW_BOUND_TOL_SQ],
     )
+
+
+# --- the interaction subtasks' rows (`interaction_rows`, `IkStepper._plan_native`) ---
+# The program (int64) starts with a header: whether and how to run the obstacle-distance query
+# (`ObstacleDistanceQuery`'s kernel arrays) and the number of ops; then one record per subtask.
+P_QUERY = 0  # 1: run `distance_kernels.obstacle_distances` before the ops
+P_Q_HEADER = 1  # its header (int64, `distance_kernels.HEADER_SIZE`)
+P_Q_INDEX = 2  # its index (int64) and the index's length
+P_Q_INDEX_LEN = 3
+P_Q_SCRATCH = 4  # its scratch (float64) and the scratch's length
+P_Q_SCRATCH_LEN = 5
+P_Q_OUT = 6  # its output rows (float64, (k_max, OUT_FIXED + n)) and k_max
+P_Q_OUT_ROWS = 7
+P_Q_COUNT = 8  # inputs: k obstacles (-1: none, `SubtaskContext.obstacles` None), then k x 3
+P_Q_DISTMAX = 9  # inputs: distmax [m] (a float)
+P_N_OPS = 10
+P_INPUTS = 15  # the inputs' length
+P_HEADER = 16
+OP_SIZE = 24  # one op's record
+# record entries
+OP_KIND = 0  # one of the kinds below
+OP_ROW = 1  # its first row in W, Ws
+OP_ROWS = 2  # its rows
+OP_IN = 3  # inputs offset of its parameters
+OP_N_WRAP = 4  # wrappers, outermost first: (kind, inputs offset) pairs from OP_WRAP
+OP_WRAP = 5  # up to 4 pairs
+OP_A0 = 13  # kind-specific addresses / values (below)
+OP_A1 = 14
+OP_A2 = 15
+OP_A3 = 16
+# kinds of leaf
+KIND_JOINT_LIMIT = 1  # `JointLimitAvoidance`: A0..A2 = its q_min, q_max, scalars
+KIND_AVOID = 2  # `CollisionAvoidance`: inputs [d0, w, rate]
+KIND_COMMAND = 3  # `CommandedFrameMotion`: A0 table, A1 its length, A2 jac, A3 jac's length;
+#   inputs [device offset, T, w, 3 scratch] (device slot: fresh flag, twist (6))
+KIND_TOUCH = 4  # `TouchYield`: A0 gains, A1 its low-pass state a; inputs [tau offset,
+#   deadband, alpha, w, ran, 3 scratch] (tau slot: present flag, tau (n)); ran: 1.0 if it
+#   wrote its rows (`write_weighted_rows` True)
+WRAP_YIELD = 1  # `YieldToAvoidance`: inputs [d0, floor, factor (out), evaluated (out)]
+WRAP_PAUSED = 2  # `PausedWhileDeviceActive`: inputs [device offset] (its slot's fresh flag)
+
+
+@jit
+def _zero(W: np.ndarray, Ws: np.ndarray, r0: int, k: int) -> None:
+    """`subtasks._zero_rows` of rows r0 .. r0 + k."""
+    for r in range(r0, r0 + k):
+        for j in range(W.shape[1]):
+            W[r, j] = 0.0
+        Ws[r] = 0.0
+
+
+@jit
+def interaction_rows(q: np.ndarray, iw: np.ndarray) -> None:
+    """The program's subtask rows into the plan's W, Ws, as their `write_rows` compute them in
+    the same order (eq. 19-28): the obstacle query (`ObstacleDistanceQuery.__call__`'s kernel),
+    then per op the wrappers' factors (`YieldToAvoidance`: clip((d - f d0) / ((1 - f) d0), 0, 1)
+    of the nearest distance; `PausedWhileDeviceActive`: inactive while its device is fresh) and
+    the leaf's rows (`joint_limit_rows`, the avoidance rows of eq. 27-28, `command_rows`,
+    `touch_rows`), zero rows when inactive. The inputs are this step's, staged by Python."""
+    n = iw[IW_N]
+    rows = iw[IW_ROWS]
+    W = calls.float_matrix(iw[IW_W], rows, n)
+    Ws = calls.float_array(iw[IW_WS], rows)
+    P = calls.float_array(iw[IW_PROGRAM], P_HEADER).view(np.int64)
+    n_ops = P[P_N_OPS]
+    P = calls.float_array(iw[IW_PROGRAM], P_HEADER + OP_SIZE * n_ops).view(np.int64)
+    inp_size = P[P_INPUTS]
+    inp = calls.float_array(iw[IW_INPUTS], inp_size)
+    ci = P[P_Q_COUNT]
+    count = int(inp[ci])
+    out_cols = dk.OUT_FIXED + n
+    out = calls.float_matrix(P[P_Q_OUT], P[P_Q_OUT_ROWS], out_cols)
+    if P[P_QUERY] != 0 and count > 0:  # `_compiled`: no kernel call for no positions
+        positions = calls.float_matrix(iw[IW_INPUTS] + 8 * (ci + 1), count, 3)
+        dk.obstacle_distances(
+            calls.float_array(P[P_Q_HEADER], dk.HEADER_SIZE).view(np.int64),
+            calls.float_array(P[P_Q_INDEX], P[P_Q_INDEX_LEN]).view(np.int64),
+            positions,
+            inp[P[P_Q_DISTMAX]],
+            calls.float_array(P[P_Q_SCRATCH], P[P_Q_SCRATCH_LEN]),
+            out[:count],
+        )
+    # `SubtaskContext.nearest_obstacle_m`: inf without obstacles
+    nearest = math.inf
+    for i in range(count):
+        if i == 0 or out[i, 0] < nearest:
+            nearest = out[i, 0]
+    for o in range(n_ops):
+        b = P_HEADER + OP_SIZE * o
+        kind = P[b + OP_KIND]
+        r0 = P[b + OP_ROW]
+        k = P[b + OP_ROWS]
+        f = P[b + OP_IN]
+        if kind == KIND_JOINT_LIMIT:
+            sk.joint_limit_rows(
+                q, calls.float_array(P[b + OP_A0], n), calls.float_array(P[b + OP_A1], n),
+                calls.float_array(P[b + OP_A2], 2), W[r0 : r0 + k], Ws[r0 : r0 + k],
+            )  # fmt: skip
+            continue
+        if kind == KIND_AVOID:
+            if count < 0:
+                _zero(W, Ws, r0, k)
+                continue
+            d0 = inp[f]
+            w = inp[f + 1]
+            rate = inp[f + 2]
+            r = r0
+            for i in range(count):
+                d = out[i, 0]
+                if d >= d0:
+                    continue
+                dV_dd = d - d0
+                V = 0.5 * dV_dd**2
+                for j in range(n):
+                    W[r, j] = (out[i, dk.OUT_FIXED + j] * dV_dd) * w
+                Ws[r] = (-rate * V) * w
+                r += 1
+            _zero(W, Ws, r, r0 + k - r)
+            continue
+        # command, touch: the wrappers first, outermost first (their `write_weighted_rows`)
+        weight = inp[f + 2] if kind == KIND_COMMAND else inp[f + 3]
+        n_wrap = P[b + OP_N_WRAP]
+        for a in range(n_wrap):
+            if P[b + OP_WRAP + 2 * a] == WRAP_YIELD:
+                inp[P[b + OP_WRAP + 2 * a + 1] + 3] = 0.0  # not evaluated (yet)
+        active = True
+        for a in range(n_wrap):
+            wf = P[b + OP_WRAP + 2 * a + 1]
+            if P[b + OP_WRAP + 2 * a] == WRAP_YIELD:
+                d0 = inp[wf]
+                floor = inp[wf + 1]
+                x = (nearest - floor * d0) / ((1.0 - floor) * d0)
+                m = 0.0  # min(1.0, max(0.0, x)) as Python's (NaN: 0.0)
+                if x > m:
+                    m = x
+                factor = 1.0
+                if m < factor:
+                    factor = m
+                inp[wf + 2] = factor
+                inp[wf + 3] = 1.0
+                if factor != 1.0:
+                    weight = weight * factor
+            elif inp[int(inp[wf])] != 0.0:  # paused: the inner ones are not asked
+                active = False
+                break
+        if kind == KIND_TOUCH:
+            inp[f + 4] = 0.0
+        if not active:
+            _zero(W, Ws, r0, k)
+            continue
+        if kind == KIND_COMMAND:
+            dev = int(inp[f])
+            scalars = calls.float_array(iw[IW_INPUTS] + 8 * (f + 3), 3)
+            scalars[0] = inp[f + 1]
+            scalars[1] = weight
+            scalars[2] = inp[dev]
+            sk.command_rows(
+                calls.float_array(P[b + OP_A0], P[b + OP_A1]).view(np.int64),
+                calls.float_array(P[b + OP_A2], P[b + OP_A3]),
+                calls.float_array(iw[IW_INPUTS] + 8 * (dev + 1), 6),
+                scalars, W[r0 : r0 + k], Ws[r0 : r0 + k],
+            )  # fmt: skip
+            continue
+        # touch
+        tau = int(inp[f])
+        if inp[tau] == 0.0:  # no estimate: inactive
+            _zero(W, Ws, r0, k)
+            continue
+        scalars = calls.float_array(iw[IW_INPUTS] + 8 * (f + 5), 3)
+        scalars[0] = inp[f + 1]
+        scalars[1] = inp[f + 2]
+        scalars[2] = weight
+        sk.touch_rows(
+            calls.float_array(iw[IW_INPUTS] + 8 * (tau + 1), n),
+            calls.float_array(P[b + OP_A0], n), calls.float_array(P[b + OP_A1], n),
+            scalars, W[r0 : r0 + k], Ws[r0 : r0 + k],
+        )  # fmt: skip
+        inp[f + 4] = 1.0
 
 
 NOT_CONDITIONED = -2.0  # `native_step`: J_main failed the conditioning test

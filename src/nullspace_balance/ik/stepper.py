@@ -40,6 +40,7 @@ from nullspace_balance.ik.linear import IkMode, IkStep
 from nullspace_balance.ik.main_task import MAIN_TASK_ROWS, MainTask, _floats
 from nullspace_balance.ik.solve import IkSolver
 from nullspace_balance.ik.subtasks import Subtask, SubtaskContext
+from nullspace_balance.devices.base import fresh_value
 from nullspace_balance.kernels import use_numba, warm_up
 from nullspace_balance.robot import SensorFrame
 
@@ -102,6 +103,15 @@ class IkStepper:
         self._bounds_written = False
         self._fused = False
         self._py_writers: tuple[tuple[object, np.ndarray, np.ndarray], ...] = ()
+        # the interaction subtasks' rows in the kernel (`_plan_program`): the program and what
+        # it points to, the Python stagers of its per-step inputs (empty: nothing to stage, e.g.
+        # the default stack) and the outputs copied back to the subtasks
+        self._program: tuple[Any, ...] | None = None
+        self._stage_inputs: tuple[Callable[[float, np.ndarray | None], bool], ...] = ()
+        self._post_outputs: tuple[Callable[[np.ndarray | None], None], ...] = ()
+        # steps whose interaction rows the kernel wrote, and those that fell back to Python
+        self.native_program_steps = 0
+        self.native_program_fallbacks = 0
         self._task: object = None
         # daqp_quadprog called by the kernel (`_setup_direct`): the kernel and what its
         # workspace points to (kept alive here), or None
@@ -127,7 +137,12 @@ class IkStepper:
                     self._dx, np.empty(3))  # fmt: skip
             self._setup_native()
 
-    def _plan_for(self, stack: tuple[Subtask, ...], ctx: SubtaskContext) -> _Plan | None:
+    def _plan_for(
+        self,
+        stack: tuple[Subtask, ...],
+        ctx: SubtaskContext,
+        obstacles: ObstaclesFunction | None = None,
+    ) -> _Plan | None:
         """The preallocated plan of `stack`, or None if one of its subtasks is not a RowWriter."""
         n = self._n
         counts = []
@@ -153,7 +168,7 @@ class IkStepper:
             r0 += k
         plan = _Plan(W, W.T, Ws, np.empty((n, n)), np.empty(n), tuple(writers))
         if self._native is not None:
-            self._plan_native(plan)
+            self._plan_native(plan, obstacles)
         return plan
 
     def _setup_native(self) -> None:
@@ -239,9 +254,10 @@ class IkStepper:
         iw[k.IW_QP_FN] = c.function
         self._direct = (k.native_step, backend, c, x, lam, result, work)
 
-    def _plan_native(self, plan: _Plan) -> None:
+    def _plan_native(self, plan: _Plan, obstacles: ObstaclesFunction | None = None) -> None:
         """The native workspace's entries of `plan`: its arrays, the height-hold rows that the
-        kernel writes (`HeightHold.write_rows`' arithmetic) and the subtasks left to Python."""
+        kernel writes (`HeightHold.write_rows`' arithmetic), the interaction subtasks' program
+        (`_plan_program`) or the subtasks left to Python."""
         from nullspace_balance.ik import kernels as k
         from nullspace_balance.ik.subtasks import HeightHold
 
@@ -267,7 +283,14 @@ class IkStepper:
                 python.append((s, wA, wa))
         iw[k.IW_N_HEIGHT] = heights
         self._py_writers = tuple(python)
-        self._fused = not python
+        iw[k.IW_PROGRAM] = 0
+        iw[k.IW_INPUTS] = 0
+        self._program = None
+        self._stage_inputs = ()
+        self._post_outputs = ()
+        if python:
+            self._plan_program(plan, python, obstacles)
+        self._fused = not python or self._program is not None
         iw[k.IW_FUSED] = 1 if self._fused else 0
         if self._direct is not None:  # the HARD problem on this plan's H, g
             from nullspace_balance.ik.backends.daqp import problem_words
@@ -276,6 +299,188 @@ class IkStepper:
             bu, bl = backend.hard_bounds
             self._problem = problem_words(plan.H, plan.g, self._J, bu, bl, backend.hard_sense)
             iw[k.IW_QP_PROBLEM] = self._problem.ctypes.data
+
+    def _plan_program(
+        self,
+        plan: _Plan,
+        writers: list[tuple[object, np.ndarray, np.ndarray]],
+        obstacles: ObstaclesFunction | None,
+    ) -> None:
+        """The interaction subtasks' rows in the native step (`ik.kernels.interaction_rows`):
+        when every writer left is one the kernel computes (`JointLimitAvoidance`,
+        `CollisionAvoidance`, `CommandedFrameMotion`, `TouchYield`, the last two inside any
+        `YieldToAvoidance` / `PausedWhileDeviceActive`, each with its numba arrays), their
+        program, the inputs array and the Python stagers that fill it each step
+        (`_stage_inputs`: the obstacle positions of a `TrackedObstacles`, the devices' fresh
+        samples, tau_ext, the subtasks' parameters) and the outputs copied back
+        (`_post_outputs`: `YieldToAvoidance.last_factor`, `TouchYield.last_tau_ext_nm`).
+        Otherwise nothing: the writers stay in Python."""
+        from nullspace_balance.ik import kernels as k
+        from nullspace_balance.ik.distance import TrackedObstacles
+        from nullspace_balance.ik.distance_kernels import OUT_FIXED
+        from nullspace_balance.ik.subtasks import (
+            CollisionAvoidance,
+            CommandedFrameMotion,
+            JointLimitAvoidance,
+            PausedWhileDeviceActive,
+            TouchYield,
+            YieldToAvoidance,
+        )
+
+        assert self._native is not None
+        iw = self._native[3]
+        kin = self.kinematics
+        n = self._n
+        W_base = plan.W.ctypes.data
+        inputs: list[float] = []  # grows; the array is made at the end
+
+        def slot(size: int, value: float = 0.0) -> int:
+            inputs.extend([value] * size)
+            return len(inputs) - size
+
+        # the obstacle slot: count (-1: none), then k x 3 positions
+        query = None
+        if isinstance(obstacles, TrackedObstacles):
+            query = obstacles.query
+            if query._kernel is None or query._kin is not kin:
+                query = None
+        k_max = len(query._obstacle_mocaps) if query is not None else 0
+        count = slot(1 + 3 * k_max, -1.0)
+        distmax = slot(1)
+        devices: dict[tuple[int, float], list[Any]] = {}  # (device, timeout): [slot, twist?, dev]
+        tau: list[int] = []
+        ops: list[list[int]] = []
+        params: list[tuple[object, str, int]] = []  # (object, attribute, input) per step
+        yields: list[tuple[object, int]] = []
+        touches: list[tuple[TouchYield, int, int]] = []  # (touch, record, inputs offset)
+        needs_obstacles = False
+
+        def device_slot(device: object, timeout_s: float, twist: bool) -> int:
+            key = (id(device), float(timeout_s))
+            entry = devices.get(key)
+            if entry is None:
+                entry = devices[key] = [slot(7), twist, device, float(timeout_s)]
+            entry[1] = entry[1] or twist
+            return int(entry[0])
+
+        for s, wA, _wa in writers:
+            record = [0] * k.OP_SIZE
+            record[k.OP_ROW] = (wA.ctypes.data - W_base) // (8 * n)
+            record[k.OP_ROWS] = wA.shape[0]
+            wrappers: list[object] = []
+            leaf: object = s
+            while type(leaf) in (YieldToAvoidance, PausedWhileDeviceActive):
+                wrappers.append(leaf)
+                leaf = leaf.inner  # type: ignore[attr-defined]
+            if len(wrappers) > 4:
+                return
+            # the weight of `write_rows`: the outermost wrapper's inner's (forwarded), else own
+            weight_of = wrappers[0].inner if wrappers else leaf  # type: ignore[attr-defined]
+            if type(leaf) is JointLimitAvoidance and not wrappers:
+                compiled = leaf._compiled
+                if compiled is None or compiled[1].shape != (n,):
+                    return
+                record[k.OP_KIND] = k.KIND_JOINT_LIMIT
+                record[k.OP_A0] = compiled[1].ctypes.data
+                record[k.OP_A1] = compiled[2].ctypes.data
+                record[k.OP_A2] = compiled[3].ctypes.data
+            elif type(leaf) is CollisionAvoidance and not wrappers:
+                if obstacles is not None and query is None:
+                    return
+                needs_obstacles = True
+                record[k.OP_KIND] = k.KIND_AVOID
+                f = record[k.OP_IN] = slot(3)
+                params += [(leaf, "influence_m", f), (leaf, "weight", f + 1),
+                           (leaf, "rate", f + 2)]  # fmt: skip
+                if k_max > leaf.max_obstacles:
+                    k_max = leaf.max_obstacles  # more: `write_rows` raises (the Python path)
+            elif type(leaf) is CommandedFrameMotion:
+                if leaf.kernels == "python" or kin.data is None:
+                    return
+                key = id(kin.data)
+                if key not in leaf._compiled:  # as `write_weighted_rows` does
+                    leaf._compiled[key] = leaf._compile(kin) if use_numba(leaf.kernels) else None
+                compiled_c = leaf._compiled[key]
+                if compiled_c is None:
+                    return
+                table, jac = compiled_c[3], compiled_c[4]
+                record[k.OP_KIND] = k.KIND_COMMAND
+                record[k.OP_A0] = table.ctypes.data
+                record[k.OP_A1] = table.shape[0]
+                record[k.OP_A2] = jac.ctypes.data
+                record[k.OP_A3] = jac.shape[0]
+                f = record[k.OP_IN] = slot(6)
+                inputs[f] = float(device_slot(leaf.device, leaf.timeout_s, True))
+                params += [(self, "sample_time_s", f + 1), (weight_of, "weight", f + 2)]
+            elif type(leaf) is TouchYield:
+                if leaf._kernel is None or leaf.gains_rad_per_nm.shape != (n,):
+                    return
+                if not tau:
+                    tau.append(slot(1 + n))
+                record[k.OP_KIND] = k.KIND_TOUCH
+                f = record[k.OP_IN] = slot(8)
+                inputs[f] = float(tau[0])
+                params.append((weight_of, "weight", f + 3))
+                touches.append((leaf, len(ops), f))
+            else:
+                return
+            record[k.OP_N_WRAP] = len(wrappers)
+            for i, wrapper in enumerate(wrappers):
+                if type(wrapper) is YieldToAvoidance:
+                    if obstacles is not None and query is None:
+                        return
+                    needs_obstacles = True
+                    f = slot(4)
+                    record[k.OP_WRAP + 2 * i] = k.WRAP_YIELD
+                    params += [(wrapper, "influence_m", f), (wrapper, "floor", f + 1)]
+                    yields.append((wrapper, f))
+                else:
+                    f = slot(1)
+                    record[k.OP_WRAP + 2 * i] = k.WRAP_PAUSED
+                    inputs[f] = float(
+                        device_slot(wrapper.device, wrapper.timeout_s, False)  # type: ignore[attr-defined]
+                    )
+                record[k.OP_WRAP + 2 * i + 1] = f
+            ops.append(record)
+        program = np.zeros(k.P_HEADER + k.OP_SIZE * len(ops), dtype=np.int64)
+        program[k.P_HEADER :] = np.array(ops, dtype=np.int64).reshape(-1)
+        values = np.array(inputs, dtype=np.float64)
+        program[k.P_INPUTS] = values.shape[0]
+        program[k.P_N_OPS] = len(ops)
+        program[k.P_Q_COUNT] = count
+        program[k.P_Q_DISTMAX] = distmax
+        if needs_obstacles and query is not None:
+            program[k.P_QUERY] = 1
+            program[k.P_Q_HEADER] = query._header.ctypes.data
+            program[k.P_Q_INDEX] = query._index.ctypes.data
+            program[k.P_Q_INDEX_LEN] = query._index.shape[0]
+            program[k.P_Q_SCRATCH] = query._scratch.ctypes.data
+            program[k.P_Q_SCRATCH_LEN] = query._scratch.shape[0]
+            program[k.P_Q_OUT] = query._out.ctypes.data
+            program[k.P_Q_OUT_ROWS] = query._out.shape[0]
+            assert query._out.shape[1] == OUT_FIXED + n
+        stagers: list[Callable[[float, np.ndarray | None], bool]] = []
+        if program[k.P_QUERY]:
+            stagers.append(_obstacle_stager(obstacles, query, values, count, distmax, k_max))  # type: ignore[arg-type]
+        for entry in devices.values():
+            stagers.append(_device_stager(entry[2], entry[3], values, int(entry[0]), entry[1]))
+        if tau:
+            stagers.append(_tau_stager(values, tau[0], n))
+        for touch, op, f in touches:
+            stagers.append(_touch_stager(touch, program, k.P_HEADER + k.OP_SIZE * op, values, f,
+                                         self))  # fmt: skip
+        stagers.append(_param_stager(tuple(params), tuple(f for _w, f in yields), values))
+        iw[k.IW_PROGRAM] = program.ctypes.data
+        iw[k.IW_INPUTS] = values.ctypes.data
+        # kept alive with the plan's arrays: the workspace holds their addresses
+        self._program = (program, values, plan, query, needs_obstacles, obstacles)
+        self._stage_inputs = tuple(stagers)
+        posts: list[Callable[[np.ndarray | None], None]] = []
+        for wrapper, f in yields:
+            posts.append(_factor_post(wrapper, values, f))
+        for touch, _op, f in touches:
+            posts.append(_touch_post(touch, values, f))
+        self._post_outputs = tuple(posts)
 
     def step(
         self,
@@ -301,7 +506,9 @@ class IkStepper:
             self._stack = stack
             self._stack_ids = ids
             # constant rows (e.g. minimum norm) are written once, here
-            self._plan = self._plan_for(stack, self._context(frame, q_rad, tau_ext_nm, None))
+            self._plan = self._plan_for(
+                stack, self._context(frame, q_rad, tau_ext_nm, None), obstacles
+            )
         plan = self._plan
         bounds = self.bounds
         native = self._native
@@ -396,6 +603,21 @@ class IkStepper:
         x_d_x, x_d_y = _floats(x_d_xy_m)
         v_x, v_y = _floats(xd_dot_xy_m_s)
         direct = self._direct
+        program = self._program
+        if program is not None:  # the interaction rows in the kernel: stage their inputs
+            t_s = frame.t_s
+            staged = not program[4] or obstacles is program[5]
+            if staged:
+                for stage in self._stage_inputs:
+                    if not stage(t_s, tau_ext_nm):
+                        staged = False
+                        break
+            if not staged:
+                return self._python_writers_step(native, plan, q, q_rad, main_task, frame,
+                                                 x_d_x, x_d_y, v_x, v_y, tau_ext_nm, obstacles)  # fmt: skip
+            self.native_program_steps += 1
+            if program[4]:
+                obstacles = None  # measured by the kernel
         if direct is not None and self._fused:  # everything in one call, daqp included
             dq = np.empty(self._n)
             residual = direct[0](q, main_task.R_desired, main_task._rotvec, dq, iw, fw, x_d_x,
@@ -404,6 +626,8 @@ class IkStepper:
             self.kinematics.updated_natively(q)
             if obstacles is not None:  # measured once per step, as on the other paths
                 obstacles(frame.t_s)
+            for post in self._post_outputs:
+                post(tau_ext_nm)
             if 0.0 <= residual <= self._eq_tol:  # -1: bound violation; NaN: non-finite
                 return IkStep.of(dq, IkMode.HARD, residual, "daqp: optimal", int(iw[_IW_QP_ITER]))
             # anything else: the checked path decides (it solves again with daqp.solve)
@@ -415,6 +639,8 @@ class IkStepper:
         if self._fused:
             if obstacles is not None:  # measured once per step, as on the other paths
                 obstacles(frame.t_s)
+            for post in self._post_outputs:
+                post(tau_ext_nm)
         else:
             ctx = self._context(frame, q_rad, tau_ext_nm, obstacles)
             for s, wA, wa in self._py_writers:
@@ -423,6 +649,45 @@ class IkStepper:
         return self.solver.solve_native(
             self._J, self._dx, plan.H, plan.g, self._lo, self._hi, conditioned,
             self._bounds_written, finish, iw, fw,
+        )  # fmt: skip
+
+    def _python_writers_step(
+        self,
+        native: tuple[Any, Any, Any, np.ndarray, np.ndarray],
+        plan: _Plan,
+        q: np.ndarray,
+        q_rad: np.ndarray,
+        main_task: MainTask,
+        frame: SensorFrame,
+        x_d_x: float,
+        x_d_y: float,
+        v_x: float,
+        v_y: float,
+        tau_ext_nm: np.ndarray | None,
+        obstacles: ObstaclesFunction | None,
+    ) -> IkStep:
+        """`_native_step` with the program's subtasks written by Python (`write_rows`), for a
+        step whose inputs the stagers refused (or another obstacle source than the plan's)."""
+        from nullspace_balance.ik import kernels as k
+
+        rows, cost, _finish, iw, fw = native
+        self.native_program_fallbacks += 1
+        saved = iw[k.IW_PROGRAM], iw[k.IW_FUSED]
+        iw[k.IW_PROGRAM] = 0
+        iw[k.IW_FUSED] = 0
+        try:
+            rows(q, main_task.R_desired, main_task._rotvec, iw, fw, x_d_x, x_d_y, v_x, v_y,
+                 float(main_task.gain), float(main_task.sample_time_s))  # fmt: skip
+            self.kinematics.updated_natively(q)
+            ctx = self._context(frame, q_rad, tau_ext_nm, obstacles)
+            for s, wA, wa in self._py_writers:
+                s.write_rows(ctx, wA, wa)  # type: ignore[attr-defined]
+            conditioned = cost(q, iw, fw)
+        finally:
+            iw[k.IW_PROGRAM], iw[k.IW_FUSED] = saved
+        return self.solver.solve_native(
+            self._J, self._dx, plan.H, plan.g, self._lo, self._hi, conditioned,
+            self._bounds_written, _finish, iw, fw,
         )  # fmt: skip
 
     def _context(
@@ -436,6 +701,155 @@ class IkStepper:
         return SubtaskContext(
             frame.t_s, q_rad, self.kinematics, frame, self.sample_time_s, tau_ext_nm, measured
         )
+
+
+Stager = Callable[[float, "np.ndarray | None"], bool]
+
+
+def _obstacle_stager(
+    obstacles: Any, query: Any, values: np.ndarray, count: int, distmax: int, k_max: int
+) -> Stager:
+    """The tracker's fresh positions (`TrackedObstacles.positions`) into values[count] (k, or
+    -1 for none) and the k x 3 after it; False (the Python path decides): not a float64 (k, 3)
+    with k <= k_max (the query and the avoidance refuse more)."""
+    rows = values[count + 1 : count + 1 + 3 * k_max].reshape(k_max, 3)
+
+    def stage(t_s: float, tau_ext_nm: np.ndarray | None) -> bool:
+        positions = obstacles.positions(t_s)
+        if positions is None:
+            values[count] = -1.0
+            return True
+        if type(positions) is not np.ndarray or positions.dtype != np.float64:
+            return False
+        if positions.ndim == 1:
+            if positions.shape[0] != 3 or k_max < 1:
+                return False
+            rows[0] = positions
+            values[count] = 1.0
+        elif positions.ndim == 2 and positions.shape[1] == 3 and positions.shape[0] <= k_max:
+            rows[: positions.shape[0]] = positions
+            values[count] = positions.shape[0]
+        else:
+            return False
+        values[distmax] = query.distmax_m
+        return True
+
+    return stage
+
+
+def _device_stager(
+    device: Any, timeout_s: float, values: np.ndarray, at: int, twist: bool
+) -> Stager:
+    """`fresh_value(device, t, timeout)` into values[at] (1.0 fresh, 0.0 stale) and, for a
+    commanded motion, its twist after it; False: a fresh twist that is not a float64 (6,)."""
+    sample = values[at + 1 : at + 7]
+
+    def stage(t_s: float, tau_ext_nm: np.ndarray | None) -> bool:
+        value = fresh_value(device, t_s, timeout_s)
+        if value is None:
+            values[at] = 0.0
+            return True
+        if twist:
+            if type(value) is not np.ndarray or value.dtype != np.float64 or value.shape != (6,):
+                return False
+            sample[:] = value
+        values[at] = 1.0
+        return True
+
+    return stage
+
+
+def _tau_stager(values: np.ndarray, at: int, n: int) -> Stager:
+    """tau_ext into values[at + 1 :] (values[at]: 1.0, or 0.0 without an estimate); False: not
+    a float64 (n,) array."""
+    sample = values[at + 1 : at + 1 + n]
+
+    def stage(t_s: float, tau_ext_nm: np.ndarray | None) -> bool:
+        if tau_ext_nm is None:
+            values[at] = 0.0
+            return True
+        if (
+            type(tau_ext_nm) is not np.ndarray
+            or tau_ext_nm.dtype != np.float64
+            or tau_ext_nm.shape != (n,)
+        ):
+            return False
+        sample[:] = tau_ext_nm
+        values[at] = 1.0
+        return True
+
+    return stage
+
+
+def _touch_stager(
+    touch: Any, program: np.ndarray, record: int, values: np.ndarray, f: int, stepper: Any
+) -> Stager:
+    """A `TouchYield`'s dead-band and low-pass factor (`write_weighted_rows`) into values, and
+    its gains and low-pass state's addresses into its record when they are new arrays (`reset`
+    makes new ones); False where its kernel would not run (the numpy path decides)."""
+    from nullspace_balance.ik import kernels as k
+
+    known: list[object] = [None, None]
+    n = touch.gains_rad_per_nm.shape[0]
+
+    def stage(t_s: float, tau_ext_nm: np.ndarray | None) -> bool:
+        a = touch._a
+        gains = touch.gains_rad_per_nm
+        if a is not known[1] or gains is not known[0]:
+            if not (
+                type(a) is np.ndarray and a.dtype == np.float64 and a.shape == (n,)
+                and a.flags.writeable and a.flags.c_contiguous
+                and type(gains) is np.ndarray and gains.dtype == np.float64
+                and gains.shape == (n,) and gains.flags.c_contiguous
+            ):  # fmt: skip
+                return False
+            program[record + k.OP_A0] = gains.ctypes.data
+            program[record + k.OP_A1] = a.ctypes.data
+            known[0] = gains
+            known[1] = a
+        T = stepper.sample_time_s
+        values[f + 1] = touch.deadband_nm
+        values[f + 2] = T / (touch.smoothing_s + T)
+        return True
+
+    return stage
+
+
+def _param_stager(
+    params: tuple[tuple[object, str, int], ...], yields: tuple[int, ...], values: np.ndarray
+) -> Stager:
+    """The subtasks' parameters of this step (their attributes: weights, distances, rates) into
+    values; False for a `YieldToAvoidance` whose factor would divide by zero."""
+
+    def stage(t_s: float, tau_ext_nm: np.ndarray | None) -> bool:
+        for owner, attribute, at in params:
+            values[at] = getattr(owner, attribute)
+        for at in yields:
+            if (1.0 - values[at + 1]) * values[at] == 0.0:  # Python raises ZeroDivisionError
+                return False
+        return True
+
+    return stage
+
+
+def _factor_post(wrapper: Any, values: np.ndarray, f: int) -> Callable[[Any], None]:
+    """`YieldToAvoidance.last_factor` of this step, where the kernel evaluated it."""
+
+    def post(tau_ext_nm: np.ndarray | None) -> None:
+        if values[f + 3] != 0.0:
+            wrapper.last_factor = float(values[f + 2])
+
+    return post
+
+
+def _touch_post(touch: Any, values: np.ndarray, f: int) -> Callable[[Any], None]:
+    """`TouchYield.last_tau_ext_nm` of this step, where the kernel wrote its rows."""
+
+    def post(tau_ext_nm: np.ndarray | None) -> None:
+        if values[f + 4] != 0.0:
+            touch.last_tau_ext_nm = tau_ext_nm
+
+    return post
 
 
 def _native_task_arrays(R: object, rotvec: object) -> bool:
