@@ -475,12 +475,9 @@ class IkStepper:
         # kept alive with the plan's arrays: the workspace holds their addresses
         self._program = (program, values, plan, query, needs_obstacles, obstacles)
         self._stage_inputs = tuple(stagers)
-        posts: list[Callable[[np.ndarray | None], None]] = []
-        for wrapper, f in yields:
-            posts.append(_factor_post(wrapper, values, f))
-        for touch, _op, f in touches:
-            posts.append(_touch_post(touch, values, f))
-        self._post_outputs = tuple(posts)
+        if yields or touches:
+            post = _outputs_post(tuple(yields), tuple((t, f) for t, _op, f in touches), values)
+            self._post_outputs = (post,)
 
     def step(
         self,
@@ -713,6 +710,8 @@ def _obstacle_stager(
     -1 for none) and the k x 3 after it; False (the Python path decides): not a float64 (k, 3)
     with k <= k_max (the query and the avoidance refuse more)."""
     rows = values[count + 1 : count + 1 + 3 * k_max].reshape(k_max, 3)
+    views = [rows[:k] for k in range(k_max + 1)]  # the first k rows
+    copyto = np.copyto
 
     def stage(t_s: float, tau_ext_nm: np.ndarray | None) -> bool:
         positions = obstacles.positions(t_s)
@@ -721,16 +720,17 @@ def _obstacle_stager(
             return True
         if type(positions) is not np.ndarray or positions.dtype != np.float64:
             return False
-        if positions.ndim == 1:
-            if positions.shape[0] != 3 or k_max < 1:
-                return False
-            rows[0] = positions
-            values[count] = 1.0
-        elif positions.ndim == 2 and positions.shape[1] == 3 and positions.shape[0] <= k_max:
-            rows[: positions.shape[0]] = positions
-            values[count] = positions.shape[0]
+        shape = positions.shape
+        if shape == (3,):  # np.atleast_2d: one row
+            k = 1
+        elif len(shape) == 2 and shape[1] == 3:
+            k = shape[0]
         else:
             return False
+        if k > k_max:
+            return False
+        copyto(views[k], positions)
+        values[count] = k
         values[distmax] = query.distmax_m
         return True
 
@@ -752,7 +752,7 @@ def _device_stager(
         if twist:
             if type(value) is not np.ndarray or value.dtype != np.float64 or value.shape != (6,):
                 return False
-            sample[:] = value
+            np.copyto(sample, value)
         values[at] = 1.0
         return True
 
@@ -774,7 +774,7 @@ def _tau_stager(values: np.ndarray, at: int, n: int) -> Stager:
             or tau_ext_nm.shape != (n,)
         ):
             return False
-        sample[:] = tau_ext_nm
+        np.copyto(sample, tau_ext_nm)
         values[at] = 1.0
         return True
 
@@ -832,22 +832,20 @@ def _param_stager(
     return stage
 
 
-def _factor_post(wrapper: Any, values: np.ndarray, f: int) -> Callable[[Any], None]:
-    """`YieldToAvoidance.last_factor` of this step, where the kernel evaluated it."""
+def _outputs_post(
+    yields: tuple[tuple[Any, int], ...], touches: tuple[tuple[Any, int], ...], values: np.ndarray
+) -> Callable[[Any], None]:
+    """This step's outputs back to the subtasks where the kernel computed them:
+    `YieldToAvoidance.last_factor` (evaluated) and `TouchYield.last_tau_ext_nm` (rows written)."""
+    item = values.item
 
     def post(tau_ext_nm: np.ndarray | None) -> None:
-        if values[f + 3] != 0.0:
-            wrapper.last_factor = float(values[f + 2])
-
-    return post
-
-
-def _touch_post(touch: Any, values: np.ndarray, f: int) -> Callable[[Any], None]:
-    """`TouchYield.last_tau_ext_nm` of this step, where the kernel wrote its rows."""
-
-    def post(tau_ext_nm: np.ndarray | None) -> None:
-        if values[f + 4] != 0.0:
-            touch.last_tau_ext_nm = tau_ext_nm
+        for wrapper, f in yields:
+            if item(f + 3) != 0.0:
+                wrapper.last_factor = item(f + 2)
+        for touch, f in touches:
+            if item(f + 4) != 0.0:
+                touch.last_tau_ext_nm = tau_ext_nm
 
     return post
 
