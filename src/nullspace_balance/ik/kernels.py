@@ -27,7 +27,7 @@ from nullspace_balance.ik import distance_kernels as dk
 from nullspace_balance.ik import subtask_kernels as sk
 from nullspace_balance.kernels import jit
 from nullspace_balance.native import calls
-from nullspace_balance.native.calls import c_call
+from nullspace_balance.native.calls import c_call, c_call_double
 
 
 @jit
@@ -418,6 +418,7 @@ P_Q_OUT_ROWS = 7
 P_Q_COUNT = 8  # inputs: k obstacles (-1: none, `SubtaskContext.obstacles` None), then k x 3
 P_Q_DISTMAX = 9  # inputs: distmax [m] (a float)
 P_N_OPS = 10
+P_POW = 11  # the C library's pow (Python's float ** calls it: not always x * x, 1 ulp apart)
 P_INPUTS = 15  # the inputs' length
 P_HEADER = 16
 OP_SIZE = 24  # one op's record
@@ -514,7 +515,8 @@ def interaction_rows(q: np.ndarray, iw: np.ndarray) -> None:
                 if d >= d0:
                     continue
                 dV_dd = d - d0
-                V = 0.5 * dV_dd**2
+                # Python's dV_dd**2: float_pow calls pow(|x|, 2.0) for x < 0 (even power)
+                V = 0.5 * c_call_double(P[P_POW], (abs(dV_dd), 2.0))
                 for j in range(n):
                     W[r, j] = (out[i, dk.OUT_FIXED + j] * dV_dd) * w
                 Ws[r] = (-rate * V) * w

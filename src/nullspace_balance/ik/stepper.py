@@ -447,6 +447,7 @@ class IkStepper:
         values = np.array(inputs, dtype=np.float64)
         program[k.P_INPUTS] = values.shape[0]
         program[k.P_N_OPS] = len(ops)
+        program[k.P_POW] = _c_pow()
         program[k.P_Q_COUNT] = count
         program[k.P_Q_DISTMAX] = distmax
         if needs_obstacles and query is not None:
@@ -701,6 +702,14 @@ class IkStepper:
 
 
 Stager = Callable[[float, "np.ndarray | None"], bool]
+
+
+def _c_pow() -> int:
+    """The address of the C library's pow, the one Python's float ** calls (its results for
+    x ** 2 differ from x * x in the last bit now and then)."""
+    import ctypes
+
+    return int(ctypes.cast(ctypes.CDLL(None).pow, ctypes.c_void_p).value or 0)
 
 
 def _obstacle_stager(

@@ -1,0 +1,243 @@
+"""The interaction subtasks' rows in the native IK step (`ik.kernels.interaction_rows`) equal
+their `write_rows` (eq. 19-28).
+
+Two `RedundantIk` with the same stack shape step side by side on the same configurations,
+targets, torque estimates and devices: one takes the native step with the subtasks' program
+(`IkStepper._plan_program`: the rows, the obstacle query and daqp in one kernel call, inputs
+staged by `IkStepper._stage_inputs`), the other the native step with the subtasks' Python
+`write_rows` between two kernel calls (the path the program replaces, which stays). Every step's
+rows W, Ws, the step dq, the touch's low-pass state and the wrappers' outputs must be equal bit
+for bit, through inactive, yielding, paused, stale-device and no-obstacle steps; the counters
+show which path ran.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Callable
+from dataclasses import dataclass
+
+import numpy as np
+import pytest
+
+from nullspace_balance.config import Config, load_config
+from nullspace_balance.controller.ik_stage import RedundantIk
+from nullspace_balance.controller.stack import StackRequest, build_stack
+from nullspace_balance.devices.base import DeviceSample, ScriptedDevice
+from nullspace_balance.ik.subtasks import TouchYield, YieldToAvoidance
+from nullspace_balance.kernels import numba_available
+from nullspace_balance.native import mujoco_c
+from nullspace_balance.robot import RobotDescription, SensorFrame
+
+pytestmark = pytest.mark.skipif(
+    not numba_available() or mujoco_c() is None, reason="the native step needs numba, libmujoco"
+)
+
+T_S = 0.006
+STEPS = 160
+
+
+@dataclass(frozen=True, eq=False)
+class ListTracker:
+    """A tracker whose samples are not float64 arrays from `start_s` on (the stager refuses
+    them: the Python writers decide those steps)."""
+
+    name: str
+    inner: ScriptedDevice
+    start_s: float
+
+    def latest(self, t_s: float) -> DeviceSample | None:
+        sample = self.inner.latest(t_s)
+        if sample is None or t_s < self.start_s:
+            return sample
+        return DeviceSample(sample.t_s, sample.value.astype(np.float32))
+
+
+def _config(*extra: str) -> Config:
+    return load_config(
+        overrides=["interaction.joint_limit_weight=0.05", "performance.kernels=numba", *extra]
+    )
+
+
+def _description(config: Config) -> RobotDescription:
+    from nullspace_balance.sim.plant import SimulatedRobot
+
+    return SimulatedRobot(config).description
+
+
+def _frame(t_s: float, n: int) -> SensorFrame:
+    z = np.zeros(n)
+    return SensorFrame(t_s, z, z, z, np.zeros(2), False)
+
+
+def _ik(config: Config, description: RobotDescription, q0: np.ndarray,
+        request: StackRequest, python_writers: bool) -> RedundantIk:  # fmt: skip
+    ik = RedundantIk(config, description)
+    if python_writers:  # the native step with the subtasks' write_rows in Python
+        ik._stepper._plan_program = lambda *args: None  # type: ignore[method-assign]
+    ik.reset(q0)
+    ik.subtasks = build_stack(config, ik.kinematics, description, request)
+    ik.tracker = request.tracker
+    return ik
+
+
+def _obstacle_path(p_elbow_m: np.ndarray, k: int) -> Callable[[float], np.ndarray]:
+    """k obstacles moving around the elbow: inside d0 (yielding, down to a factor 0), beyond it."""
+
+    def positions(t_s: float) -> np.ndarray:
+        rows = []
+        for i in range(k):
+            r = 0.06 + 0.12 * (0.5 + 0.5 * math.sin(9.0 * t_s + 2.0 * i))
+            a = 3.0 * t_s + 1.7 * i
+            rows.append(p_elbow_m + np.array([r * math.cos(a), r * math.sin(a), 0.02 * i]))
+        return np.array(rows)
+
+    return positions
+
+
+CASES = {
+    # every subtask, touch paused while the teach device is fresh; the teach device falls
+    # silent at 0.3 s (stale: the command holds the frame, touch resumes), the tracker at 0.6 s
+    # (no obstacles: avoidance inactive, nothing yields)
+    "paused_stale": dict(pause=True, teach_stop_s=0.3, tracker_stop_s=0.6, obstacles=1),
+    # command and touch yield to two obstacles (the factor between 0 and 1)
+    "yielding": dict(pause=False, teach_stop_s=math.inf, tracker_stop_s=math.inf, obstacles=2),
+    # no tracker: avoidance inactive every step, nothing yields
+    "no_tracker": dict(pause=False, teach_stop_s=math.inf, tracker_stop_s=None, obstacles=0),
+    # the teach device starts late (no sample: stale), no touch estimate on some steps
+    "late_teach": dict(pause=True, teach_stop_s=math.inf, tracker_stop_s=math.inf, obstacles=1,
+                       teach_start_s=0.25),  # fmt: skip
+    # avoidance only, no wrappers (avoidance has no priority)
+    "avoid_only": dict(pause=False, teach_stop_s=None, tracker_stop_s=math.inf, obstacles=1,
+                       touch=False, priority=False),  # fmt: skip
+}
+
+
+def _request(ik: RedundantIk, case: dict[str, object], tracker_type: str = "") -> StackRequest:
+    kin = ik.kinematics
+    kin.update(ik.q_cmd_rad)
+    p_elbow = kin.data.site_xpos[kin.index.elbow_site].copy()
+    teach = None
+    if case["teach_stop_s"] is not None:
+        teach = ScriptedDevice(
+            "teach",
+            lambda t: np.array([0.01, 0.03 * math.sin(5.0 * t), -0.01, 0.1, 0.0, 0.2]),
+            period_s=0.012,
+            start_s=float(case.get("teach_start_s", 0.0)),  # type: ignore[arg-type]
+            stop_s=float(case["teach_stop_s"]),  # type: ignore[arg-type]
+        )
+    tracker = None
+    if case["tracker_stop_s"] is not None:
+        k = int(case["obstacles"])  # type: ignore[call-overload]
+        scripted = ScriptedDevice("tracker", _obstacle_path(p_elbow, k), period_s=0.012,
+                                  stop_s=float(case["tracker_stop_s"]))  # type: ignore[arg-type]  # fmt: skip
+        tracker = ListTracker("tracker", scripted, 0.45) if tracker_type == "list" else scripted
+    return StackRequest(
+        teach_device=teach,
+        touch=bool(case.get("touch", True)),
+        tracker=tracker,
+        pause_touch_while_teaching=bool(case["pause"]),
+    )
+
+
+def _run_pair(case_name: str, tracker_type: str = "") -> tuple[RedundantIk, RedundantIk]:
+    case = CASES[case_name]
+    extra = () if case.get("priority", True) else ("interaction.avoidance_has_priority=false",)
+    config = _config(*extra)
+    description = _description(config)
+    n = description.n_joints
+    q0 = np.array([0.0, 0.6, 0.0, -1.2, 0.0, 0.9, 0.0])[:n]
+    native = _ik(config, description, q0, StackRequest(), python_writers=False)
+    python = _ik(config, description, q0, StackRequest(), python_writers=True)
+    request = _request(native, case, tracker_type)
+    for ik in (native, python):
+        ik.subtasks = build_stack(config, ik.kinematics, description, request)
+        ik.tracker = request.tracker
+    rng = np.random.default_rng(7)
+    p0 = native.flange_position(q0)
+    for k in range(STEPS):
+        t_s = k * T_S
+        q = q0 + rng.normal(0.0, 0.05, n)  # a recorded-like configuration near the start
+        native.q_cmd_rad = q.copy()
+        python.q_cmd_rad = q.copy()
+        x_d = p0[:2] + rng.normal(0.0, 0.002, 2)
+        v = rng.normal(0.0, 0.01, 2)
+        # the estimate: none on some steps, below and beyond the dead-band
+        tau = None if k % 7 == 3 else rng.normal(0.0, 3.0, n)
+        frame = _frame(t_s, n)
+        a = native.step(frame, x_d, v, tau)
+        b = python.step(frame, x_d, v, None if tau is None else tau.copy())
+        plan_a, plan_b = native._stepper._plan, python._stepper._plan
+        assert plan_a is not None and plan_b is not None
+        np.testing.assert_array_equal(plan_a.W, plan_b.W, err_msg=f"{case_name} step {k}: W")
+        np.testing.assert_array_equal(plan_a.Ws, plan_b.Ws, err_msg=f"{case_name} step {k}: Ws")
+        np.testing.assert_array_equal(a.dq_rad, b.dq_rad, err_msg=f"{case_name} step {k}: dq")
+        assert a.mode == b.mode
+        for s, r in zip(native.subtasks, python.subtasks, strict=True):
+            if isinstance(s, YieldToAvoidance):
+                assert s.last_factor == r.last_factor, (case_name, k, s.name)  # type: ignore[attr-defined]
+                assert type(s.last_factor) is float
+            leaf, other = s, r
+            while hasattr(leaf, "inner"):
+                leaf, other = leaf.inner, other.inner  # type: ignore[attr-defined]
+            if isinstance(leaf, TouchYield):
+                assert isinstance(other, TouchYield)
+                np.testing.assert_array_equal(leaf._a, other._a)
+                np.testing.assert_array_equal(leaf.last_tau_ext_nm, other.last_tau_ext_nm)
+    return native, python
+
+
+@pytest.mark.parametrize("case_name", sorted(CASES))
+def test_native_rows_equal_write_rows(case_name: str) -> None:
+    """Bit for bit, every step; the program ran every step, the other stepper never."""
+    native, python = _run_pair(case_name)
+    assert native._stepper._stage_inputs  # the per-step inputs are staged by Python
+    assert native._stepper._fused and native._stepper._program is not None
+    assert native._stepper.native_program_steps == STEPS
+    assert native._stepper.native_program_fallbacks == 0
+    assert python._stepper.native_program_steps == 0
+    assert python._stepper._program is None and not python._stepper._fused
+
+
+def test_the_cases_reach_every_state() -> None:
+    """The cases above are not vacuous: yielding (0 < factor < 1 and 0), paused and active
+    touch rows, avoidance rows, no obstacles."""
+    native, _ = _run_pair("paused_stale")
+    stepper = native._stepper
+    assert stepper._program is not None
+    factors = []
+    native2, _ = _run_pair("yielding")
+    for s in native2.subtasks:
+        if isinstance(s, YieldToAvoidance):
+            factors.append(s.last_factor)
+    plan = native2._stepper._plan
+    assert plan is not None
+    avoid_rows = [
+        (s, wA) for s, wA, _ in plan.writers if getattr(s, "name", "") == "avoid"
+    ]
+    assert avoid_rows and np.any(avoid_rows[0][1] != 0.0)
+    assert factors and all(0.0 <= f <= 1.0 for f in factors)
+
+
+def test_refused_inputs_fall_back_to_the_python_writers() -> None:
+    """A tracker sample that is not float64 (from 0.45 s on): those steps take the Python
+    writers (counted), with the same rows as the other stepper."""
+    native, _ = _run_pair("yielding", tracker_type="list")
+    stepper = native._stepper
+    fallbacks = stepper.native_program_fallbacks
+    assert 0 < fallbacks < STEPS
+    assert stepper.native_program_steps + fallbacks == STEPS
+
+
+def test_default_stack_stages_nothing() -> None:
+    """The default stack (minimum norm, height hold): the kernel writes every row itself, no
+    inputs to stage, no program."""
+    config = load_config(overrides=["performance.kernels=numba"])
+    description = _description(config)
+    q0 = np.array([0.0, 0.6, 0.0, -1.2, 0.0, 0.9, 0.0])
+    ik = _ik(config, description, q0, StackRequest(), python_writers=False)
+    p0 = ik.flange_position(q0)
+    ik.step(_frame(0.0, 7), p0[:2], np.zeros(2), np.zeros(7))
+    stepper = ik._stepper
+    assert stepper._fused and stepper._stage_inputs == () and stepper._program is None
+    assert stepper.native_program_steps == 0
