@@ -87,7 +87,7 @@ def _obstacle_path(p_elbow_m: np.ndarray, k: int) -> Callable[[float], np.ndarra
     def positions(t_s: float) -> np.ndarray:
         rows = []
         for i in range(k):
-            r = 0.06 + 0.12 * (0.5 + 0.5 * math.sin(9.0 * t_s + 2.0 * i))
+            r = 0.08 + 0.3 * (0.5 + 0.5 * math.sin(9.0 * t_s + 2.0 * i))
             a = 3.0 * t_s + 1.7 * i
             rows.append(p_elbow_m + np.array([r * math.cos(a), r * math.sin(a), 0.02 * i]))
         return np.array(rows)
@@ -102,7 +102,7 @@ CASES = {
     "paused_stale": dict(pause=True, teach_stop_s=0.3, tracker_stop_s=0.6, obstacles=1),
     # command and touch yield to two obstacles (the factor between 0 and 1)
     "yielding": dict(pause=False, teach_stop_s=math.inf, tracker_stop_s=math.inf, obstacles=2),
-    # no tracker: avoidance inactive every step, nothing yields
+    # no tracker: no avoidance and no wrappers in the stack
     "no_tracker": dict(pause=False, teach_stop_s=math.inf, tracker_stop_s=None, obstacles=0),
     # the teach device starts late (no sample: stale), no touch estimate on some steps
     "late_teach": dict(pause=True, teach_stop_s=math.inf, tracker_stop_s=math.inf, obstacles=1,
@@ -140,7 +140,27 @@ def _request(ik: RedundantIk, case: dict[str, object], tracker_type: str = "") -
     )
 
 
-def _run_pair(case_name: str, tracker_type: str = "") -> tuple[RedundantIk, RedundantIk]:
+def _states(ik: RedundantIk, tau: np.ndarray | None, seen: set[str]) -> None:
+    """Which states this step's rows show (from the Python writers' side)."""
+    plan = ik._stepper._plan
+    assert plan is not None
+    for s, wA, wa in plan.writers:
+        name = str(getattr(s, "name", ""))
+        base = name.split("_")[0]
+        if base in ("avoid", "command", "touch"):
+            seen.add(f"{base}_{'rows' if np.any(wA != 0.0) else 'zero'}")
+            if base == "command" and np.any(wA != 0.0):
+                seen.add(f"command_{'moving' if np.any(wa != 0.0) else 'holding'}")
+            if base == "touch" and tau is not None and not np.any(wA != 0.0):
+                seen.add("touch_zero_with_estimate")  # paused, or yielded to a factor 0
+        if isinstance(s, YieldToAvoidance):
+            f = s.last_factor
+            seen.add("factor_one" if f == 1.0 else "factor_zero" if f == 0.0 else "factor_partial")
+
+
+def _run_pair(
+    case_name: str, tracker_type: str = "", seen: set[str] | None = None
+) -> tuple[RedundantIk, RedundantIk]:
     case = CASES[case_name]
     extra = () if case.get("priority", True) else ("interaction.avoidance_has_priority=false",)
     config = _config(*extra)
@@ -165,6 +185,9 @@ def _run_pair(case_name: str, tracker_type: str = "") -> tuple[RedundantIk, Redu
         # the estimate: none on some steps, below and beyond the dead-band
         tau = None if k % 7 == 3 else rng.normal(0.0, 3.0, n)
         frame = _frame(t_s, n)
+        if k == STEPS // 2:  # `TouchYield.reset` makes new low-pass arrays: re-pointed
+            for s in (*native.subtasks, *python.subtasks):
+                s.reset()
         a = native.step(frame, x_d, v, tau)
         b = python.step(frame, x_d, v, None if tau is None else tau.copy())
         plan_a, plan_b = native._stepper._plan, python._stepper._plan
@@ -173,6 +196,8 @@ def _run_pair(case_name: str, tracker_type: str = "") -> tuple[RedundantIk, Redu
         np.testing.assert_array_equal(plan_a.Ws, plan_b.Ws, err_msg=f"{case_name} step {k}: Ws")
         np.testing.assert_array_equal(a.dq_rad, b.dq_rad, err_msg=f"{case_name} step {k}: dq")
         assert a.mode == b.mode
+        if seen is not None:
+            _states(python, tau, seen)
         for s, r in zip(native.subtasks, python.subtasks, strict=True):
             if isinstance(s, YieldToAvoidance):
                 assert s.last_factor == r.last_factor, (case_name, k, s.name)  # type: ignore[attr-defined]
@@ -199,24 +224,23 @@ def test_native_rows_equal_write_rows(case_name: str) -> None:
     assert python._stepper._program is None and not python._stepper._fused
 
 
-def test_the_cases_reach_every_state() -> None:
-    """The cases above are not vacuous: yielding (0 < factor < 1 and 0), paused and active
-    touch rows, avoidance rows, no obstacles."""
-    native, _ = _run_pair("paused_stale")
-    stepper = native._stepper
-    assert stepper._program is not None
-    factors = []
-    native2, _ = _run_pair("yielding")
-    for s in native2.subtasks:
-        if isinstance(s, YieldToAvoidance):
-            factors.append(s.last_factor)
-    plan = native2._stepper._plan
-    assert plan is not None
-    avoid_rows = [
-        (s, wA) for s, wA, _ in plan.writers if getattr(s, "name", "") == "avoid"
-    ]
-    assert avoid_rows and np.any(avoid_rows[0][1] != 0.0)
-    assert factors and all(0.0 <= f <= 1.0 for f in factors)
+EXPECTED = {
+    "paused_stale": {"touch_rows", "touch_zero_with_estimate", "command_moving",
+                     "command_holding", "avoid_rows", "avoid_zero", "factor_one"},
+    "yielding": {"touch_rows", "avoid_rows", "factor_partial", "factor_zero", "factor_one"},
+    "no_tracker": {"touch_rows", "command_moving"},  # no avoidance, no wrappers
+    "late_teach": {"touch_rows", "touch_zero_with_estimate", "command_holding", "command_moving"},
+    "avoid_only": {"avoid_rows", "avoid_zero"},
+}  # fmt: skip
+
+
+@pytest.mark.parametrize("case_name", sorted(CASES))
+def test_the_cases_reach_their_states(case_name: str) -> None:
+    """The cases are not vacuous: the rows they were compared on were active, zero, yielding
+    (0 < factor < 1, 0), paused and stale as the case says."""
+    seen: set[str] = set()
+    _run_pair(case_name, seen=seen)
+    assert EXPECTED[case_name] <= seen, (case_name, sorted(seen))
 
 
 def test_refused_inputs_fall_back_to_the_python_writers() -> None:
