@@ -105,11 +105,14 @@ CASES = {
     # no tracker: no avoidance and no wrappers in the stack
     "no_tracker": dict(pause=False, teach_stop_s=math.inf, tracker_stop_s=None, obstacles=0),
     # the teach device starts late (no sample: stale), no touch estimate on some steps
-    "late_teach": dict(pause=True, teach_stop_s=math.inf, tracker_stop_s=math.inf, obstacles=1,
-                       teach_start_s=0.25),  # fmt: skip
+    "late_teach": dict(
+        pause=True, teach_stop_s=math.inf, tracker_stop_s=math.inf, obstacles=1, teach_start_s=0.25
+    ),
     # avoidance only, no wrappers (avoidance has no priority)
-    "avoid_only": dict(pause=False, teach_stop_s=None, tracker_stop_s=math.inf, obstacles=1,
-                       touch=False, priority=False),  # fmt: skip
+    "avoid_only": dict(
+        pause=False, teach_stop_s=None, tracker_stop_s=math.inf, obstacles=1, touch=False
+    )
+    | {"priority": False},
 }
 
 

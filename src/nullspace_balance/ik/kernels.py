@@ -516,7 +516,7 @@ def interaction_rows(q: np.ndarray, iw: np.ndarray) -> None:
                     continue
                 dV_dd = d - d0
                 # Python's dV_dd**2: float_pow calls pow(|x|, 2.0) for x < 0 (even power)
-                V = 0.5 * c_call_double(P[P_POW], (abs(dV_dd), 2.0))
+                V = 0.5 * c_call_double(P[P_POW], (abs(dV_dd), 2.0))  # type: ignore[call-arg]
                 for j in range(n):
                     W[r, j] = (out[i, dk.OUT_FIXED + j] * dV_dd) * w
                 Ws[r] = (-rate * V) * w

@@ -33,6 +33,7 @@ from typing import Any
 
 import numpy as np
 
+from nullspace_balance.devices.base import fresh_value
 from nullspace_balance.ik.bounds import JointStepBounds
 from nullspace_balance.ik.distance import ObstacleDistance
 from nullspace_balance.ik.kinematics import ArmKinematics
@@ -40,7 +41,6 @@ from nullspace_balance.ik.linear import IkMode, IkStep
 from nullspace_balance.ik.main_task import MAIN_TASK_ROWS, MainTask, _floats
 from nullspace_balance.ik.solve import IkSolver
 from nullspace_balance.ik.subtasks import Subtask, SubtaskContext
-from nullspace_balance.devices.base import fresh_value
 from nullspace_balance.kernels import use_numba, warm_up
 from nullspace_balance.robot import SensorFrame
 
@@ -462,7 +462,7 @@ class IkStepper:
             assert query._out.shape[1] == OUT_FIXED + n
         stagers: list[Callable[[float, np.ndarray | None], bool]] = []
         if program[k.P_QUERY]:
-            stagers.append(_obstacle_stager(obstacles, query, values, count, distmax, k_max))  # type: ignore[arg-type]
+            stagers.append(_obstacle_stager(obstacles, query, values, count, distmax, k_max))
         for entry in devices.values():
             stagers.append(_device_stager(entry[2], entry[3], values, int(entry[0]), entry[1]))
         if tau:
@@ -833,7 +833,7 @@ def _param_stager(
     def stage(t_s: float, tau_ext_nm: np.ndarray | None) -> bool:
         for owner, attribute, at in params:
             values[at] = getattr(owner, attribute)
-        for at in yields:
+        for at in yields:  # noqa: SIM110 (no generator per step)
             if (1.0 - values[at + 1]) * values[at] == 0.0:  # Python raises ZeroDivisionError
                 return False
         return True
