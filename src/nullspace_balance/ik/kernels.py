@@ -10,7 +10,9 @@ The native step (`ik.stepper`, where `native.mujoco_c()` finds libmujoco): `kine
 (`ArmKinematics.update`'s mj_kinematics + mj_comPos, bit for bit), `native_rows` (that, the
 flange's mj_jacSite, `main_task_rows`, the height-hold rows, and for a stack with no subtask left
 to Python H = W'W, g, the bounds, daqp's bound arrays and the conditioning test), `native_cost`,
-`native_finish`; `native_step` and `hard_direct` also call daqp's C function daqp_quadprog
+`native_finish`; `interaction_rows` (called by `native_rows`) the interaction subtasks' rows
+from a program and per-step inputs staged by Python (`IkStepper._plan_program`), the obstacle
+query included; `native_step` and `hard_direct` also call daqp's C function daqp_quadprog
 (`backends.daqp.quadprog_c`, daqp 0.11.0) as `daqp.solve` does, bit for bit. They take few
 arguments: the addresses of the arrays they work on in one int64 workspace (`IW_*`; the owners
 keep them alive), settings in one float64 one (`FW_*`). H and g are summed in the kernel's order

@@ -22,6 +22,16 @@ function is called from the same kernel (daqp 0.11.0, `backends.daqp.quadprog_c`
 the usual HARD step is one kernel call and `IkStep.of`. Anything but an accepted HARD step goes
 through `IkSolver.solve_prepared` as before. The rows and bounds are the preallocated path's bit
 for bit, H and g equal to round-off (summed in another order than BLAS's).
+
+The interaction subtasks (joint-limit avoidance, collision avoidance with the obstacle-distance
+query, commanded motion, touch, inside `YieldToAvoidance` / `PausedWhileDeviceActive`) are
+written by the same kernel (`_plan_program`, `ik.kernels.interaction_rows`: their kernels'
+and `write_rows`' operations, bit for bit) from inputs that Python stages into one float64 array
+before the call (`_stage_inputs`: the tracker's positions of a `TrackedObstacles`, the devices'
+fresh samples, tau_ext, the subtasks' parameters), so that stack's usual HARD step is one
+kernel call too. A step whose inputs a stager refuses (e.g. a sample that is not a float64
+array) or whose obstacle source is not the plan's runs the subtasks' `write_rows` in Python
+between two kernel calls instead (`_python_writers_step`, counted in `native_program_fallbacks`).
 """
 
 from __future__ import annotations

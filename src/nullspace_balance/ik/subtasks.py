@@ -11,7 +11,10 @@ to H = W'W and g = -Ws W (the same QP as leaving them out, to the summation orde
 The wrappers (`YieldToAvoidance`, `PausedWhileDeviceActive`) are RowWriters when their inner
 subtask has `write_weighted_rows`. With `kernels="numba"` (`[performance] kernels`, passed by
 `controller.stack.build_stack`) the touch, joint-limit and commanded-motion rows are written by
-`ik.subtask_kernels` (the numpy path's operations element by element).
+`ik.subtask_kernels` (the numpy path's operations element by element); in the native IK step
+those kernels and the avoidance and wrapper arithmetic run inside `ik.kernels.interaction_rows`
+(`IkStepper._plan_program`), which reads these classes' attributes each step and keeps
+`YieldToAvoidance.last_factor`, `TouchYield.last_tau_ext_nm` and the low-pass state as here.
 """
 
 from __future__ import annotations
