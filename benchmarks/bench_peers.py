@@ -21,7 +21,8 @@ Every path follows the same horizontal circle of the flange (radius 2 cm, 1 Hz) 
   gradient, avoidance of a tracked obstacle 12 cm from the elbow with its distance query, a teach
   device jogging the elbow, touch on the external-torque estimate; the stack of
   tests/controller/test_step_reference.py): observer, LQR, compensation, tau_ext, distances, IK,
-  supervisor;
+  supervisor; and its IK stage alone (`RedundantIk.step` timed inside that step: the subtasks'
+  inputs, the obstacle-distance query, the rows and the QP);
 - mink 1.3 `solve_ik`: the flange FrameTask as a hard constraint (6 rows: mink cannot free world z),
   a posture task in the cost, configuration and velocity limits, daqp; plus `integrate_inplace`;
 - pink 4.4 `solve_ik`: the same on Pinocchio (which reads our MJCF), configuration and velocity
@@ -45,6 +46,7 @@ import math
 import sys
 import time
 from collections.abc import Callable
+from typing import Any
 
 import numpy as np
 
@@ -231,14 +233,21 @@ def ours_full_step(n: int, extra: tuple[str, ...] = ()) -> tuple[list[float], in
     return _replayed_step_times(n, _full_stack_controller, extra)
 
 
+def ours_full_ik(n: int, extra: tuple[str, ...] = ()) -> list[float]:
+    """`RedundantIk.step`'s share of the whole step with every subtask (the same replay), the
+    obstacle query and the subtasks' inputs included."""
+    return _replayed_step_times(n, _full_stack_controller, extra, time_ik=True)[0]
+
+
 def _replayed_step_times(
     n: int,
     make: Callable[[SimulatedRobot, SensorFrame, tuple[str, ...]], NullspaceBalanceController],
     extra: tuple[str, ...],
+    time_ik: bool = False,
 ) -> tuple[list[float], int]:
     """Step times of a controller made by `make`, on `n` frames recorded while a controller made
     the same way balanced the rod (recorded with the default settings; `extra` configures the
-    timed one)."""
+    timed one); with `time_ik` the times of its `RedundantIk.step` calls instead."""
     config = load_config(overrides=list(extra))
     robot = SimulatedRobot(config, seed=0)
     frame = robot.read()
@@ -253,7 +262,22 @@ def _replayed_step_times(
         robot.write(recorder.step(f).command)
         robot.wait_for_next_cycle()
     controller = make(robot, frames[0], extra)
-    times = []
+    times: list[float] = []
+    if time_ik:  # the IK stage's own calls, timed inside the step
+        ik = controller.ik
+        ik_step = ik.step
+        clock = CLOCK_NS
+
+        def timed(*args: Any) -> Any:
+            t0 = clock()
+            result = ik_step(*args)
+            times.append((clock() - t0) / 1e3)
+            return result
+
+        ik.step = timed  # type: ignore[method-assign]
+        for f in frames[1:]:
+            controller.step(f)
+        return times, len(controller.subtasks)
     for f in frames[1:]:
         t0 = CLOCK_NS()
         controller.step(f)
@@ -372,6 +396,9 @@ def main(n: int) -> None:
         rows.append((f"ours {tag}: whole control step", ours_whole_step(n, k), float("nan")))
         full_times, n_subtasks = ours_full_step(n, k)
         rows.append((f"ours {tag}: whole step, {n_subtasks} subtasks", full_times, float("nan")))
+        rows.append(
+            (f"ours {tag}: IK step, {n_subtasks} subtasks", ours_full_ik(n, k), float("nan"))
+        )
     clock = "thread CPU" if CLOCK_NS is time.thread_time_ns else "wall"
     print(f"{n} steps of a 2 cm / 1 Hz flange circle at Ta = 6 ms ({clock} clock)")
     peer = mink_ik(n)
