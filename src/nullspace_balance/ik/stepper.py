@@ -729,13 +729,14 @@ def _obstacle_stager(
     -1 for none) and the k x 3 after it; False (the Python path decides): not a float64 (k, 3)
     with k <= k_max (the query and the avoidance refuse more)."""
     rows = values[count + 1 : count + 1 + 3 * k_max].reshape(k_max, 3)
+    slots = memoryview(values)  # scalar stores cheaper than numpy's
     views = [rows[:k] for k in range(k_max + 1)]  # the first k rows
     copyto = np.copyto
 
     def stage(t_s: float, tau_ext_nm: np.ndarray | None) -> bool:
         positions = obstacles.positions(t_s)
         if positions is None:
-            values[count] = -1.0
+            slots[count] = -1.0
             return True
         if type(positions) is not np.ndarray or positions.dtype != np.float64:
             return False
@@ -749,8 +750,8 @@ def _obstacle_stager(
         if k > k_max:
             return False
         copyto(views[k], positions)
-        values[count] = k
-        values[distmax] = query.distmax_m
+        slots[count] = k
+        slots[distmax] = query.distmax_m
         return True
 
     return stage
@@ -762,17 +763,18 @@ def _device_stager(
     """`fresh_value(device, t, timeout)` into values[at] (1.0 fresh, 0.0 stale) and, for a
     commanded motion, its twist after it; False: a fresh twist that is not a float64 (6,)."""
     sample = values[at + 1 : at + 7]
+    slots = memoryview(values)
 
     def stage(t_s: float, tau_ext_nm: np.ndarray | None) -> bool:
         value = fresh_value(device, t_s, timeout_s)
         if value is None:
-            values[at] = 0.0
+            slots[at] = 0.0
             return True
         if twist:
             if type(value) is not np.ndarray or value.dtype != np.float64 or value.shape != (6,):
                 return False
             np.copyto(sample, value)
-        values[at] = 1.0
+        slots[at] = 1.0
         return True
 
     return stage
@@ -782,10 +784,11 @@ def _tau_stager(values: np.ndarray, at: int, n: int) -> Stager:
     """tau_ext into values[at + 1 :] (values[at]: 1.0, or 0.0 without an estimate); False: not
     a float64 (n,) array."""
     sample = values[at + 1 : at + 1 + n]
+    slots = memoryview(values)
 
     def stage(t_s: float, tau_ext_nm: np.ndarray | None) -> bool:
         if tau_ext_nm is None:
-            values[at] = 0.0
+            slots[at] = 0.0
             return True
         if (
             type(tau_ext_nm) is not np.ndarray
@@ -794,7 +797,7 @@ def _tau_stager(values: np.ndarray, at: int, n: int) -> Stager:
         ):
             return False
         np.copyto(sample, tau_ext_nm)
-        values[at] = 1.0
+        slots[at] = 1.0
         return True
 
     return stage
@@ -809,6 +812,7 @@ def _touch_stager(
     from nullspace_balance.ik import kernels as k
 
     known: list[object] = [None, None]
+    slots = memoryview(values)
     n = touch.gains_rad_per_nm.shape[0]
 
     def stage(t_s: float, tau_ext_nm: np.ndarray | None) -> bool:
@@ -827,8 +831,8 @@ def _touch_stager(
             known[0] = gains
             known[1] = a
         T = stepper.sample_time_s
-        values[f + 1] = touch.deadband_nm
-        values[f + 2] = T / (touch.smoothing_s + T)
+        slots[f + 1] = touch.deadband_nm
+        slots[f + 2] = T / (touch.smoothing_s + T)
         return True
 
     return stage
@@ -839,12 +843,13 @@ def _param_stager(
 ) -> Stager:
     """The subtasks' parameters of this step (their attributes: weights, distances, rates) into
     values; False for a `YieldToAvoidance` whose factor would divide by zero."""
+    slots = memoryview(values)
 
     def stage(t_s: float, tau_ext_nm: np.ndarray | None) -> bool:
         for owner, attribute, at in params:
-            values[at] = getattr(owner, attribute)
+            slots[at] = getattr(owner, attribute)
         for at in yields:  # noqa: SIM110 (no generator per step)
-            if (1.0 - values[at + 1]) * values[at] == 0.0:  # Python raises ZeroDivisionError
+            if (1.0 - slots[at + 1]) * slots[at] == 0.0:  # Python raises ZeroDivisionError
                 return False
         return True
 
@@ -856,14 +861,14 @@ def _outputs_post(
 ) -> Callable[[Any], None]:
     """This step's outputs back to the subtasks where the kernel computed them:
     `YieldToAvoidance.last_factor` (evaluated) and `TouchYield.last_tau_ext_nm` (rows written)."""
-    item = values.item
+    slots = memoryview(values)  # its items are Python floats
 
     def post(tau_ext_nm: np.ndarray | None) -> None:
         for wrapper, f in yields:
-            if item(f + 3) != 0.0:
-                wrapper.last_factor = item(f + 2)
+            if slots[f + 3] != 0.0:
+                wrapper.last_factor = slots[f + 2]
         for touch, f in touches:
-            if item(f + 4) != 0.0:
+            if slots[f + 4] != 0.0:
                 touch.last_tau_ext_nm = tau_ext_nm
 
     return post
