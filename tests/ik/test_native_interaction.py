@@ -108,6 +108,11 @@ CASES = {
     "late_teach": dict(
         pause=True, teach_stop_s=math.inf, tracker_stop_s=math.inf, obstacles=1, teach_start_s=0.25
     ),
+    # non-finite samples now and then (`fresh_value`: stale): the teach device's twist, the
+    # tracker's positions
+    "non_finite": dict(
+        pause=True, teach_stop_s=math.inf, tracker_stop_s=math.inf, obstacles=2, nan=True
+    ),
     # avoidance only, no wrappers (avoidance has no priority)
     "avoid_only": dict(
         pause=False, teach_stop_s=None, tracker_stop_s=math.inf, obstacles=1, touch=False
@@ -121,10 +126,18 @@ def _request(ik: RedundantIk, case: dict[str, object], tracker_type: str = "") -
     kin.update(ik.q_cmd_rad)
     p_elbow = kin.data.site_xpos[kin.index.elbow_site].copy()
     teach = None
+    nan = bool(case.get("nan", False))
+
+    def twist(t_s: float) -> np.ndarray:
+        value = np.array([0.01, 0.03 * math.sin(5.0 * t_s), -0.01, 0.1, 0.0, 0.2])
+        if nan and math.sin(17.0 * t_s) > 0.5:
+            value[3] = math.nan
+        return value
+
     if case["teach_stop_s"] is not None:
         teach = ScriptedDevice(
             "teach",
-            lambda t: np.array([0.01, 0.03 * math.sin(5.0 * t), -0.01, 0.1, 0.0, 0.2]),
+            twist,
             period_s=0.012,
             start_s=float(case.get("teach_start_s", 0.0)),  # type: ignore[arg-type]
             stop_s=float(case["teach_stop_s"]),  # type: ignore[arg-type]
@@ -132,7 +145,15 @@ def _request(ik: RedundantIk, case: dict[str, object], tracker_type: str = "") -
     tracker = None
     if case["tracker_stop_s"] is not None:
         k = int(case["obstacles"])  # type: ignore[call-overload]
-        scripted = ScriptedDevice("tracker", _obstacle_path(p_elbow, k), period_s=0.012,
+        path = _obstacle_path(p_elbow, k)
+
+        def positions(t_s: float) -> np.ndarray:
+            value = path(t_s)
+            if nan and math.cos(13.0 * t_s) > 0.6:
+                value[-1, 2] = math.inf
+            return value
+
+        scripted = ScriptedDevice("tracker", positions, period_s=0.012,
                                   stop_s=float(case["tracker_stop_s"]))  # type: ignore[arg-type]  # fmt: skip
         tracker = ListTracker("tracker", scripted, 0.45) if tracker_type == "list" else scripted
     return StackRequest(
@@ -228,13 +249,28 @@ def test_native_rows_equal_write_rows(case_name: str) -> None:
 
 
 EXPECTED = {
-    "paused_stale": {"touch_rows", "touch_zero_with_estimate", "command_moving",
-                     "command_holding", "avoid_rows", "avoid_zero", "factor_one"},
+    "paused_stale": {
+        "touch_rows",
+        "touch_zero_with_estimate",
+        "command_moving",
+        "command_holding",
+        "avoid_rows",
+        "avoid_zero",
+        "factor_one",
+    },
     "yielding": {"touch_rows", "avoid_rows", "factor_partial", "factor_zero", "factor_one"},
     "no_tracker": {"touch_rows", "command_moving"},  # no avoidance, no wrappers
     "late_teach": {"touch_rows", "touch_zero_with_estimate", "command_holding", "command_moving"},
     "avoid_only": {"avoid_rows", "avoid_zero"},
-}  # fmt: skip
+    "non_finite": {
+        "command_moving",
+        "command_holding",
+        "touch_rows",
+        "avoid_rows",
+        "avoid_zero",
+        "factor_one",
+    },
+}
 
 
 @pytest.mark.parametrize("case_name", sorted(CASES))

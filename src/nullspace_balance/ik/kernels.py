@@ -418,9 +418,13 @@ P_Q_SCRATCH_LEN = 5
 P_Q_OUT = 6  # its output rows (float64, (k_max, OUT_FIXED + n)) and k_max
 P_Q_OUT_ROWS = 7
 P_Q_COUNT = 8  # inputs: k obstacles (-1: none, `SubtaskContext.obstacles` None), then k x 3
+#   (not checked for finiteness by Python: the kernel does)
 P_Q_DISTMAX = 9  # inputs: distmax [m] (a float)
 P_N_OPS = 10
 P_POW = 11  # the C library's pow (Python's float ** calls it: not always x * x, 1 ulp apart)
+P_DEVICES = 12  # where the list of the twist devices' input slots starts in the program
+P_N_DEVICES = 13  # its length
+P_LENGTH = 14  # the program's length
 P_INPUTS = 15  # the inputs' length
 P_HEADER = 16
 OP_SIZE = 24  # one op's record
@@ -439,7 +443,8 @@ OP_A3 = 16
 KIND_JOINT_LIMIT = 1  # `JointLimitAvoidance`: A0..A2 = its q_min, q_max, scalars
 KIND_AVOID = 2  # `CollisionAvoidance`: inputs [d0, w, rate]
 KIND_COMMAND = 3  # `CommandedFrameMotion`: A0 table, A1 its length, A2 jac, A3 jac's length;
-#   inputs [device offset, T, w, 3 scratch] (device slot: fresh flag, twist (6))
+#   inputs [device offset, T, w, 3 scratch] (device slot: fresh flag, twist (6); the kernel
+#   clears the flag of a non-finite twist, `P_DEVICES`)
 KIND_TOUCH = 4  # `TouchYield`: A0 gains, A1 its low-pass state a; inputs [tau offset,
 #   deadband, alpha, w, ran, 3 scratch] (tau slot: present flag, tau (n)); ran: 1.0 if it
 #   wrote its rows (`write_weighted_rows` True)
@@ -469,12 +474,25 @@ def interaction_rows(q: np.ndarray, iw: np.ndarray) -> None:
     W = calls.float_matrix(iw[IW_W], rows, n)
     Ws = calls.float_array(iw[IW_WS], rows)
     P = calls.float_array(iw[IW_PROGRAM], P_HEADER).view(np.int64)
+    P = calls.float_array(iw[IW_PROGRAM], P[P_LENGTH]).view(np.int64)
     n_ops = P[P_N_OPS]
-    P = calls.float_array(iw[IW_PROGRAM], P_HEADER + OP_SIZE * n_ops).view(np.int64)
-    inp_size = P[P_INPUTS]
-    inp = calls.float_array(iw[IW_INPUTS], inp_size)
+    inp = calls.float_array(iw[IW_INPUTS], P[P_INPUTS])
+    # `fresh_value`'s last test, of the samples Python staged as fresh (not stale): every
+    # entry finite, else stale (a twist: its slot's flag 0; the positions: no obstacles)
+    for i in range(P[P_N_DEVICES]):
+        at = P[P[P_DEVICES] + i]
+        if inp[at] != 0.0:
+            for j in range(6):
+                if not math.isfinite(inp[at + 1 + j]):
+                    inp[at] = 0.0
+                    break
     ci = P[P_Q_COUNT]
     count = int(inp[ci])
+    for i in range(3 * count):
+        if not math.isfinite(inp[ci + 1 + i]):
+            count = -1
+            inp[ci] = -1.0
+            break
     out_cols = dk.OUT_FIXED + n
     out = calls.float_matrix(P[P_Q_OUT], P[P_Q_OUT_ROWS], out_cols)
     if P[P_QUERY] != 0 and count > 0:  # `_compiled`: no kernel call for no positions

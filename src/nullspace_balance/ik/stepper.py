@@ -45,7 +45,7 @@ import numpy as np
 
 from nullspace_balance.devices.base import fresh_value
 from nullspace_balance.ik.bounds import JointStepBounds
-from nullspace_balance.ik.distance import ObstacleDistance
+from nullspace_balance.ik.distance import ObstacleDistance, TrackedObstacles
 from nullspace_balance.ik.kinematics import ArmKinematics
 from nullspace_balance.ik.linear import IkMode, IkStep
 from nullspace_balance.ik.main_task import MAIN_TASK_ROWS, MainTask, _floats
@@ -326,7 +326,6 @@ class IkStepper:
         (`_post_outputs`: `YieldToAvoidance.last_factor`, `TouchYield.last_tau_ext_nm`).
         Otherwise nothing: the writers stay in Python."""
         from nullspace_balance.ik import kernels as k
-        from nullspace_balance.ik.distance import TrackedObstacles
         from nullspace_balance.ik.distance_kernels import OUT_FIXED
         from nullspace_balance.ik.subtasks import (
             CollisionAvoidance,
@@ -452,8 +451,14 @@ class IkStepper:
                     )
                 record[k.OP_WRAP + 2 * i + 1] = f
             ops.append(record)
-        program = np.zeros(k.P_HEADER + k.OP_SIZE * len(ops), dtype=np.int64)
-        program[k.P_HEADER :] = np.array(ops, dtype=np.int64).reshape(-1)
+        twists = [int(entry[0]) for entry in devices.values() if entry[1]]
+        size = k.P_HEADER + k.OP_SIZE * len(ops)
+        program = np.zeros(size + len(twists), dtype=np.int64)
+        program[k.P_HEADER : size] = np.array(ops, dtype=np.int64).reshape(-1)
+        program[size:] = twists
+        program[k.P_DEVICES] = size
+        program[k.P_N_DEVICES] = len(twists)
+        program[k.P_LENGTH] = program.shape[0]
         values = np.array(inputs, dtype=np.float64)
         program[k.P_INPUTS] = values.shape[0]
         program[k.P_N_OPS] = len(ops)
@@ -472,7 +477,7 @@ class IkStepper:
             assert query._out.shape[1] == OUT_FIXED + n
         stagers: list[Callable[[float, np.ndarray | None], bool]] = []
         if program[k.P_QUERY]:
-            stagers.append(_obstacle_stager(obstacles, query, values, count, distmax, k_max))
+            stagers.append(_obstacle_stager(obstacles, query, values, count, distmax, k_max))  # type: ignore[arg-type]
         for entry in devices.values():
             stagers.append(_device_stager(entry[2], entry[3], values, int(entry[0]), entry[1]))
         if tau:
@@ -714,6 +719,13 @@ class IkStepper:
 Stager = Callable[[float, "np.ndarray | None"], bool]
 
 
+def _slots(values: np.ndarray) -> Any:
+    """A memoryview of float64 `values` (1-D, C-contiguous): its item stores and loads (Python
+    floats) cost about half numpy's scalar indexing."""
+    assert values.ndim == 1 and values.dtype == np.float64 and values.flags.c_contiguous
+    return values.data
+
+
 def _c_pow() -> int:
     """The address of the C library's pow, the one Python's float ** calls (its results for
     x ** 2 differ from x * x in the last bit now and then)."""
@@ -723,21 +735,29 @@ def _c_pow() -> int:
 
 
 def _obstacle_stager(
-    obstacles: Any, query: Any, values: np.ndarray, count: int, distmax: int, k_max: int
+    obstacles: TrackedObstacles,
+    query: Any,
+    values: np.ndarray,
+    count: int,
+    distmax: int,
+    k_max: int,
 ) -> Stager:
-    """The tracker's fresh positions (`TrackedObstacles.positions`) into values[count] (k, or
-    -1 for none) and the k x 3 after it; False (the Python path decides): not a float64 (k, 3)
-    with k <= k_max (the query and the avoidance refuse more)."""
+    """`TrackedObstacles.positions`' sample into values[count] (k, or -1 for none) and the
+    k x 3 after it: `fresh_value` but its finiteness test, which the kernel does (a non-finite
+    sample: none); False (the Python path decides): not a float64 (3,) or (k, 3), k <= k_max
+    (the query and the avoidance refuse more)."""
     rows = values[count + 1 : count + 1 + 3 * k_max].reshape(k_max, 3)
-    slots = memoryview(values)  # scalar stores cheaper than numpy's
     views = [rows[:k] for k in range(k_max + 1)]  # the first k rows
     copyto = np.copyto
+    slots = _slots(values)  # scalar stores cheaper than numpy's
 
     def stage(t_s: float, tau_ext_nm: np.ndarray | None) -> bool:
-        positions = obstacles.positions(t_s)
-        if positions is None:
+        tracker = obstacles.tracker
+        sample = None if tracker is None else tracker.latest(t_s)
+        if sample is None or t_s - sample.t_s > obstacles.timeout_s:  # as `fresh_value`
             slots[count] = -1.0
             return True
+        positions = sample.value
         if type(positions) is not np.ndarray or positions.dtype != np.float64:
             return False
         shape = positions.shape
@@ -760,31 +780,41 @@ def _obstacle_stager(
 def _device_stager(
     device: Any, timeout_s: float, values: np.ndarray, at: int, twist: bool
 ) -> Stager:
-    """`fresh_value(device, t, timeout)` into values[at] (1.0 fresh, 0.0 stale) and, for a
-    commanded motion, its twist after it; False: a fresh twist that is not a float64 (6,)."""
+    """`fresh_value(device, t, timeout)` into values[at] (1.0 fresh, 0.0 stale); for a
+    commanded motion with its twist after it, the finiteness test left to the kernel
+    (`P_DEVICES`); False: a fresh twist that is not a float64 (6,)."""
     sample = values[at + 1 : at + 7]
-    slots = memoryview(values)
+    slots = _slots(values)
+    copyto = np.copyto
 
-    def stage(t_s: float, tau_ext_nm: np.ndarray | None) -> bool:
-        value = fresh_value(device, t_s, timeout_s)
-        if value is None:
+    if not twist:
+
+        def stage(t_s: float, tau_ext_nm: np.ndarray | None) -> bool:
+            slots[at] = 0.0 if fresh_value(device, t_s, timeout_s) is None else 1.0
+            return True
+
+        return stage
+
+    def stage_twist(t_s: float, tau_ext_nm: np.ndarray | None) -> bool:
+        latest = device.latest(t_s)
+        if latest is None or t_s - latest.t_s > timeout_s:  # as `fresh_value`
             slots[at] = 0.0
             return True
-        if twist:
-            if type(value) is not np.ndarray or value.dtype != np.float64 or value.shape != (6,):
-                return False
-            np.copyto(sample, value)
-        slots[at] = 1.0
+        value = latest.value
+        if type(value) is not np.ndarray or value.dtype != np.float64 or value.shape != (6,):
+            return False
+        copyto(sample, value)
+        slots[at] = 1.0  # the kernel clears it for a non-finite twist
         return True
 
-    return stage
+    return stage_twist
 
 
 def _tau_stager(values: np.ndarray, at: int, n: int) -> Stager:
     """tau_ext into values[at + 1 :] (values[at]: 1.0, or 0.0 without an estimate); False: not
     a float64 (n,) array."""
     sample = values[at + 1 : at + 1 + n]
-    slots = memoryview(values)
+    slots = _slots(values)
 
     def stage(t_s: float, tau_ext_nm: np.ndarray | None) -> bool:
         if tau_ext_nm is None:
@@ -812,7 +842,7 @@ def _touch_stager(
     from nullspace_balance.ik import kernels as k
 
     known: list[object] = [None, None]
-    slots = memoryview(values)
+    slots = _slots(values)
     n = touch.gains_rad_per_nm.shape[0]
 
     def stage(t_s: float, tau_ext_nm: np.ndarray | None) -> bool:
@@ -843,7 +873,7 @@ def _param_stager(
 ) -> Stager:
     """The subtasks' parameters of this step (their attributes: weights, distances, rates) into
     values; False for a `YieldToAvoidance` whose factor would divide by zero."""
-    slots = memoryview(values)
+    slots = _slots(values)
 
     def stage(t_s: float, tau_ext_nm: np.ndarray | None) -> bool:
         for owner, attribute, at in params:
@@ -861,7 +891,7 @@ def _outputs_post(
 ) -> Callable[[Any], None]:
     """This step's outputs back to the subtasks where the kernel computed them:
     `YieldToAvoidance.last_factor` (evaluated) and `TouchYield.last_tau_ext_nm` (rows written)."""
-    slots = memoryview(values)  # its items are Python floats
+    slots = _slots(values)  # its items are Python floats
 
     def post(tau_ext_nm: np.ndarray | None) -> None:
         for wrapper, f in yields:
