@@ -239,6 +239,9 @@ class IkStepper:
         warm_up(k.native_rows, q, np.eye(3), np.zeros(3), iw, fw, f, f, f, f, f, f)
         warm_up(k.native_cost, q, iw, fw)
         warm_up(k.native_finish, q, q, iw, fw)
+        # called inside `native_rows` only: loaded with it, and here as a kernel of its own
+        warm_up(k.interaction_rows, q, iw)
+        warm_up(k._zero, W, Ws, 0, 0)
         if self._direct is not None:
             warm_up(k.native_step, q, np.eye(3), np.zeros(3), q, iw, fw, f, f, f, f, f, f)
 
