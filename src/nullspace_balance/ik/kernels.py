@@ -12,7 +12,10 @@ flange's mj_jacSite, `main_task_rows`, the height-hold rows, and for a stack wit
 to Python H = W'W, g, the bounds, daqp's bound arrays and the conditioning test), `native_cost`,
 `native_finish`; `interaction_rows` (called by `native_rows`) the interaction subtasks' rows
 from a program and per-step inputs staged by Python (`IkStepper._plan_program`), the obstacle
-query included; `native_step` and `hard_direct` also call daqp's C function daqp_quadprog
+query included (it calls `subtask_kernels`' and `distance_kernels`' kernels: numba's disk
+cache of `native_rows` / `native_step` does not see edits of those modules, as for
+`native/calls.py`: clear the `__pycache__` `*.nbi` / `*.nbc` files after editing them);
+`native_step` and `hard_direct` also call daqp's C function daqp_quadprog
 (`backends.daqp.quadprog_c`, daqp 0.11.0) as `daqp.solve` does, bit for bit. They take few
 arguments: the addresses of the arrays they work on in one int64 workspace (`IW_*`; the owners
 keep them alive), settings in one float64 one (`FW_*`). H and g are summed in the kernel's order
