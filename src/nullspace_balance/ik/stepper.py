@@ -22,6 +22,16 @@ function is called from the same kernel (daqp 0.11.0, `backends.daqp.quadprog_c`
 the usual HARD step is one kernel call and `IkStep.of`. Anything but an accepted HARD step goes
 through `IkSolver.solve_prepared` as before. The rows and bounds are the preallocated path's bit
 for bit, H and g equal to round-off (summed in another order than BLAS's).
+
+The interaction subtasks (joint-limit avoidance, collision avoidance with the obstacle-distance
+query, commanded motion, touch, inside `YieldToAvoidance` / `PausedWhileDeviceActive`) are
+written by the same kernel (`_plan_program`, `ik.kernels.interaction_rows`: their kernels'
+and `write_rows`' operations, bit for bit) from inputs that Python stages into one float64 array
+before the call (`_stage_inputs`: the tracker's positions of a `TrackedObstacles`, the devices'
+fresh samples, tau_ext, the subtasks' parameters), so that stack's usual HARD step is one
+kernel call too. A step whose inputs a stager refuses (e.g. a sample that is not a float64
+array) or whose obstacle source is not the plan's runs the subtasks' `write_rows` in Python
+between two kernel calls instead (`_python_writers_step`, counted in `native_program_fallbacks`).
 """
 
 from __future__ import annotations
@@ -33,8 +43,9 @@ from typing import Any
 
 import numpy as np
 
+from nullspace_balance.devices.base import fresh_value
 from nullspace_balance.ik.bounds import JointStepBounds
-from nullspace_balance.ik.distance import ObstacleDistance
+from nullspace_balance.ik.distance import ObstacleDistance, TrackedObstacles
 from nullspace_balance.ik.kinematics import ArmKinematics
 from nullspace_balance.ik.linear import IkMode, IkStep
 from nullspace_balance.ik.main_task import MAIN_TASK_ROWS, MainTask, _floats
@@ -102,6 +113,15 @@ class IkStepper:
         self._bounds_written = False
         self._fused = False
         self._py_writers: tuple[tuple[object, np.ndarray, np.ndarray], ...] = ()
+        # the interaction subtasks' rows in the kernel (`_plan_program`): the program and what
+        # it points to, the Python stagers of its per-step inputs (empty: nothing to stage, e.g.
+        # the default stack) and the outputs copied back to the subtasks
+        self._program: tuple[Any, ...] | None = None
+        self._stage_inputs: tuple[Callable[[float, np.ndarray | None], bool], ...] = ()
+        self._post_outputs: tuple[Callable[[np.ndarray | None], None], ...] = ()
+        # steps whose interaction rows the kernel wrote, and those that fell back to Python
+        self.native_program_steps = 0
+        self.native_program_fallbacks = 0
         self._task: object = None
         # daqp_quadprog called by the kernel (`_setup_direct`): the kernel and what its
         # workspace points to (kept alive here), or None
@@ -127,7 +147,12 @@ class IkStepper:
                     self._dx, np.empty(3))  # fmt: skip
             self._setup_native()
 
-    def _plan_for(self, stack: tuple[Subtask, ...], ctx: SubtaskContext) -> _Plan | None:
+    def _plan_for(
+        self,
+        stack: tuple[Subtask, ...],
+        ctx: SubtaskContext,
+        obstacles: ObstaclesFunction | None = None,
+    ) -> _Plan | None:
         """The preallocated plan of `stack`, or None if one of its subtasks is not a RowWriter."""
         n = self._n
         counts = []
@@ -153,7 +178,7 @@ class IkStepper:
             r0 += k
         plan = _Plan(W, W.T, Ws, np.empty((n, n)), np.empty(n), tuple(writers))
         if self._native is not None:
-            self._plan_native(plan)
+            self._plan_native(plan, obstacles)
         return plan
 
     def _setup_native(self) -> None:
@@ -214,6 +239,9 @@ class IkStepper:
         warm_up(k.native_rows, q, np.eye(3), np.zeros(3), iw, fw, f, f, f, f, f, f)
         warm_up(k.native_cost, q, iw, fw)
         warm_up(k.native_finish, q, q, iw, fw)
+        # called inside `native_rows` only: loaded with it, and here as a kernel of its own
+        warm_up(k.interaction_rows, q, iw)
+        warm_up(k._zero, W, Ws, 0, 0)
         if self._direct is not None:
             warm_up(k.native_step, q, np.eye(3), np.zeros(3), q, iw, fw, f, f, f, f, f, f)
 
@@ -239,9 +267,10 @@ class IkStepper:
         iw[k.IW_QP_FN] = c.function
         self._direct = (k.native_step, backend, c, x, lam, result, work)
 
-    def _plan_native(self, plan: _Plan) -> None:
+    def _plan_native(self, plan: _Plan, obstacles: ObstaclesFunction | None = None) -> None:
         """The native workspace's entries of `plan`: its arrays, the height-hold rows that the
-        kernel writes (`HeightHold.write_rows`' arithmetic) and the subtasks left to Python."""
+        kernel writes (`HeightHold.write_rows`' arithmetic), the interaction subtasks' program
+        (`_plan_program`) or the subtasks left to Python."""
         from nullspace_balance.ik import kernels as k
         from nullspace_balance.ik.subtasks import HeightHold
 
@@ -267,7 +296,14 @@ class IkStepper:
                 python.append((s, wA, wa))
         iw[k.IW_N_HEIGHT] = heights
         self._py_writers = tuple(python)
-        self._fused = not python
+        iw[k.IW_PROGRAM] = 0
+        iw[k.IW_INPUTS] = 0
+        self._program = None
+        self._stage_inputs = ()
+        self._post_outputs = ()
+        if python:
+            self._plan_program(plan, python, obstacles)
+        self._fused = not python or self._program is not None
         iw[k.IW_FUSED] = 1 if self._fused else 0
         if self._direct is not None:  # the HARD problem on this plan's H, g
             from nullspace_balance.ik.backends.daqp import problem_words
@@ -276,6 +312,191 @@ class IkStepper:
             bu, bl = backend.hard_bounds
             self._problem = problem_words(plan.H, plan.g, self._J, bu, bl, backend.hard_sense)
             iw[k.IW_QP_PROBLEM] = self._problem.ctypes.data
+
+    def _plan_program(
+        self,
+        plan: _Plan,
+        writers: list[tuple[object, np.ndarray, np.ndarray]],
+        obstacles: ObstaclesFunction | None,
+    ) -> None:
+        """The interaction subtasks' rows in the native step (`ik.kernels.interaction_rows`):
+        when every writer left is one the kernel computes (`JointLimitAvoidance`,
+        `CollisionAvoidance`, `CommandedFrameMotion`, `TouchYield`, the last two inside any
+        `YieldToAvoidance` / `PausedWhileDeviceActive`, each with its numba arrays), their
+        program, the inputs array and the Python stagers that fill it each step
+        (`_stage_inputs`: the obstacle positions of a `TrackedObstacles`, the devices' fresh
+        samples, tau_ext, the subtasks' parameters) and the outputs copied back
+        (`_post_outputs`: `YieldToAvoidance.last_factor`, `TouchYield.last_tau_ext_nm`).
+        Otherwise nothing: the writers stay in Python."""
+        from nullspace_balance.ik import kernels as k
+        from nullspace_balance.ik.distance_kernels import OUT_FIXED
+        from nullspace_balance.ik.subtasks import (
+            CollisionAvoidance,
+            CommandedFrameMotion,
+            JointLimitAvoidance,
+            PausedWhileDeviceActive,
+            TouchYield,
+            YieldToAvoidance,
+        )
+
+        assert self._native is not None
+        iw = self._native[3]
+        kin = self.kinematics
+        n = self._n
+        W_base = plan.W.ctypes.data
+        inputs: list[float] = []  # grows; the array is made at the end
+
+        def slot(size: int, value: float = 0.0) -> int:
+            inputs.extend([value] * size)
+            return len(inputs) - size
+
+        # the obstacle slot: count (-1: none), then k x 3 positions
+        query = None
+        if isinstance(obstacles, TrackedObstacles):
+            query = obstacles.query
+            if query._kernel is None or query._kin is not kin:
+                query = None
+        k_max = len(query._obstacle_mocaps) if query is not None else 0
+        count = slot(1 + 3 * k_max, -1.0)
+        distmax = slot(1)
+        devices: dict[tuple[int, float], list[Any]] = {}  # (device, timeout): [slot, twist?, dev]
+        tau: list[int] = []
+        ops: list[list[int]] = []
+        params: list[tuple[object, str, int]] = []  # (object, attribute, input) per step
+        yields: list[tuple[object, int]] = []
+        touches: list[tuple[TouchYield, int, int]] = []  # (touch, record, inputs offset)
+        needs_obstacles = False
+
+        def device_slot(device: object, timeout_s: float, twist: bool) -> int:
+            key = (id(device), float(timeout_s))
+            entry = devices.get(key)
+            if entry is None:
+                entry = devices[key] = [slot(7), twist, device, float(timeout_s)]
+            entry[1] = entry[1] or twist
+            return int(entry[0])
+
+        for s, wA, _wa in writers:
+            record = [0] * k.OP_SIZE
+            record[k.OP_ROW] = (wA.ctypes.data - W_base) // (8 * n)
+            record[k.OP_ROWS] = wA.shape[0]
+            wrappers: list[object] = []
+            leaf: object = s
+            while type(leaf) in (YieldToAvoidance, PausedWhileDeviceActive):
+                wrappers.append(leaf)
+                leaf = leaf.inner  # type: ignore[attr-defined]
+            if len(wrappers) > 4:
+                return
+            # the weight of `write_rows`: the outermost wrapper's inner's (forwarded), else own
+            weight_of = wrappers[0].inner if wrappers else leaf  # type: ignore[attr-defined]
+            if type(leaf) is JointLimitAvoidance and not wrappers:
+                compiled = leaf._compiled
+                if compiled is None or compiled[1].shape != (n,):
+                    return
+                record[k.OP_KIND] = k.KIND_JOINT_LIMIT
+                record[k.OP_A0] = compiled[1].ctypes.data
+                record[k.OP_A1] = compiled[2].ctypes.data
+                record[k.OP_A2] = compiled[3].ctypes.data
+            elif type(leaf) is CollisionAvoidance and not wrappers:
+                if obstacles is not None and query is None:
+                    return
+                needs_obstacles = True
+                record[k.OP_KIND] = k.KIND_AVOID
+                f = record[k.OP_IN] = slot(3)
+                params += [(leaf, "influence_m", f), (leaf, "weight", f + 1),
+                           (leaf, "rate", f + 2)]  # fmt: skip
+                if k_max > leaf.max_obstacles:
+                    k_max = leaf.max_obstacles  # more: `write_rows` raises (the Python path)
+            elif type(leaf) is CommandedFrameMotion:
+                if leaf.kernels == "python" or kin.data is None:
+                    return
+                key = id(kin.data)
+                if key not in leaf._compiled:  # as `write_weighted_rows` does
+                    leaf._compiled[key] = leaf._compile(kin) if use_numba(leaf.kernels) else None
+                compiled_c = leaf._compiled[key]
+                if compiled_c is None:
+                    return
+                table, jac = compiled_c[3], compiled_c[4]
+                record[k.OP_KIND] = k.KIND_COMMAND
+                record[k.OP_A0] = table.ctypes.data
+                record[k.OP_A1] = table.shape[0]
+                record[k.OP_A2] = jac.ctypes.data
+                record[k.OP_A3] = jac.shape[0]
+                f = record[k.OP_IN] = slot(6)
+                inputs[f] = float(device_slot(leaf.device, leaf.timeout_s, True))
+                params += [(self, "sample_time_s", f + 1), (weight_of, "weight", f + 2)]
+            elif type(leaf) is TouchYield:
+                if leaf._kernel is None or leaf.gains_rad_per_nm.shape != (n,):
+                    return
+                if not tau:
+                    tau.append(slot(1 + n))
+                record[k.OP_KIND] = k.KIND_TOUCH
+                f = record[k.OP_IN] = slot(8)
+                inputs[f] = float(tau[0])
+                params.append((weight_of, "weight", f + 3))
+                touches.append((leaf, len(ops), f))
+            else:
+                return
+            record[k.OP_N_WRAP] = len(wrappers)
+            for i, wrapper in enumerate(wrappers):
+                if type(wrapper) is YieldToAvoidance:
+                    if obstacles is not None and query is None:
+                        return
+                    needs_obstacles = True
+                    f = slot(4)
+                    record[k.OP_WRAP + 2 * i] = k.WRAP_YIELD
+                    params += [(wrapper, "influence_m", f), (wrapper, "floor", f + 1)]
+                    yields.append((wrapper, f))
+                else:
+                    f = slot(1)
+                    record[k.OP_WRAP + 2 * i] = k.WRAP_PAUSED
+                    inputs[f] = float(
+                        device_slot(wrapper.device, wrapper.timeout_s, False)  # type: ignore[attr-defined]
+                    )
+                record[k.OP_WRAP + 2 * i + 1] = f
+            ops.append(record)
+        twists = [int(entry[0]) for entry in devices.values() if entry[1]]
+        size = k.P_HEADER + k.OP_SIZE * len(ops)
+        program = np.zeros(size + len(twists), dtype=np.int64)
+        program[k.P_HEADER : size] = np.array(ops, dtype=np.int64).reshape(-1)
+        program[size:] = twists
+        program[k.P_DEVICES] = size
+        program[k.P_N_DEVICES] = len(twists)
+        program[k.P_LENGTH] = program.shape[0]
+        values = np.array(inputs, dtype=np.float64)
+        program[k.P_INPUTS] = values.shape[0]
+        program[k.P_N_OPS] = len(ops)
+        program[k.P_POW] = _c_pow()
+        program[k.P_Q_COUNT] = count
+        program[k.P_Q_DISTMAX] = distmax
+        if needs_obstacles and query is not None:
+            program[k.P_QUERY] = 1
+            program[k.P_Q_HEADER] = query._header.ctypes.data
+            program[k.P_Q_INDEX] = query._index.ctypes.data
+            program[k.P_Q_INDEX_LEN] = query._index.shape[0]
+            program[k.P_Q_SCRATCH] = query._scratch.ctypes.data
+            program[k.P_Q_SCRATCH_LEN] = query._scratch.shape[0]
+            program[k.P_Q_OUT] = query._out.ctypes.data
+            program[k.P_Q_OUT_ROWS] = query._out.shape[0]
+            assert query._out.shape[1] == OUT_FIXED + n
+        stagers: list[Callable[[float, np.ndarray | None], bool]] = []
+        if program[k.P_QUERY]:
+            stagers.append(_obstacle_stager(obstacles, query, values, count, distmax, k_max))  # type: ignore[arg-type]
+        for entry in devices.values():
+            stagers.append(_device_stager(entry[2], entry[3], values, int(entry[0]), entry[1]))
+        if tau:
+            stagers.append(_tau_stager(values, tau[0], n))
+        for touch, op, f in touches:
+            stagers.append(_touch_stager(touch, program, k.P_HEADER + k.OP_SIZE * op, values, f,
+                                         self))  # fmt: skip
+        stagers.append(_param_stager(tuple(params), tuple(f for _w, f in yields), values))
+        iw[k.IW_PROGRAM] = program.ctypes.data
+        iw[k.IW_INPUTS] = values.ctypes.data
+        # kept alive with the plan's arrays: the workspace holds their addresses
+        self._program = (program, values, plan, query, needs_obstacles, obstacles)
+        self._stage_inputs = tuple(stagers)
+        if yields or touches:
+            post = _outputs_post(tuple(yields), tuple((t, f) for t, _op, f in touches), values)
+            self._post_outputs = (post,)
 
     def step(
         self,
@@ -301,7 +522,9 @@ class IkStepper:
             self._stack = stack
             self._stack_ids = ids
             # constant rows (e.g. minimum norm) are written once, here
-            self._plan = self._plan_for(stack, self._context(frame, q_rad, tau_ext_nm, None))
+            self._plan = self._plan_for(
+                stack, self._context(frame, q_rad, tau_ext_nm, None), obstacles
+            )
         plan = self._plan
         bounds = self.bounds
         native = self._native
@@ -396,6 +619,21 @@ class IkStepper:
         x_d_x, x_d_y = _floats(x_d_xy_m)
         v_x, v_y = _floats(xd_dot_xy_m_s)
         direct = self._direct
+        program = self._program
+        if program is not None:  # the interaction rows in the kernel: stage their inputs
+            t_s = frame.t_s
+            staged = not program[4] or obstacles is program[5]
+            if staged:
+                for stage in self._stage_inputs:
+                    if not stage(t_s, tau_ext_nm):
+                        staged = False
+                        break
+            if not staged:
+                return self._python_writers_step(native, plan, q, q_rad, main_task, frame,
+                                                 x_d_x, x_d_y, v_x, v_y, tau_ext_nm, obstacles)  # fmt: skip
+            self.native_program_steps += 1
+            if program[4]:
+                obstacles = None  # measured by the kernel
         if direct is not None and self._fused:  # everything in one call, daqp included
             dq = np.empty(self._n)
             residual = direct[0](q, main_task.R_desired, main_task._rotvec, dq, iw, fw, x_d_x,
@@ -404,6 +642,8 @@ class IkStepper:
             self.kinematics.updated_natively(q)
             if obstacles is not None:  # measured once per step, as on the other paths
                 obstacles(frame.t_s)
+            for post in self._post_outputs:
+                post(tau_ext_nm)
             if 0.0 <= residual <= self._eq_tol:  # -1: bound violation; NaN: non-finite
                 return IkStep.of(dq, IkMode.HARD, residual, "daqp: optimal", int(iw[_IW_QP_ITER]))
             # anything else: the checked path decides (it solves again with daqp.solve)
@@ -415,6 +655,8 @@ class IkStepper:
         if self._fused:
             if obstacles is not None:  # measured once per step, as on the other paths
                 obstacles(frame.t_s)
+            for post in self._post_outputs:
+                post(tau_ext_nm)
         else:
             ctx = self._context(frame, q_rad, tau_ext_nm, obstacles)
             for s, wA, wa in self._py_writers:
@@ -423,6 +665,45 @@ class IkStepper:
         return self.solver.solve_native(
             self._J, self._dx, plan.H, plan.g, self._lo, self._hi, conditioned,
             self._bounds_written, finish, iw, fw,
+        )  # fmt: skip
+
+    def _python_writers_step(
+        self,
+        native: tuple[Any, Any, Any, np.ndarray, np.ndarray],
+        plan: _Plan,
+        q: np.ndarray,
+        q_rad: np.ndarray,
+        main_task: MainTask,
+        frame: SensorFrame,
+        x_d_x: float,
+        x_d_y: float,
+        v_x: float,
+        v_y: float,
+        tau_ext_nm: np.ndarray | None,
+        obstacles: ObstaclesFunction | None,
+    ) -> IkStep:
+        """`_native_step` with the program's subtasks written by Python (`write_rows`), for a
+        step whose inputs the stagers refused (or another obstacle source than the plan's)."""
+        from nullspace_balance.ik import kernels as k
+
+        rows, cost, _finish, iw, fw = native
+        self.native_program_fallbacks += 1
+        saved = iw[k.IW_PROGRAM], iw[k.IW_FUSED]
+        iw[k.IW_PROGRAM] = 0
+        iw[k.IW_FUSED] = 0
+        try:
+            rows(q, main_task.R_desired, main_task._rotvec, iw, fw, x_d_x, x_d_y, v_x, v_y,
+                 float(main_task.gain), float(main_task.sample_time_s))  # fmt: skip
+            self.kinematics.updated_natively(q)
+            ctx = self._context(frame, q_rad, tau_ext_nm, obstacles)
+            for s, wA, wa in self._py_writers:
+                s.write_rows(ctx, wA, wa)  # type: ignore[attr-defined]
+            conditioned = cost(q, iw, fw)
+        finally:
+            iw[k.IW_PROGRAM], iw[k.IW_FUSED] = saved
+        return self.solver.solve_native(
+            self._J, self._dx, plan.H, plan.g, self._lo, self._hi, conditioned,
+            self._bounds_written, _finish, iw, fw,
         )  # fmt: skip
 
     def _context(
@@ -468,6 +749,194 @@ class IkStepper:
             self._task = main_task
             self._task_arrays = (R, rotvec)
         return native[3], native[4]
+
+
+Stager = Callable[[float, "np.ndarray | None"], bool]
+
+
+def _slots(values: np.ndarray) -> Any:
+    """A memoryview of float64 `values` (1-D, C-contiguous): its item stores and loads (Python
+    floats) cost about half numpy's scalar indexing."""
+    assert values.ndim == 1 and values.dtype == np.float64 and values.flags.c_contiguous
+    return values.data
+
+
+def _c_pow() -> int:
+    """The address of the C library's pow, the one Python's float ** calls (its results for
+    x ** 2 differ from x * x in the last bit now and then)."""
+    import ctypes
+
+    return int(ctypes.cast(ctypes.CDLL(None).pow, ctypes.c_void_p).value or 0)
+
+
+def _obstacle_stager(
+    obstacles: TrackedObstacles,
+    query: Any,
+    values: np.ndarray,
+    count: int,
+    distmax: int,
+    k_max: int,
+) -> Stager:
+    """`TrackedObstacles.positions`' sample into values[count] (k, or -1 for none) and the
+    k x 3 after it: `fresh_value` but its finiteness test, which the kernel does (a non-finite
+    sample: none); False (the Python path decides): not a float64 (3,) or (k, 3), k <= k_max
+    (the query and the avoidance refuse more)."""
+    rows = values[count + 1 : count + 1 + 3 * k_max].reshape(k_max, 3)
+    views = [rows[:k] for k in range(k_max + 1)]  # the first k rows
+    copyto = np.copyto
+    slots = _slots(values)  # scalar stores cheaper than numpy's
+
+    def stage(t_s: float, tau_ext_nm: np.ndarray | None) -> bool:
+        tracker = obstacles.tracker
+        sample = None if tracker is None else tracker.latest(t_s)
+        if sample is None or t_s - sample.t_s > obstacles.timeout_s:  # as `fresh_value`
+            slots[count] = -1.0
+            return True
+        positions = sample.value
+        if type(positions) is not np.ndarray or positions.dtype != np.float64:
+            return False
+        shape = positions.shape
+        if shape == (3,):  # np.atleast_2d: one row
+            k = 1
+        elif len(shape) == 2 and shape[1] == 3:
+            k = shape[0]
+        else:
+            return False
+        if k > k_max:
+            return False
+        copyto(views[k], positions)
+        slots[count] = k
+        slots[distmax] = query.distmax_m
+        return True
+
+    return stage
+
+
+def _device_stager(
+    device: Any, timeout_s: float, values: np.ndarray, at: int, twist: bool
+) -> Stager:
+    """`fresh_value(device, t, timeout)` into values[at] (1.0 fresh, 0.0 stale); for a
+    commanded motion with its twist after it, the finiteness test left to the kernel
+    (`P_DEVICES`); False: a fresh twist that is not a float64 (6,)."""
+    sample = values[at + 1 : at + 7]
+    slots = _slots(values)
+    copyto = np.copyto
+
+    if not twist:
+
+        def stage(t_s: float, tau_ext_nm: np.ndarray | None) -> bool:
+            slots[at] = 0.0 if fresh_value(device, t_s, timeout_s) is None else 1.0
+            return True
+
+        return stage
+
+    def stage_twist(t_s: float, tau_ext_nm: np.ndarray | None) -> bool:
+        latest = device.latest(t_s)
+        if latest is None or t_s - latest.t_s > timeout_s:  # as `fresh_value`
+            slots[at] = 0.0
+            return True
+        value = latest.value
+        if type(value) is not np.ndarray or value.dtype != np.float64 or value.shape != (6,):
+            return False
+        copyto(sample, value)
+        slots[at] = 1.0  # the kernel clears it for a non-finite twist
+        return True
+
+    return stage_twist
+
+
+def _tau_stager(values: np.ndarray, at: int, n: int) -> Stager:
+    """tau_ext into values[at + 1 :] (values[at]: 1.0, or 0.0 without an estimate); False: not
+    a float64 (n,) array."""
+    sample = values[at + 1 : at + 1 + n]
+    slots = _slots(values)
+
+    def stage(t_s: float, tau_ext_nm: np.ndarray | None) -> bool:
+        if tau_ext_nm is None:
+            slots[at] = 0.0
+            return True
+        if (
+            type(tau_ext_nm) is not np.ndarray
+            or tau_ext_nm.dtype != np.float64
+            or tau_ext_nm.shape != (n,)
+        ):
+            return False
+        np.copyto(sample, tau_ext_nm)
+        slots[at] = 1.0
+        return True
+
+    return stage
+
+
+def _touch_stager(
+    touch: Any, program: np.ndarray, record: int, values: np.ndarray, f: int, stepper: Any
+) -> Stager:
+    """A `TouchYield`'s dead-band and low-pass factor (`write_weighted_rows`) into values, and
+    its gains and low-pass state's addresses into its record when they are new arrays (`reset`
+    makes new ones); False where its kernel would not run (the numpy path decides)."""
+    from nullspace_balance.ik import kernels as k
+
+    known: list[object] = [None, None]
+    slots = _slots(values)
+    n = touch.gains_rad_per_nm.shape[0]
+
+    def stage(t_s: float, tau_ext_nm: np.ndarray | None) -> bool:
+        a = touch._a
+        gains = touch.gains_rad_per_nm
+        if a is not known[1] or gains is not known[0]:
+            if not (
+                type(a) is np.ndarray and a.dtype == np.float64 and a.shape == (n,)
+                and a.flags.writeable and a.flags.c_contiguous
+                and type(gains) is np.ndarray and gains.dtype == np.float64
+                and gains.shape == (n,) and gains.flags.c_contiguous
+            ):  # fmt: skip
+                return False
+            program[record + k.OP_A0] = gains.ctypes.data
+            program[record + k.OP_A1] = a.ctypes.data
+            known[0] = gains
+            known[1] = a
+        T = stepper.sample_time_s
+        slots[f + 1] = touch.deadband_nm
+        slots[f + 2] = T / (touch.smoothing_s + T)
+        return True
+
+    return stage
+
+
+def _param_stager(
+    params: tuple[tuple[object, str, int], ...], yields: tuple[int, ...], values: np.ndarray
+) -> Stager:
+    """The subtasks' parameters of this step (their attributes: weights, distances, rates) into
+    values; False for a `YieldToAvoidance` whose factor would divide by zero."""
+    slots = _slots(values)
+
+    def stage(t_s: float, tau_ext_nm: np.ndarray | None) -> bool:
+        for owner, attribute, at in params:
+            slots[at] = getattr(owner, attribute)
+        for at in yields:  # noqa: SIM110 (no generator per step)
+            if (1.0 - slots[at + 1]) * slots[at] == 0.0:  # Python raises ZeroDivisionError
+                return False
+        return True
+
+    return stage
+
+
+def _outputs_post(
+    yields: tuple[tuple[Any, int], ...], touches: tuple[tuple[Any, int], ...], values: np.ndarray
+) -> Callable[[Any], None]:
+    """This step's outputs back to the subtasks where the kernel computed them:
+    `YieldToAvoidance.last_factor` (evaluated) and `TouchYield.last_tau_ext_nm` (rows written)."""
+    slots = _slots(values)  # its items are Python floats
+
+    def post(tau_ext_nm: np.ndarray | None) -> None:
+        for wrapper, f in yields:
+            if slots[f + 3] != 0.0:
+                wrapper.last_factor = slots[f + 2]
+        for touch, f in touches:
+            if slots[f + 4] != 0.0:
+                touch.last_tau_ext_nm = tau_ext_nm
+
+    return post
 
 
 def _native_task_arrays(R: object, rotvec: object) -> bool:
