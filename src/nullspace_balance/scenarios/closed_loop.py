@@ -9,7 +9,7 @@ from __future__ import annotations
 
 import math
 import time
-from collections.abc import Callable
+from collections.abc import Callable, Mapping
 from dataclasses import dataclass
 from typing import Any
 
@@ -17,7 +17,8 @@ import numpy as np
 
 from nullspace_balance.controller.loop import ControlStep, NullspaceBalanceController
 from nullspace_balance.controller.stack import StackRequest
-from nullspace_balance.errors import SimulationError
+from nullspace_balance.errors import LogFormatError, SimulationError
+from nullspace_balance.kernels import use_numba, warm_up
 from nullspace_balance.log import LogRow, TimeSeries
 from nullspace_balance.realtime import paused_gc
 from nullspace_balance.robot import RobotInterface, SensorFrame
@@ -83,12 +84,210 @@ def _signal_layout(n_joints: int) -> dict[str, int]:
     }
 
 
+ExtraWriter = Callable[[SimulatedRobot, NullspaceBalanceController, SensorFrame, ControlStep], None]
+
+
+@dataclass(frozen=True, eq=False)
+class ExtraColumns:
+    """Extra per-step signals written in place into the loop's `LogRow` (no per-step dict; the
+    same columns, values and order as an `ExtraLog` returning them): their widths in column order,
+    and `bind(row)`, called once with the row, returning the per-step writer (which keeps the
+    row's views it writes)."""
+
+    layout: Mapping[str, int]
+    bind: Callable[[LogRow], ExtraWriter]
+
+
+class _RowWriter:
+    """The loop's per-step signals into `row` (numpy path): the truth from the plant's views (tilt
+    and orientation error on floats), what the controller saw and decided."""
+
+    def __init__(
+        self,
+        robot: SimulatedRobot,
+        controller: NullspaceBalanceController,
+        row: LogRow,
+        p0: np.ndarray,
+        R0: np.ndarray,
+        fall_rad: float,
+    ) -> None:
+        self.robot, self.controller, self.row = robot, controller, row
+        self.R0, self.z0, self.fall_rad = R0, float(p0[2]), fall_rad
+        self.views = robot.truth_views()
+        # R0 @ R_world_flange.T through np.dot into a buffer: the same BLAS call as the matmul, and
+        # the trace as np.trace adds the diagonal ((d0 + d1) + d2), without two temporaries per step
+        self.R_flange_T, self.rot_err = self.views.R_world_flange.T, np.empty((3, 3))
+        self.mode_codes: dict[object, int] = {}
+        slot, offset, view = row.slot, row.offset, row.view
+        self.i_t, self.i_ori, self.i_height = (
+            slot("t_s"), slot("orientation_error_deg"), slot("height_change_m")
+        )  # fmt: skip
+        self.i_mode, self.i_step_us, self.i_stopped = (
+            slot("ik_mode"), slot("step_time_us"), slot("stopped")
+        )  # fmt: skip
+        self.i_tilt, self.i_meas, self.i_est = (
+            offset("tilt_true_deg"), offset("tilt_measured_deg"), offset("tilt_estimated_deg")
+        )  # fmt: skip
+        self.v_flange, self.v_q, self.v_q_cmd = (
+            view("p_world_flange_m"), view("q_rad"), view("q_cmd_rad")
+        )  # fmt: skip
+        self.v_x_d, self.v_x_d_unc = view("x_d_xy_m"), view("x_d_uncompensated_xy_m")
+        self.v_r0, self.v_u = view("r0_xy_m"), view("u_xy_m_s2")
+        self.v_elbow, self.v_tau_ext = view("p_world_elbow_m"), view("tau_ext_true_nm")
+
+    def mode_code(self, mode: object) -> int:
+        """The log's code of an IK mode (looked up once per mode: Enum.name is slow)."""
+        code = self.mode_codes.get(mode)
+        if code is None:
+            code = self.mode_codes[mode] = _MODE_CODE[mode.name.lower()]  # type: ignore[attr-defined]
+        return code
+
+    def write(self, frame: SensorFrame, step: ControlStep) -> bool:
+        """Fill the row for this step (all but an `ExtraColumns`' signals); True when the rod's
+        true tilt is past the fall threshold."""
+        values, views, robot, deg = self.row.values, self.views, self.robot, _DEG_PER_RAD
+        # = truth().tilt_rad (pendulum.tilt.tilt_from_axis on the rod's axis), on floats
+        x, y, z = views.rod_axis_world.tolist()
+        norm = math.sqrt(x * x + y * y + z * z)
+        alpha, beta = math.atan2(-y, z), math.asin(max(-1.0, min(1.0, x / norm)))
+        rot_err = self.rot_err
+        np.dot(self.R0, self.R_flange_T, out=rot_err)
+        trace = rot_err[0, 0] + rot_err[1, 1] + rot_err[2, 2]
+        angle = math.acos(max(-1.0, min(1.0, (trace - 1.0) / 2.0)))
+        bal = step.balance
+        tilt_measured = frame.tilt_rad
+        p_flange = views.p_world_flange_m
+        i_tilt, i_meas, i_est = self.i_tilt, self.i_meas, self.i_est
+        values[self.i_t] = robot.time_s
+        values[i_tilt] = alpha * deg  # = np.degrees
+        values[i_tilt + 1] = beta * deg
+        values[i_meas] = tilt_measured[0] * deg
+        values[i_meas + 1] = tilt_measured[1] * deg
+        values[i_est] = bal.state_alpha[0] * deg
+        values[i_est + 1] = bal.state_beta[0] * deg
+        self.v_flange[:] = p_flange
+        self.v_x_d[:] = step.x_d_xy_m
+        self.v_x_d_unc[:] = bal.x_d_xy_m
+        self.v_r0[:] = self.controller.balance.r0_xy_m
+        self.v_u[:] = bal.u_xy_m_s2
+        values[self.i_ori] = math.degrees(angle)
+        values[self.i_height] = p_flange[2] - self.z0
+        self.v_q[:] = views.q_rad
+        self.v_q_cmd[:] = step.command.q_target_rad
+        values[self.i_mode] = self.mode_code(step.ik.mode)
+        values[self.i_step_us] = step.step_time_us
+        self.v_elbow[:] = views.p_world_elbow_m
+        robot.external_joint_torque_into(self.v_tau_ext)
+        values[self.i_stopped] = float(step.stopped)
+        return abs(alpha) > self.fall_rad or abs(beta) > self.fall_rad
+
+
+class _CompiledRowWriter(_RowWriter):
+    """`_RowWriter` with the truth signals and the scalars in one numba call
+    (`loop_kernels.truth_into_row`, on the addresses of the plant's truth views and the row) and
+    the controller's four xy pairs in one copy (adjacent in the row): the same values."""
+
+    def __init__(self, *args: Any, pack: np.ndarray, settings: np.ndarray) -> None:
+        super().__init__(*args)
+        from nullspace_balance.scenarios.loop_kernels import truth_into_row
+
+        self.kernel, self.pack, self.settings = truth_into_row, pack, settings
+        i_xy = self.row.offset("x_d_xy_m")
+        self.v_xy = self.row.values[i_xy : i_xy + 8]  # x_d, x_d uncompensated, r0, u
+        warm_up(truth_into_row, pack, 0.0, 0.0, 0.0, 0.0)
+
+    def write(self, frame: SensorFrame, step: ControlStep) -> bool:
+        """`_RowWriter.write`'s values."""
+        values, deg, i_meas, i_est = self.row.values, _DEG_PER_RAD, self.i_meas, self.i_est
+        np.dot(self.R0, self.R_flange_T, out=self.rot_err)
+        robot = self.robot
+        fell = self.kernel(
+            self.pack, robot.data.time, float(self.mode_code(step.ik.mode)), step.step_time_us,
+            float(step.stopped),
+        )  # fmt: skip
+        bal = step.balance
+        tilt_measured = frame.tilt_rad
+        values[i_meas] = tilt_measured[0] * deg
+        values[i_meas + 1] = tilt_measured[1] * deg
+        values[i_est] = bal.state_alpha[0] * deg
+        values[i_est + 1] = bal.state_beta[0] * deg
+        np.concatenate(
+            (step.x_d_xy_m, bal.x_d_xy_m, self.controller.balance.r0_xy_m, bal.u_xy_m_s2),
+            out=self.v_xy,
+        )
+        self.v_q_cmd[:] = step.command.q_target_rad
+        robot.external_joint_torque_into(self.v_tau_ext)
+        return bool(fell)
+
+
+_XY_BLOCK = ("x_d_xy_m", "x_d_uncompensated_xy_m", "r0_xy_m", "u_xy_m_s2")
+
+
+def row_writer(
+    robot: SimulatedRobot,
+    controller: NullspaceBalanceController,
+    row: LogRow,
+    kernels: str,
+    p0: np.ndarray,
+    R0: np.ndarray,
+    fall_rad: float,
+) -> _RowWriter:
+    """The loop's row writer: compiled (`[performance] kernels`) where the truth views and the
+    row's layout allow it, else the numpy path."""
+    args = (robot, controller, row, p0, R0, fall_rad)
+    if not use_numba(kernels):
+        return _RowWriter(*args)
+    from nullspace_balance.scenarios import loop_kernels as k
+
+    views = robot.truth_views()
+    rod = views.rod_axis_world
+    contiguous = all(
+        v.flags.c_contiguous and v.dtype == np.float64
+        for v in (views.p_world_flange_m, views.p_world_elbow_m, views.q_rad)
+    )
+    i_xy = row.offset("x_d_xy_m")
+    adjacent = [row.offset(name) for name in _XY_BLOCK] == [i_xy, i_xy + 2, i_xy + 4, i_xy + 6]
+    if not (contiguous and adjacent and rod.dtype == np.float64 and rod.strides[0] % 8 == 0):
+        return _RowWriter(*args)
+    writer_settings = np.zeros(k.SETTINGS_SIZE)
+    writer_settings[k.F_Z0] = float(p0[2])
+    writer_settings[k.F_FALL_RAD] = fall_rad
+    writer_settings[k.F_DEG_PER_RAD] = _DEG_PER_RAD
+    pack = np.zeros(k.TRUTH_PACK_SIZE, dtype=np.int64)
+    entries = {
+        k.T_VALUES: row.values.ctypes.data,
+        k.T_ROD: rod.ctypes.data,
+        k.T_FLANGE: views.p_world_flange_m.ctypes.data,
+        k.T_ELBOW: views.p_world_elbow_m.ctypes.data,
+        k.T_Q: views.q_rad.ctypes.data,
+        k.T_SETTINGS: writer_settings.ctypes.data,
+        k.T_WIDTH: row.width,
+        k.T_N: views.q_rad.size,
+        k.T_I_T: row.offset("t_s"),
+        k.T_I_TILT: row.offset("tilt_true_deg"),
+        k.T_I_FLANGE: row.offset("p_world_flange_m"),
+        k.T_I_ORI: row.offset("orientation_error_deg"),
+        k.T_I_HEIGHT: row.offset("height_change_m"),
+        k.T_I_Q: row.offset("q_rad"),
+        k.T_I_MODE: row.offset("ik_mode"),
+        k.T_I_STEP_US: row.offset("step_time_us"),
+        k.T_I_ELBOW: row.offset("p_world_elbow_m"),
+        k.T_I_STOPPED: row.offset("stopped"),
+        k.T_ROD_STRIDE: rod.strides[0] // 8,
+    }
+    for i, value in entries.items():
+        pack[i] = value
+    writer = _CompiledRowWriter(*args, pack=pack, settings=writer_settings)
+    pack[k.T_ROT_ERR] = writer.rot_err.ctypes.data
+    return writer
+
+
 def run_closed_loop(
     request: RunRequest,
     *,
     stack: StackFactory = base_stack,
     events: EventHook | None = None,
-    extra_log: ExtraLog | None = None,
+    extra_log: ExtraLog | ExtraColumns | None = None,
     robot_wrapper: Callable[[SimulatedRobot], RobotInterface] | None = None,
 ) -> ClosedLoopResult:
     """Run the balancing loop for `request.duration_s` and log truth and controller signals.
@@ -111,26 +310,18 @@ def run_closed_loop(
     fallen_at: int | None = None
     # the per-step signals: one preallocated row, filled in place (no per-step dict or truth copy)
     n = robot.description.n_joints
-    row = LogRow(_signal_layout(n), capacity=n_cycles)
-    values, slot = row.values, row.slot
-    i_t, i_ori, i_height = slot("t_s"), slot("orientation_error_deg"), slot("height_change_m")
-    i_mode, i_step_us, i_stopped = slot("ik_mode"), slot("step_time_us"), slot("stopped")
-    i_tilt, i_meas, i_est = (
-        row.offset("tilt_true_deg"), row.offset("tilt_measured_deg"), row.offset("tilt_estimated_deg")
-    )  # fmt: skip
-    v_flange, v_q, v_q_cmd = row.view("p_world_flange_m"), row.view("q_rad"), row.view("q_cmd_rad")
-    v_x_d, v_x_d_unc = row.view("x_d_xy_m"), row.view("x_d_uncompensated_xy_m")
-    v_r0, v_u = row.view("r0_xy_m"), row.view("u_xy_m_s2")
-    v_elbow, v_tau_ext = row.view("p_world_elbow_m"), row.view("tau_ext_true_nm")
-    views = robot.truth_views()
-    rod_axis, R_world_flange = views.rod_axis_world, views.R_world_flange
-    p_flange, q_true, p_elbow = views.p_world_flange_m, views.q_rad, views.p_world_elbow_m
-    z0 = float(p0[2])
-    # R0 @ R_world_flange.T through np.dot into a buffer: the same BLAS call as the matmul, and the
-    # trace as np.trace adds the diagonal ((d0 + d1) + d2), without two temporaries per step
-    R_flange_T, rot_err = R_world_flange.T, np.empty((3, 3))
-    deg = _DEG_PER_RAD
-    mode_codes: dict[object, int] = {}
+    layout = _signal_layout(n)
+    columns = extra_log if isinstance(extra_log, ExtraColumns) else None
+    extra_dict = None if columns is not None else extra_log
+    if columns is not None:
+        clash = sorted(layout.keys() & columns.layout.keys())
+        if clash:
+            raise LogFormatError(f"extra log columns {clash} are the loop's own signals")
+        layout.update(columns.layout)
+    row = LogRow(layout, capacity=n_cycles)
+    write_extra = None if columns is None else columns.bind(row)
+    writer = row_writer(robot, controller, row, config.performance.kernels, p0, R0, fall_rad)
+    write_row = writer.write
     wall0 = time.perf_counter()
     simulation_error: str | None = None
     video = request.video  # None: no cost in the loop but this check
@@ -150,46 +341,15 @@ def run_closed_loop(
                 except SimulationError as exc:  # keep what was logged, say why it ended
                     simulation_error = str(exc)
                     break
-                # = truth().tilt_rad (pendulum.tilt.tilt_from_axis on the rod's axis), on floats
-                x, y, z = rod_axis.tolist()
-                norm = math.sqrt(x * x + y * y + z * z)
-                alpha, beta = math.atan2(-y, z), math.asin(max(-1.0, min(1.0, x / norm)))
-                np.dot(R0, R_flange_T, out=rot_err)
-                trace = rot_err[0, 0] + rot_err[1, 1] + rot_err[2, 2]
-                angle = math.acos(max(-1.0, min(1.0, (trace - 1.0) / 2.0)))
-                bal = step.balance
-                tilt_measured = frame.tilt_rad
-                values[i_t] = robot.time_s
-                values[i_tilt] = alpha * deg  # = np.degrees
-                values[i_tilt + 1] = beta * deg
-                values[i_meas] = tilt_measured[0] * deg
-                values[i_meas + 1] = tilt_measured[1] * deg
-                values[i_est] = bal.state_alpha[0] * deg
-                values[i_est + 1] = bal.state_beta[0] * deg
-                v_flange[:] = p_flange
-                v_x_d[:] = step.x_d_xy_m
-                v_x_d_unc[:] = bal.x_d_xy_m
-                v_r0[:] = controller.balance.r0_xy_m
-                v_u[:] = bal.u_xy_m_s2
-                values[i_ori] = math.degrees(angle)
-                values[i_height] = p_flange[2] - z0
-                v_q[:] = q_true
-                v_q_cmd[:] = step.command.q_target_rad
-                mode = step.ik.mode
-                code = mode_codes.get(mode)
-                if code is None:  # once per mode: Enum.name is slow
-                    code = mode_codes[mode] = _MODE_CODE[mode.name.lower()]
-                values[i_mode] = code
-                values[i_step_us] = step.step_time_us
-                v_elbow[:] = p_elbow
-                robot.external_joint_torque_into(v_tau_ext)
-                values[i_stopped] = float(step.stopped)
+                fell = write_row(frame, step)
+                if write_extra is not None:
+                    write_extra(robot, controller, frame, step)
                 log.append_row(
-                    row, None if extra_log is None else extra_log(robot, controller, frame, step)
+                    row, None if extra_dict is None else extra_dict(robot, controller, frame, step)
                 )
                 if video is not None:
                     video.observe(robot, robot.truth(), T)
-                if fallen_at is None and (abs(alpha) > fall_rad or abs(beta) > fall_rad):
+                if fallen_at is None and fell:
                     fallen_at = k
                 if fallen_at is not None and k - fallen_at > stop_after_fall:
                     break

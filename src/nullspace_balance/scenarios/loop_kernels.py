@@ -1,0 +1,80 @@
+# mypy: disable-error-code="call-arg"
+"""numba kernel of the closed loop's per-step truth signals (`[performance] kernels`): what
+`scenarios.closed_loop`'s numpy path computes from the plant's truth views and writes into its
+`LogRow`, in one call on the addresses of one int64 pack (the views live in the plant's MjData,
+which outlives the loop).
+
+The numpy path's operations in the same order on the same floats (`math.sqrt` / `atan2` / `asin`
+/ `acos` are libm's, the products and sums IEEE's): bit for bit the same values. The rotation
+error's matrix product stays numpy's (BLAS) in the caller; its trace is taken here. Imported only
+when the kernels are selected (it imports numba).
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+from nullspace_balance.kernels import jit
+from nullspace_balance.native import calls  # (a module: its helpers are no kernels here)
+
+# `truth_into_row`'s int64 pack (`closed_loop._CompiledRowWriter`): addresses, then row offsets
+T_VALUES, T_ROD, T_FLANGE, T_ELBOW, T_Q, T_ROT_ERR, T_SETTINGS = range(7)
+T_WIDTH, T_N, T_I_T, T_I_TILT, T_I_FLANGE, T_I_ORI, T_I_HEIGHT, T_I_Q = range(7, 15)
+T_I_MODE, T_I_STEP_US, T_I_ELBOW, T_I_STOPPED, T_ROD_STRIDE = range(15, 20)
+TRUTH_PACK_SIZE = 20
+# its float64 settings (the pack's T_SETTINGS): the flange's start height, the fall threshold
+F_Z0, F_FALL_RAD, F_DEG_PER_RAD = range(3)
+SETTINGS_SIZE = 3
+
+
+@jit
+def truth_into_row(
+    pack: np.ndarray, t_s: float, mode_code: float, step_time_us: float, stopped: float
+) -> bool:
+    """The row's truth signals and scalars, as `closed_loop._RowWriter.write` computes them:
+    t; the rod's tilt from its axis (`pendulum.tilt.tilt_from_axis`: alpha = atan2(-y, z), beta =
+    asin(clip(x / |axis|))) in degrees; the flange position; the orientation error acos(clip((tr(R0
+    R^T) - 1) / 2)) in degrees from the product the caller wrote; the height change; the joint
+    positions; the IK mode code; the step time; the elbow position; the stop flag. Returns whether
+    |alpha| or |beta| exceeds the fall threshold."""
+    width, n = pack[T_WIDTH], pack[T_N]
+    values = calls.float_array(pack[T_VALUES], width)
+    settings = calls.float_array(pack[T_SETTINGS], SETTINGS_SIZE)
+    deg = settings[F_DEG_PER_RAD]
+    stride = pack[T_ROD_STRIDE]
+    rod = calls.float_array(pack[T_ROD], 2 * stride + 1)
+    x, y, z = rod[0], rod[stride], rod[2 * stride]
+    norm = math.sqrt(x * x + y * y + z * z)
+    ratio = x / norm
+    # max(-1.0, min(1.0, ratio)) as Python's min / max pick
+    clipped = ratio if ratio < 1.0 else 1.0
+    clipped = clipped if clipped > -1.0 else -1.0
+    alpha, beta = math.atan2(-y, z), math.asin(clipped)
+    rot = calls.float_array(pack[T_ROT_ERR], 9)
+    trace = rot[0] + rot[4] + rot[8]
+    cosine = (trace - 1.0) / 2.0
+    cosine = cosine if cosine < 1.0 else 1.0
+    cosine = cosine if cosine > -1.0 else -1.0
+    angle = math.acos(cosine)
+    flange = calls.float_array(pack[T_FLANGE], 3)
+    elbow = calls.float_array(pack[T_ELBOW], 3)
+    q = calls.float_array(pack[T_Q], n)
+    values[pack[T_I_T]] = t_s
+    i_tilt = pack[T_I_TILT]
+    values[i_tilt] = alpha * deg
+    values[i_tilt + 1] = beta * deg
+    i_flange, i_elbow, i_q = pack[T_I_FLANGE], pack[T_I_ELBOW], pack[T_I_Q]
+    for i in range(3):
+        values[i_flange + i] = flange[i]
+        values[i_elbow + i] = elbow[i]
+    values[pack[T_I_ORI]] = angle * deg
+    values[pack[T_I_HEIGHT]] = flange[2] - settings[F_Z0]
+    for i in range(n):
+        values[i_q + i] = q[i]
+    values[pack[T_I_MODE]] = mode_code
+    values[pack[T_I_STEP_US]] = step_time_us
+    values[pack[T_I_STOPPED]] = stopped
+    fall = settings[F_FALL_RAD]
+    return abs(alpha) > fall or abs(beta) > fall
