@@ -11,7 +11,7 @@ x in the plane, horizontal; y its normal; z in the plane, up.
 from __future__ import annotations
 
 import math
-from collections.abc import Callable
+from collections.abc import Callable, Iterable
 from dataclasses import dataclass
 from typing import Any
 
@@ -23,6 +23,7 @@ from nullspace_balance.controller.stack import StackRequest
 from nullspace_balance.devices.base import ScriptedDevice
 from nullspace_balance.errors import ScenarioTooShortError
 from nullspace_balance.ik.distance import MinimumGeomDistance
+from nullspace_balance.log import LogRow
 from nullspace_balance.plots.balancing import tilt_figure
 from nullspace_balance.plots.interaction import (
     avoidance_figure,
@@ -34,6 +35,7 @@ from nullspace_balance.scenarios.arm_plane import ArmPlane, arm_plane
 from nullspace_balance.scenarios.base import RunRequest, Scenario, ScenarioResult
 from nullspace_balance.scenarios.closed_loop import (
     ClosedLoopResult,
+    ExtraColumns,
     balancing_metrics,
     run_closed_loop,
 )
@@ -56,6 +58,7 @@ OBSTACLE_START_OFFSET_M = np.array([0.05, 0.45, 0.05])
 OBSTACLE_STOP_OFFSET_M = np.array([0.05, 0.06, 0.05])
 OBSTACLE_APPROACH = (2.0, 7.0)  # start, end of the approach [s] (slow: the paper assumes it)
 OBSTACLE_LEAVE = (9.0, 11.0)
+TRACKER_PERIOD_S = 0.01  # the scripted tracker publishes every 10 ms
 
 
 def _smooth_leg_velocity(t_s: float, legs: tuple[tuple[float, float, float], ...]) -> float:
@@ -100,22 +103,44 @@ def _obstacle_at(s_in: float, s_out: float, plane: ArmPlane) -> np.ndarray:
     return plane.p_world_elbow_m + plane.to_world(np.array(offset))
 
 
-def _obstacle_script(plane: ArmPlane) -> Callable[[float], np.ndarray]:
-    """`obstacle_position(t, plane)`, computed again only when its ramps have moved (it is
-    constant before, between and after them): the same values, read-only."""
-    last: list[tuple[float, float, np.ndarray]] = []
+def _obstacle_script(
+    plane: ArmPlane, times_s: Iterable[float] = ()
+) -> Callable[[float], np.ndarray]:
+    """`obstacle_position(t, plane)` (read-only), computed beforehand at `times_s` (the closed
+    loop's event times and the tracker's sample times: a scripted trajectory is known before the
+    run), else when called; one array per value of the ramps (it is constant before, between and
+    after them). The same values either way: `_obstacle_at` of the same ramps."""
+    by_ramps: dict[tuple[float, float], np.ndarray] = {}
+    table: dict[float, np.ndarray] = {}
 
-    def position(t_s: float) -> np.ndarray:
-        s_in = _smooth_step(t_s, *OBSTACLE_APPROACH)
-        s_out = _smooth_step(t_s, *OBSTACLE_LEAVE)
-        if last and last[0][0] == s_in and last[0][1] == s_out:
-            return last[0][2]
-        value = _obstacle_at(s_in, s_out, plane)  # = obstacle_position(t_s, plane)
-        value.setflags(write=False)
-        last[:] = [(s_in, s_out, value)]
+    def evaluate(t_s: float) -> np.ndarray:
+        ramps = (_smooth_step(t_s, *OBSTACLE_APPROACH), _smooth_step(t_s, *OBSTACLE_LEAVE))
+        value = by_ramps.get(ramps)
+        if value is None:
+            value = _obstacle_at(*ramps, plane)  # = obstacle_position(t_s, plane)
+            value.setflags(write=False)
         return value
 
+    for t_s in times_s:
+        value = table[t_s] = evaluate(t_s)
+        by_ramps[(_smooth_step(t_s, *OBSTACLE_APPROACH), _smooth_step(t_s, *OBSTACLE_LEAVE))] = value
+    lookup = table.get
+
+    def position(t_s: float) -> np.ndarray:
+        value = lookup(t_s)
+        return evaluate(t_s) if value is None else value
+
     return position
+
+
+def _script_times_s(duration_s: float, sample_time_s: float, device_period_s: float) -> list[float]:
+    """The times the closed loop calls its events at (k T, k < its cycle count) and the sample
+    times of a device publishing every `device_period_s` from 0 (`ScriptedDevice.latest`'s
+    0 + k period) over the run."""
+    n_cycles = round(duration_s / sample_time_s)
+    n_samples = math.floor(duration_s / device_period_s) + 2
+    events = [k * sample_time_s for k in range(n_cycles)]
+    return events + [float(0.0 + k * device_period_s) for k in range(n_samples)]
 
 
 def _last_sample(signal: Callable[[float], np.ndarray]) -> Callable[[float], np.ndarray]:
@@ -154,8 +179,15 @@ def run_plan(request: RunRequest, plan: InteractionPlan) -> ClosedLoopResult:
     teach = ScriptedDevice(
         "teach_device", _last_sample(lambda t: teach_twist(t, plane)), period_s=0.01, start_s=0.0
     )
-    obstacle = _obstacle_script(plane)
-    tracker = ScriptedDevice("tracker", _last_sample(obstacle), period_s=0.01, start_s=0.0)
+    times = (
+        _script_times_s(request.duration_s, config.control.sample_time_s, TRACKER_PERIOD_S)
+        if plan.avoid_obstacle_moves or plan.avoid_subtask
+        else ()
+    )
+    obstacle = _obstacle_script(plane, times)
+    tracker = ScriptedDevice(
+        "tracker", _last_sample(obstacle), period_s=TRACKER_PERIOD_S, start_s=0.0
+    )
     # the controller estimates with `interaction.touch_estimator`; the other kind runs beside it on
     # the same frames, for the comparison of both with the truth
     other_kind = "inverse_dynamics" if c.touch_estimator == "momentum" else "momentum"
@@ -192,18 +224,29 @@ def run_plan(request: RunRequest, plan: InteractionPlan) -> ClosedLoopResult:
         if plan.avoid_obstacle_moves:
             robot.set_obstacle_position(obstacle(t_s))
 
-    def extra(
-        robot: SimulatedRobot,
-        controller: NullspaceBalanceController,
-        frame: SensorFrame,
-        step: ControlStep,
-    ) -> dict[str, Any]:
-        return {
-            "obstacle_distance_m": true_distance[0](),  # = true_obstacle_distance_m(robot)
-            f"tau_ext_{c.touch_estimator}_nm": step.tau_ext_nm,
-            f"tau_ext_{other_kind}_nm": shadow.update(frame),
-        }
+    # the extra signals, written in place into the loop's row (`ExtraColumns`): the true
+    # obstacle distance (= true_obstacle_distance_m(robot)), the controller's estimate, the other
+    names = ("obstacle_distance_m", f"tau_ext_{c.touch_estimator}_nm", f"tau_ext_{other_kind}_nm")
+    n = int(np.shape(shadow.estimate_nm)[0])
 
+    def bind(row: LogRow) -> Callable[..., None]:
+        values, i_distance = row.values, row.offset(names[0])
+        v_estimate, v_shadow = row.view(names[1]), row.view(names[2])
+        distance, update = true_distance[0], shadow.update
+
+        def write(
+            robot: SimulatedRobot,
+            controller: NullspaceBalanceController,
+            frame: SensorFrame,
+            step: ControlStep,
+        ) -> None:
+            values[i_distance] = distance()
+            v_estimate[:] = step.tau_ext_nm
+            v_shadow[:] = update(frame)
+
+        return write
+
+    extra = ExtraColumns({names[0]: 1, names[1]: n, names[2]: n}, bind)
     return run_closed_loop(request, stack=stack, events=events, extra_log=extra)
 
 

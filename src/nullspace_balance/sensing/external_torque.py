@@ -264,14 +264,20 @@ class InverseDynamicsEstimator:
         # arm addresses: the update's step in one call
         # (`sensing.inverse_kernels.inverse_dynamics_step`)
         self._step_kernel: Any = None
+        self._rest_step_kernel: Any = None
         self._coeffs = np.array(self._acc_lp.coefficients)
         self._pack = np.zeros(0, dtype=np.int64)
         if use_numba(kernels):
             self._pack = self._fused_pack()
             if self._pack.size:
-                from nullspace_balance.sensing.inverse_kernels import inverse_dynamics_step
+                from nullspace_balance.sensing.inverse_kernels import (
+                    inverse_dynamics_step,
+                    inverse_rest_step,
+                )
 
                 self._step_kernel = inverse_dynamics_step
+                # `compiled_update_with_rest_offset`'s (warmed up by the RestOffsetEstimator)
+                self._rest_step_kernel = inverse_rest_step
                 v = self._estimate
                 warm_up(inverse_dynamics_step, v, v, v, self._pack, sample_time_s)
 
@@ -319,6 +325,43 @@ class InverseDynamicsEstimator:
     def estimate_nm(self) -> np.ndarray:
         """The last tau_ext [Nm] (a copy)."""
         return self._estimate.copy()
+
+    def warm_up_with_rest_offset(self, rest_pack: np.ndarray) -> None:
+        """Load `compiled_update_with_rest_offset`'s kernel (`inverse_kernels.inverse_rest_step`)
+        for a `RestOffsetEstimator`'s pack (called by it at its construction)."""
+        v = self._estimate
+        warm_up(self._rest_step_kernel, v, v, v, self._pack, self._T, rest_pack)
+
+    def compiled_update_with_rest_offset(self, frame: SensorFrame, rest_pack: np.ndarray) -> int:
+        """`update(frame)` with its raw estimate passed on to the rest offset's compiled step in
+        the same call (`sensing.inverse_kernels.inverse_rest_step`; `rest_pack`:
+        `RestOffsetEstimator`'s, whose raw array receives the estimate). Returns the rest step's
+        status (`REST_*`), or -1 when the compiled step cannot take the frame (nothing done: call
+        `update`)."""
+        if self._step_kernel is None or not self._started:
+            return -1
+        q, qd, tau, t = frame.q_rad, frame.qd_rad_s, frame.tau_sensed_nm, frame.t_s
+        if not (
+            type(q) is np.ndarray
+            and type(qd) is np.ndarray
+            and type(tau) is np.ndarray
+            and q.dtype == qd.dtype == tau.dtype == np.float64
+            and q.ndim == qd.ndim == tau.ndim == 1
+            and math.isfinite(t)
+        ):
+            return -1
+        dt = t - self._t_prev
+        if not (dt > 0.0):
+            dt = self._T
+        status = self._rest_step_kernel(q, qd, tau, self._pack, dt, rest_pack)
+        estimator = status >> 2
+        if estimator == 0:  # STEP_DONE
+            self._t_prev = t
+        elif estimator == 1:  # STEP_NOT_FINITE: the estimate held
+            self.rejected_frames += 1
+        else:  # STEP_GENERAL: nothing touched
+            return -1
+        return status & 3
 
     def reset(self, frame: SensorFrame) -> None:
         """Filters at steady state for the arm at rest in `frame`: estimate tau_sens - g(q)."""

@@ -1,6 +1,7 @@
 # mypy: disable-error-code="call-arg"
-"""numba kernel of the inverse-dynamics estimator's update (`InverseDynamicsEstimator`,
-`[performance] kernels`): its step in one call, mj_inverse called by address (`native`).
+"""numba kernels of the inverse-dynamics estimator's update (`InverseDynamicsEstimator`,
+`[performance] kernels`): its step in one call, mj_inverse called by address (`native`); and
+that step with the rest offset's (`RestOffsetEstimator`) in one call (`inverse_rest_step`).
 
 The numpy path's operations entry by entry in the same order (bit for bit the same values). Its
 own module (not `sensing.kernels`): imported and loaded only where that estimator is constructed.
@@ -12,7 +13,15 @@ import numpy as np
 
 from nullspace_balance.kernels import jit
 from nullspace_balance.native import calls  # (a module: its helpers are no kernels here)
-from nullspace_balance.sensing.kernels import STEP_DONE, STEP_GENERAL, STEP_NOT_FINITE
+from nullspace_balance.sensing.kernels import (
+    R_N,
+    R_RAW,
+    REST_GENERAL,
+    STEP_DONE,
+    STEP_GENERAL,
+    STEP_NOT_FINITE,
+    rest_offset_step,
+)
 
 # `inverse_dynamics_step`'s int64 pack (`InverseDynamicsEstimator._pack`)
 I_MODEL, I_DATA, I_QPOS, I_QVEL, I_QACC, I_INVERSE_OUT, I_BIAS, I_PASSIVE = range(8)
@@ -78,3 +87,30 @@ def inverse_dynamics_step(
         estimate[i] = y - (tau_nom[i] - b)
         bias_prev[i] = b
     return STEP_DONE
+
+
+@jit
+def inverse_rest_step(
+    q: np.ndarray,
+    qd: np.ndarray,
+    tau: np.ndarray,
+    pack: np.ndarray,
+    dt: float,
+    rest_pack: np.ndarray,
+) -> int:
+    """`inverse_dynamics_step`, then (unless it returned STEP_GENERAL) `rest_offset_step` on its
+    raw estimate (copied into the rest pack's raw array; also when the frame was rejected and the
+    estimate held): what `RestOffsetEstimator.update` does around `InverseDynamicsEstimator.update`,
+    in one call (as `sensing.kernels.momentum_rest_step` for the momentum observer). Returns
+    4 * estimator status + rest status (4 * STEP_GENERAL alone: nothing touched)."""
+    status = inverse_dynamics_step(q, qd, tau, pack, dt)
+    if status == STEP_GENERAL:
+        return 4 * STEP_GENERAL
+    n = pack[I_N]
+    estimate = calls.float_array(pack[I_ESTIMATE], n)
+    raw = calls.float_array(rest_pack[R_RAW], rest_pack[R_N])
+    if raw.shape[0] != n:
+        return 4 * status + REST_GENERAL
+    for i in range(n):
+        raw[i] = estimate[i]
+    return 4 * status + rest_offset_step(raw, q, qd, rest_pack)

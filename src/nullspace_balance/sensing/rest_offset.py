@@ -171,8 +171,12 @@ class RestOffsetEstimator:
             fused = getattr(inner, "compiled_update_with_rest_offset", None)
             if fused is not None and getattr(inner, "_step_kernel", None) is not None:
                 self._fused = fused
-                inner_pack = inner._pack  # type: ignore[attr-defined]
-                warm_up(k.momentum_rest_step, v, v, v, inner_pack, self._T, self._T, pack)
+                warm_inner = getattr(inner, "warm_up_with_rest_offset", None)
+                if warm_inner is not None:  # the inverse-dynamics estimator's fused kernel
+                    warm_inner(pack)
+                else:  # the momentum observer's (`sensing.kernels.momentum_rest_step`)
+                    inner_pack = inner._pack  # type: ignore[attr-defined]
+                    warm_up(k.momentum_rest_step, v, v, v, inner_pack, self._T, self._T, pack)
 
     @property
     def _provisional(self) -> bool:
@@ -261,7 +265,7 @@ class RestOffsetEstimator:
             and self._has_learned_pose
             and self._startup_count >= self._window_frames
         ):
-            # the wrapped observer's compiled step and this one's in one call
+            # the wrapped estimator's compiled step and this one's in one call
             status = fused(frame, self._pack)
             if status == 0:  # REST_DONE: raw - offset in `_estimate`
                 return self._estimate.copy()

@@ -89,6 +89,8 @@ class SimulatedRobot:
         self.data = mujoco.MjData(self.model)
         # views of the warning counters (indexing d.warning each cycle costs ~70 us)
         self._warnings = [self.data.warning[i] for i in range(len(self.data.warning))]
+        # views of the obstacles' mocap positions (`set_obstacle_position`: no per-call indexing)
+        self._obstacle_rows = tuple(self.data.mocap_pos[int(i)] for i in self._ix.obstacle_mocaps)
         self._rng = np.random.default_rng(seed)
         self._noise = SensorNoise.from_config(config.sensors, config.sim.timestep_s)
         self._tilt_sensor = TiltSensor(self._noise, self._rng)
@@ -376,7 +378,7 @@ class SimulatedRobot:
 
     def set_obstacle_position(self, p_world_m: np.ndarray, which: int = 0) -> None:
         """Move mocap obstacle `which` (0-2); a position tracker would report this pose."""
-        self.data.mocap_pos[self._ix.obstacle_mocaps[which]] = p_world_m
+        self._obstacle_rows[which][:] = p_world_m  # = data.mocap_pos[obstacle_mocaps[which]]
 
     def truth_views(self) -> TruthViews:
         """Views of the state `truth` copies (the same values, no copies)."""
