@@ -43,3 +43,7 @@ def test_closed_loop_adds_no_kernel_specialisation() -> None:
     assert len(result.log) == 50
     after = {name: list(d.signatures) for name, d in _dispatchers().items()}  # type: ignore[attr-defined]
     assert after == before
+    # the loop's own kernel, loaded by the loop before its first step: that one specialisation
+    from nullspace_balance.scenarios.loop_kernels import truth_into_row
+
+    assert len(truth_into_row.signatures) == 1

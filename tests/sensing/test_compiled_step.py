@@ -332,3 +332,43 @@ def test_inverse_dynamics_kernel_is_loaded_by_its_owner(nominal: mujoco.MjModel)
 
     _inverse_dynamics(nominal, "numba")
     assert inverse_dynamics_step.signatures
+
+
+def test_inverse_dynamics_and_rest_offset_in_one_call(
+    nominal: mujoco.MjModel, rest_frames: list[SensorFrame]
+) -> None:
+    """`inverse_kernels.inverse_rest_step` (one call) = the two compiled steps one after the other
+    = the numpy path, bit for bit (entry-wise arithmetic and mj_inverse on the same data); the same
+    offsets learned and frames rejected; the fused call runs (and falls back on list frames)."""
+    from nullspace_balance.sensing.rest_offset import RestOffsetEstimator, RestOffsetSettings
+
+    settings = RestOffsetSettings(window_s=0.3, speed_rad_s=0.05, relearn_rad=0.05)
+
+    def make(kernels: str) -> RestOffsetEstimator:
+        return RestOffsetEstimator(
+            _inverse_dynamics(nominal, kernels), settings, 0.006, kernels=kernels
+        )
+
+    fused, separate, numpy_path = make("numba"), make("numba"), make("python")
+    assert fused._fused is not None and numpy_path._fused is None
+    separate._fused = None
+    statuses: list[int] = []
+    call = fused._fused
+
+    def counted(frame: SensorFrame, pack: np.ndarray) -> int:
+        statuses.append(call(frame, pack))
+        return statuses[-1]
+
+    fused._fused = counted
+    runs = []
+    for est in (fused, separate, numpy_path):
+        est.reset(rest_frames[0])
+        runs.append(np.array([est.update(f) for f in rest_frames[1:]]))
+    assert statuses.count(0) > 300 and statuses.count(1) >= 1 and statuses.count(-1) >= 15
+    assert np.max(np.abs(runs[2])) > 1.0  # the push
+    assert np.array_equal(runs[0], runs[1])
+    assert np.array_equal(runs[0], runs[2])
+    assert fused.learned_count == separate.learned_count == numpy_path.learned_count >= 3
+    assert fused.rejected_frames == separate.rejected_frames == numpy_path.rejected_frames == 4
+    assert np.array_equal(fused.offset_nm, numpy_path.offset_nm)
+    assert np.array_equal(fused.inner.estimate_nm, numpy_path.inner.estimate_nm)

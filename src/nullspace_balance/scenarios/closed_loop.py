@@ -184,16 +184,14 @@ class _RowWriter:
 
 class _CompiledRowWriter(_RowWriter):
     """`_RowWriter` with the truth signals and the scalars in one numba call
-    (`loop_kernels.truth_into_row`, on the addresses of the plant's truth views and the row) and
-    the controller's four xy pairs in one copy (adjacent in the row): the same values."""
+    (`loop_kernels.truth_into_row`, on the addresses of the plant's truth views and the row); the
+    controller's arrays (new per step) copied as before: the same values."""
 
     def __init__(self, *args: Any, pack: np.ndarray, settings: np.ndarray) -> None:
         super().__init__(*args)
         from nullspace_balance.scenarios.loop_kernels import truth_into_row
 
         self.kernel, self.pack, self.settings = truth_into_row, pack, settings
-        i_xy = self.row.offset("x_d_xy_m")
-        self.v_xy = self.row.values[i_xy : i_xy + 8]  # x_d, x_d uncompensated, r0, u
         warm_up(truth_into_row, pack, 0.0, 0.0, 0.0, 0.0)
 
     def write(self, frame: SensorFrame, step: ControlStep) -> bool:
@@ -211,16 +209,13 @@ class _CompiledRowWriter(_RowWriter):
         values[i_meas + 1] = tilt_measured[1] * deg
         values[i_est] = bal.state_alpha[0] * deg
         values[i_est + 1] = bal.state_beta[0] * deg
-        np.concatenate(
-            (step.x_d_xy_m, bal.x_d_xy_m, self.controller.balance.r0_xy_m, bal.u_xy_m_s2),
-            out=self.v_xy,
-        )
+        self.v_x_d[:] = step.x_d_xy_m
+        self.v_x_d_unc[:] = bal.x_d_xy_m
+        self.v_r0[:] = self.controller.balance.r0_xy_m
+        self.v_u[:] = bal.u_xy_m_s2
         self.v_q_cmd[:] = step.command.q_target_rad
         robot.external_joint_torque_into(self.v_tau_ext)
         return bool(fell)
-
-
-_XY_BLOCK = ("x_d_xy_m", "x_d_uncompensated_xy_m", "r0_xy_m", "u_xy_m_s2")
 
 
 def row_writer(
@@ -232,8 +227,8 @@ def row_writer(
     R0: np.ndarray,
     fall_rad: float,
 ) -> _RowWriter:
-    """The loop's row writer: compiled (`[performance] kernels`) where the truth views and the
-    row's layout allow it, else the numpy path."""
+    """The loop's row writer: compiled (`[performance] kernels`) where the truth views allow it
+    (float64, contiguous but the rod axis' column), else the numpy path."""
     args = (robot, controller, row, p0, R0, fall_rad)
     if not use_numba(kernels):
         return _RowWriter(*args)
@@ -245,9 +240,7 @@ def row_writer(
         v.flags.c_contiguous and v.dtype == np.float64
         for v in (views.p_world_flange_m, views.p_world_elbow_m, views.q_rad)
     )
-    i_xy = row.offset("x_d_xy_m")
-    adjacent = [row.offset(name) for name in _XY_BLOCK] == [i_xy, i_xy + 2, i_xy + 4, i_xy + 6]
-    if not (contiguous and adjacent and rod.dtype == np.float64 and rod.strides[0] % 8 == 0):
+    if not (contiguous and rod.dtype == np.float64 and rod.strides[0] % 8 == 0):
         return _RowWriter(*args)
     writer_settings = np.zeros(k.SETTINGS_SIZE)
     writer_settings[k.F_Z0] = float(p0[2])
@@ -312,7 +305,7 @@ def run_closed_loop(
     n = robot.description.n_joints
     layout = _signal_layout(n)
     columns = extra_log if isinstance(extra_log, ExtraColumns) else None
-    extra_dict = None if columns is not None else extra_log
+    extra_dict: ExtraLog | None = None if isinstance(extra_log, ExtraColumns) else extra_log
     if columns is not None:
         clash = sorted(layout.keys() & columns.layout.keys())
         if clash:

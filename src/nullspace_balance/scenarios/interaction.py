@@ -113,17 +113,18 @@ def _obstacle_script(
     by_ramps: dict[tuple[float, float], np.ndarray] = {}
     table: dict[float, np.ndarray] = {}
 
-    def evaluate(t_s: float) -> np.ndarray:
+    def evaluate(t_s: float, keep: bool = False) -> np.ndarray:
         ramps = (_smooth_step(t_s, *OBSTACLE_APPROACH), _smooth_step(t_s, *OBSTACLE_LEAVE))
         value = by_ramps.get(ramps)
         if value is None:
             value = _obstacle_at(*ramps, plane)  # = obstacle_position(t_s, plane)
             value.setflags(write=False)
+            if keep:
+                by_ramps[ramps] = value
         return value
 
     for t_s in times_s:
-        value = table[t_s] = evaluate(t_s)
-        by_ramps[(_smooth_step(t_s, *OBSTACLE_APPROACH), _smooth_step(t_s, *OBSTACLE_LEAVE))] = value
+        table[t_s] = evaluate(t_s, keep=True)
     lookup = table.get
 
     def position(t_s: float) -> np.ndarray:
