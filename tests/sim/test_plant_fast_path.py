@@ -320,3 +320,42 @@ def test_inverse_without_sensors_equals_mj_inverse_bitwise() -> None:
         limits += a.nl > 0
         contacts += a.ncon > 0
     assert limits > 100 and contacts > 100
+
+
+def test_compiled_external_torque_runs_and_equals_numpy_path_bitwise() -> None:
+    """`external_joint_torque_into` through `kernels.external_joint_torque` (with the compiled
+    cycle's wrenches) = `_external_joint_torque` (numpy, the bindings' mj_applyFT), bit for bit:
+    a push, a force at the rod's tip, an outside wrench; the kernel ran (`_cycle_trace` compares
+    it with the python plant as well)."""
+    import dataclasses
+
+    from nullspace_balance.sim.kernels import matvec3_matches_numpy
+
+    if not matvec3_matches_numpy():
+        pytest.skip("the kernels' wrenches differ from numpy's here: the numpy path runs")
+    robot = _numba_robot([], seed=3)
+    calls = [0]
+    nc = robot._native
+    assert nc is not None
+    kernel = nc.external_torque
+
+    def counted(pack, forces, out):  # type: ignore[no-untyped-def]
+        calls[0] += 1
+        kernel(pack, forces, out)
+
+    robot._native = dataclasses.replace(nc, external_torque=counted)
+    q0 = robot.truth().q_rad
+    tip = np.array([0.0, 0.0, robot.rod_length_m])
+    robot.apply_force("push", robot.spec.push_body, np.array([0.0, 25.0, -5.0]),
+                      robot.spec.push_point_m)  # fmt: skip
+    for c in range(30):
+        if c == 10:
+            robot.apply_force("knock", "pendulum_rod", np.array([0.4, -0.3, 0.0]), tip)
+        if c == 20:
+            robot.data.xfrc_applied[robot.model.body(robot.spec.push_body).id, 3:] = [0, 0.5, 0]
+        robot.write(JointCommand(q0 + 0.04 * np.sin(0.07 * c) * np.ones(7)))
+        robot.wait_for_next_cycle()
+        out = robot.external_joint_torque_into(np.zeros(7))
+        assert np.array_equal(out.view(np.int64), robot._external_joint_torque().view(np.int64))
+        assert np.any(out != 0.0)
+    assert calls[0] == 30

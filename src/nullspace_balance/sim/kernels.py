@@ -399,3 +399,40 @@ def write_target(a: np.ndarray, q: np.ndarray, start: np.ndarray, end: np.ndarra
         diff[i] = end[i] - start[i]
         qd_d[i] = diff[i] / period
     return True
+
+
+# `external_joint_torque`'s int64 pack (`_NativeCycle.torque_pack`): mjModel* / mjData*,
+# mj_applyFT, the addresses of the plant's wrench buffers and mjData's body frames, sizes
+(
+    E_M, E_D, E_APPLY_FT, E_OUTSIDE_XFRC, E_XPOS, E_XMAT, E_XIPOS, E_WRENCH, E_QFRC,
+    E_NBODY, E_NV, E_DOF0, E_N, E_SIZE,
+) = range(14)  # fmt: skip
+
+
+@jit
+def external_joint_torque(e: np.ndarray, forces: np.ndarray, out: np.ndarray) -> None:
+    """`SimulatedRobot._external_joint_torque` into `out` (n,): qfrc zeroed; the total wrenches
+    (`cycle_parts.total_wrenches`: the outside wrench plus the scripted `forces`, as
+    `_total_wrenches`); mj_applyFT at the COM of every body whose wrench has a nonzero (or NaN)
+    entry, ascending (as np.nonzero(np.any(wrenches != 0, axis=1))); the arm's dofs of qfrc."""
+    nbody, nv, n, dof0 = e[E_NBODY], e[E_NV], e[E_N], e[E_DOF0]
+    outside = calls.float_array(e[E_OUTSIDE_XFRC], 6 * nbody)
+    xpos, xipos = calls.float_array(e[E_XPOS], 3 * nbody), calls.float_array(e[E_XIPOS], 3 * nbody)
+    xmat = calls.float_array(e[E_XMAT], 9 * nbody)
+    wrench = calls.float_array(e[E_WRENCH], 6 * nbody)
+    qfrc = calls.float_array(e[E_QFRC], nv)
+    for i in range(nv):
+        qfrc[i] = 0.0
+    parts.total_wrenches(forces, outside, xpos, xmat, xipos, wrench)
+    m, d, apply_ft = e[E_M], e[E_D], e[E_APPLY_FT]
+    w0, xi0, q0 = e[E_WRENCH], e[E_XIPOS], e[E_QFRC]
+    for b in range(nbody):
+        nonzero = False
+        for j in range(6):
+            if wrench[6 * b + j] != 0.0:
+                nonzero = True
+        if nonzero:
+            force, torque, point = w0 + 48 * b, w0 + 48 * b + 24, xi0 + 24 * b
+            c_call(apply_ft, (m, d, force, torque, point, np.int32(b), q0))
+    for i in range(n):
+        out[i] = qfrc[dof0 + i]

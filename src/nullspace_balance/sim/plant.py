@@ -397,12 +397,36 @@ class SimulatedRobot:
         return float(self.data.time)
 
     def external_joint_torque_into(self, out: np.ndarray) -> np.ndarray:
-        """`truth().tau_ext_true_nm` written into `out` (n,); returns `out`."""
+        """`truth().tau_ext_true_nm` written into `out` (n,); returns `out`. With the compiled
+        cycle (whose wrenches equal numpy's here) in one kernel call (`kernels.external_joint_
+        torque`: the same operations, mj_applyFT called directly) into a float64 `out`."""
         if not self._forces and not self._outside_nonzero():
             out[:] = 0.0
             return out
+        nc = self._native
+        if (
+            nc is not None
+            and nc.wrenches
+            and type(out) is np.ndarray
+            and out.dtype == np.float64
+            and out.shape == (self._n,)
+            and out.flags.c_contiguous
+            and out.flags.writeable
+        ):
+            nc.external_torque(nc.torque_pack, self._forces_array(nc), out)
+            return out
         out[:] = self._external_joint_torque()
         return out
+
+    def _forces_array(self, nc: _NativeCycle) -> np.ndarray:
+        """The scripted forces for the kernels, (k, 7) rows [body, force (3), point in body
+        (3)] in `_forces`' order, of their current values (a caller may have changed them in
+        place)."""
+        if not self._forces:
+            return nc.no_forces
+        return np.array(
+            [[f.body_id, *f.force_world_n, *f.point_body_m] for f in self._forces.values()]
+        )
 
     def truth(self) -> PlantTruth:
         """Ground truth of the current state (logging and metrics only)."""
@@ -524,6 +548,9 @@ class SimulatedRobot:
             frozen.flags.writeable = False  # commands may hand out read-only arrays
             for q in (np.zeros(n), frozen):
                 warm_up(nc.write_target, nc.pack, q, np.zeros(n), np.zeros(n))
+            if nc.wrenches:
+                forces = np.zeros((1, 7))
+                warm_up(nc.external_torque, nc.torque_pack, forces, np.zeros(n))
         warm_up(
             k.setpoint_and_acceleration,
             self._qqd_meas, self._qqd_std, k.joints, self._joint_noise_fused, self._cycle_step,
@@ -550,11 +577,8 @@ class SimulatedRobot:
         noise = nc.noise[:count]
         if nc.noise_width:
             self._rng.standard_normal(out=noise)
-        forces = nc.no_forces
-        if self._forces:  # their current values (the caller may have changed them in place)
-            forces = np.array(
-                [[f.body_id, *f.force_world_n, *f.point_body_m] for f in self._forces.values()]
-            )
+        forces = self._forces_array(nc)
+        if self._forces:
             self._xfrc_dirty = True  # as `_apply_external_forces` leaves it
         kernel, pack, start = nc.kernel, nc.pack, self._target_start
         status = kernel(pack, state, start, noise, forces)
@@ -806,7 +830,9 @@ class _NativeCycle:
     write_target: Any  # kernels.write_target (`write`)
     no_forces: np.ndarray  # (0, 7)
     wrenches: bool  # whether the kernel's scripted wrenches equal numpy's here (else per step)
-    keep: tuple[object, ...]  # what the pack points into
+    external_torque: Any  # kernels.external_joint_torque (`external_joint_torque_into`)
+    torque_pack: np.ndarray  # its int64 pack (kernels.E_*)
+    keep: tuple[object, ...]  # what the packs point into
 
     @staticmethod
     def possible(robot: SimulatedRobot) -> bool:
@@ -901,6 +927,24 @@ class _NativeCycle:
         pack[kn.A_RING_LEN] = sensor.ring.shape[0]
         pack[kn.A_NBODY] = robot.model.nbody
         width = n * (int(enc_on) + int(vel_on))
+        torque_pack = np.zeros(kn.E_SIZE, dtype=np.int64)
+        arm_dof = _view(np.arange(robot.model.nv), robot._ix.arm_dof)  # contiguous (else raises)
+        for slot, value in {
+            kn.E_M: address(robot.model),
+            kn.E_D: address(d),
+            kn.E_APPLY_FT: mj.apply_ft,
+            kn.E_OUTSIDE_XFRC: robot._outside_xfrc.ctypes.data,
+            kn.E_XPOS: d.xpos.ctypes.data,
+            kn.E_XMAT: d.xmat.ctypes.data,
+            kn.E_XIPOS: d.xipos.ctypes.data,
+            kn.E_WRENCH: robot._wrench_buf.ctypes.data,
+            kn.E_QFRC: robot._qfrc_ext.ctypes.data,
+            kn.E_NBODY: robot.model.nbody,
+            kn.E_NV: robot.model.nv,
+            kn.E_DOF0: int(arm_dof[0]),
+            kn.E_N: n,
+        }.items():
+            torque_pack[slot] = value
         return _NativeCycle(
             kn.physics_cycle,
             pack,
@@ -916,5 +960,8 @@ class _NativeCycle:
             kn.write_target,
             np.zeros((0, 7)),
             kn.matvec3_matches_numpy(),
-            (tuple(arrays.values()), robot.model, d, k.model, k.data),
-        )
+            kn.external_joint_torque,
+            torque_pack,
+            (tuple(arrays.values()), robot.model, d, k.model, k.data, robot._wrench_buf,
+             robot._qfrc_ext),
+        )  # fmt: skip
