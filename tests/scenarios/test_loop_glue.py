@@ -105,6 +105,25 @@ def test_interact_fast_paths_equal_the_reference_paths(monkeypatch: pytest.Monke
         )
         return twins[-1]
 
+    tables: list[tuple[set[float], list[float]]] = []  # (times computed beforehand, read)
+
+    def recorded(make: Any) -> Any:
+        def made(what: Any, times: Any) -> Any:
+            times = list(times)
+            read: list[float] = []
+            tables.append((set(times), read))
+            inner = make(what, times)
+
+            def value(t: float) -> Any:
+                read.append(t)
+                return inner(t)
+
+            return value
+
+        return made
+
+    monkeypatch.setattr(inter, "_obstacle_script", recorded(inter._obstacle_script))
+    monkeypatch.setattr(inter, "_tabulated", recorded(inter._tabulated))
     monkeypatch.setattr(cl, "row_writer", both)
     monkeypatch.setattr(inter, "external_torque_estimator_from_config", twin)
     plan = inter.InteractionPlan(
@@ -118,6 +137,9 @@ def test_interact_fast_paths_equal_the_reference_paths(monkeypatch: pytest.Monke
     assert shadow.fused.inner.__class__.__name__ == "InverseDynamicsEstimator"
     assert shadow.statuses.count(0) > 400 and set(shadow.statuses) <= {-1, 0, 1}
     assert np.max(np.abs(result.log["tau_ext_true_nm"])) > 1.0  # the push happened
+    # the scripts were read at the times computed beforehand only (the tables' lookups ran)
+    assert len(tables) == 2 and all(len(read) > 250 for _, read in tables)
+    assert all(set(read) <= times for times, read in tables)
 
 
 def test_python_kernels_use_the_numpy_row_writer() -> None:
@@ -205,11 +227,25 @@ def test_obstacle_script_table_equals_obstacle_position() -> None:
     """The precomputed script = `obstacle_position` at its times and off them (read-only)."""
     config = load_config()
     plane = inter.arm_plane(config)
-    times = inter._script_times_s(11.0, config.control.sample_time_s, inter.TRACKER_PERIOD_S)
-    assert 0.006 * 1832 in times and 0.0 + 1100 * 0.01 in times
+    times = [
+        *inter._event_times_s(11.0, config.control.sample_time_s),
+        *inter._sample_times_s(11.0, inter.TRACKER_PERIOD_S),
+    ]
+    assert 1832 * 0.006 in times and 0.0 + 1100 * 0.01 in times
     script = inter._obstacle_script(plane, times)
     off_grid = [0.0031, 2.5007, 6.9999, 9.123, 12.0]
     for t in [*times[::7], *off_grid]:
         value = script(t)
         assert np.array_equal(value, inter.obstacle_position(t, plane)), t
         assert not value.flags.writeable
+
+
+def test_teach_script_table_equals_teach_twist() -> None:
+    """The tabulated teach device = `teach_twist` at its sample times and off them."""
+    config = load_config()
+    plane = inter.arm_plane(config)
+    times = inter._sample_times_s(11.0, inter.TEACH_PERIOD_S)
+    twist = inter._tabulated(lambda t: inter.teach_twist(t, plane), times)
+    for t in [*times[::5], 2.0031, 5.55555, 12.5]:
+        assert np.array_equal(twist(t), inter.teach_twist(t, plane)), t
+    assert not twist(3.0).flags.writeable and np.any(twist(3.0) != 0.0)

@@ -372,3 +372,37 @@ def test_inverse_dynamics_and_rest_offset_in_one_call(
     assert fused.rejected_frames == separate.rejected_frames == numpy_path.rejected_frames == 4
     assert np.array_equal(fused.offset_nm, numpy_path.offset_nm)
     assert np.array_equal(fused.inner.estimate_nm, numpy_path.inner.estimate_nm)
+
+
+def test_nominal_inverse_without_sensors_equals_mj_inverse_bitwise(
+    nominal: mujoco.MjModel,
+) -> None:
+    """The inverse-dynamics estimator's mj_inverseSkip(m, d, mjSTAGE_NONE, skipsensor=1) (both
+    paths) gives mj_inverse's qfrc_inverse, qfrc_bias and qfrc_passive bit for bit: random states
+    of the nominal model, joint limits among them."""
+    from nullspace_balance.sensing.external_torque import _NominalDynamics
+
+    dyn = _NominalDynamics(nominal)
+    reference = mujoco.MjData(nominal)
+    rng = np.random.default_rng(1)
+    lo, hi = nominal.jnt_range[:, 0], nominal.jnt_range[:, 1]
+    limits = 0
+    n = dyn.index.n_joints
+    dof = dyn.index.arm_dof
+    for _ in range(1000):
+        q = nominal.qpos0 + rng.uniform(-3.0, 3.0, nominal.nq) * (rng.random() < 0.5)
+        if rng.random() < 0.3:
+            q = np.clip(q, lo - 0.05, hi + 0.05)
+        qd = 2.0 * rng.standard_normal(nominal.nv)
+        qdd = 50.0 * rng.standard_normal(n)
+        dyn.data.qpos[:] = reference.qpos[:] = q
+        dyn.data.qvel[:] = reference.qvel[:] = qd
+        tau_nom, bias = dyn.inverse(qdd)
+        reference.qacc[:] = 0.0
+        reference.qacc[dof] = qdd
+        mujoco.mj_inverse(nominal, reference)
+        assert np.array_equal(tau_nom.view(np.int64), reference.qfrc_inverse[dof].view(np.int64))
+        ref_bias = reference.qfrc_bias[dof] - reference.qfrc_passive[dof]
+        assert np.array_equal(bias.view(np.int64), ref_bias.view(np.int64))
+        limits += reference.nl > 0
+    assert limits > 50

@@ -59,6 +59,7 @@ OBSTACLE_STOP_OFFSET_M = np.array([0.05, 0.06, 0.05])
 OBSTACLE_APPROACH = (2.0, 7.0)  # start, end of the approach [s] (slow: the paper assumes it)
 OBSTACLE_LEAVE = (9.0, 11.0)
 TRACKER_PERIOD_S = 0.01  # the scripted tracker publishes every 10 ms
+TEACH_PERIOD_S = 0.01  # and the teach device
 
 
 def _smooth_leg_velocity(t_s: float, legs: tuple[tuple[float, float, float], ...]) -> float:
@@ -134,14 +135,33 @@ def _obstacle_script(
     return position
 
 
-def _script_times_s(duration_s: float, sample_time_s: float, device_period_s: float) -> list[float]:
-    """The times the closed loop calls its events at (k T, k < its cycle count) and the sample
-    times of a device publishing every `device_period_s` from 0 (`ScriptedDevice.latest`'s
-    0 + k period) over the run."""
-    n_cycles = round(duration_s / sample_time_s)
-    n_samples = math.floor(duration_s / device_period_s) + 2
-    events = [k * sample_time_s for k in range(n_cycles)]
-    return events + [float(0.0 + k * device_period_s) for k in range(n_samples)]
+def _event_times_s(duration_s: float, sample_time_s: float) -> list[float]:
+    """The times the closed loop calls its events at: k T for k below its cycle count."""
+    return [k * sample_time_s for k in range(round(duration_s / sample_time_s))]
+
+
+def _sample_times_s(duration_s: float, period_s: float) -> list[float]:
+    """The sample times of a device publishing every `period_s` from 0 over the run
+    (`ScriptedDevice.latest`'s 0 + k period)."""
+    return [float(0.0 + k * period_s) for k in range(math.floor(duration_s / period_s) + 2)]
+
+
+def _tabulated(
+    signal: Callable[[float], np.ndarray], times_s: Iterable[float]
+) -> Callable[[float], np.ndarray]:
+    """`signal` computed beforehand at `times_s` (read-only copies), else when called: the same
+    values."""
+    table: dict[float, np.ndarray] = {}
+    for t_s in times_s:
+        value = table[t_s] = np.array(signal(t_s), dtype=float)
+        value.setflags(write=False)
+    lookup = table.get
+
+    def sample(t_s: float) -> np.ndarray:
+        value = lookup(t_s)
+        return signal(t_s) if value is None else value
+
+    return sample
 
 
 def _last_sample(signal: Callable[[float], np.ndarray]) -> Callable[[float], np.ndarray]:
@@ -177,14 +197,21 @@ def run_plan(request: RunRequest, plan: InteractionPlan) -> ClosedLoopResult:
     c = config.interaction
     plane = arm_plane(config)
     push_force_n = plane.to_world(PUSH_FORCE_N)
+    # the scripts are known before the run: computed beforehand at the times they are read
+    duration = request.duration_s
+    teach_times = _sample_times_s(duration, TEACH_PERIOD_S) if plan.command else []
+    twist = _tabulated(lambda t: teach_twist(t, plane), teach_times)
     teach = ScriptedDevice(
-        "teach_device", _last_sample(lambda t: teach_twist(t, plane)), period_s=0.01, start_s=0.0
+        "teach_device", _last_sample(twist), period_s=TEACH_PERIOD_S, start_s=0.0
     )
-    times = (
-        _script_times_s(request.duration_s, config.control.sample_time_s, TRACKER_PERIOD_S)
-        if plan.avoid_obstacle_moves or plan.avoid_subtask
-        else ()
-    )
+    times = [
+        *(
+            _event_times_s(duration, config.control.sample_time_s)
+            if plan.avoid_obstacle_moves
+            else []
+        ),
+        *(_sample_times_s(duration, TRACKER_PERIOD_S) if plan.avoid_subtask else []),
+    ]
     obstacle = _obstacle_script(plane, times)
     tracker = ScriptedDevice(
         "tracker", _last_sample(obstacle), period_s=TRACKER_PERIOD_S, start_s=0.0

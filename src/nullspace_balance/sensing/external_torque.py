@@ -155,15 +155,20 @@ class _NominalDynamics:
         return self._full_m[self._dof_grid].copy(), d.qfrc_bias[dof] - d.qfrc_passive[dof]
 
     def inverse(self, qdd_rad_s2: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        """mj_inverse at the state set last with arm acceleration `qdd`, hinge acceleration 0.
+        """mj_inverse at the state set last with arm acceleration `qdd`, hinge acceleration 0,
+        without its sensors (mj_inverseSkip(m, d, mjSTAGE_NONE, skipsensor=1): nothing reads
+        them; qfrc_inverse, qfrc_bias, qfrc_passive the same bits).
 
         Returns (tau_nom = M qdd + c + g - passive, c + g - passive), both (n,).
         """
         m, d, dof = self.model, self.data, self.index.arm_dof
         d.qacc[:] = 0.0
         d.qacc[dof] = qdd_rad_s2
-        mujoco.mj_inverse(m, d)
+        mujoco.mj_inverseSkip(m, d, _STAGE_NONE, 1)
         return d.qfrc_inverse[dof].copy(), d.qfrc_bias[dof] - d.qfrc_passive[dof]
+
+
+_STAGE_NONE = int(mujoco.mjtStage.mjSTAGE_NONE)
 
 
 class _LowPass:
@@ -284,12 +289,17 @@ class InverseDynamicsEstimator:
     def _fused_pack(self) -> np.ndarray:
         """`inverse_dynamics_step`'s int64 pack (`sensing.inverse_kernels.I_*`), empty when it
         cannot run."""
-        from nullspace_balance.native import address, mujoco_c
+        from nullspace_balance.native import address, function_address, mujoco_c
         from nullspace_balance.sensing import inverse_kernels as k
 
         mj, dyn = mujoco_c(), self._dyn
         qpos_index, dof = dyn._qpos_index, dyn._dof_index
-        if mj is None or not (isinstance(qpos_index, slice) and isinstance(dof, slice)):
+        inverse_skip = function_address("mj_inverseSkip")
+        if (
+            mj is None
+            or inverse_skip is None
+            or not (isinstance(qpos_index, slice) and isinstance(dof, slice))
+        ):
             return np.zeros(0, dtype=np.int64)
         d = dyn.data
         pack = np.zeros(k.INVERSE_PACK_SIZE, dtype=np.int64)
@@ -315,7 +325,7 @@ class InverseDynamicsEstimator:
             k.I_QPOS_START: qpos_index.start,
             k.I_DOF: dof.start,
             k.I_N: self._n,
-            k.I_INVERSE_FN: mj.inverse,
+            k.I_INVERSE_FN: inverse_skip,
         }
         for i, value in pointers.items():
             pack[i] = value

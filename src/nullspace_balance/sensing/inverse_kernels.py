@@ -40,7 +40,7 @@ def inverse_dynamics_step(
     STEP_NOT_FINITE with nothing touched (as `momentum_step`), else STEP_DONE after the numpy
     path's operations entry by entry: qdd = (qd - qd_prev) / dt through the acceleration low-pass
     (coefficients b0, b1, b2, a1, a2); the nominal MjData at (q, qd) with hinge positions,
-    velocities and accelerations 0; mj_inverse; tau_nom = qfrc_inverse, b = qfrc_bias -
+    velocities and accelerations 0; mj_inverse (without sensors); tau_nom = qfrc_inverse, b = qfrc_bias -
     qfrc_passive (arm block); the measured part tau - (b + b_prev) / 2 through the same low-pass;
     estimate = measured - (tau_nom - b); qd, b become the previous step's."""
     n = pack[I_N]
@@ -70,7 +70,8 @@ def inverse_dynamics_step(
         qpos[qpos_start + i] = q[i]
         qvel[dof + i] = qd[i]
         qacc[dof + i] = y
-    calls.c_call(pack[I_INVERSE_FN], (pack[I_MODEL], pack[I_DATA]))
+    # mj_inverseSkip(m, d, mjSTAGE_NONE, skipsensor=1), as `_NominalDynamics.inverse`
+    calls.c_call(pack[I_INVERSE_FN], (pack[I_MODEL], pack[I_DATA], np.int32(0), np.int32(1)))
     tau_nom = calls.float_array(pack[I_INVERSE_OUT], n)
     qfrc_bias = calls.float_array(pack[I_BIAS], n)
     qfrc_passive = calls.float_array(pack[I_PASSIVE], n)
