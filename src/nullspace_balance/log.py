@@ -198,6 +198,15 @@ class TimeSeriesLog:
             entry = self._register(row)
         table = entry[1]
         stream = self._stream
+        if stream is None and self._critical is contextlib.nullcontext:  # nothing to guard
+            rows = table.rows
+            if rows == table.capacity:
+                table.grow()
+            table.buffer[rows] = row.values
+            table.rows = rows + 1
+            if extra:
+                self.append(**extra)
+            return
         if stream is not None:  # the CSV row: the row's values, then the extra signals
             layout = entry[2]
             values = row.values
