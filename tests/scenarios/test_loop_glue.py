@@ -108,11 +108,11 @@ def test_interact_fast_paths_equal_the_reference_paths(monkeypatch: pytest.Monke
     tables: list[tuple[set[float], list[float]]] = []  # (times computed beforehand, read)
 
     def recorded(make: Any) -> Any:
-        def made(what: Any, times: Any) -> Any:
+        def made(what: Any, times: Any, kernels: str) -> Any:
             times = list(times)
             read: list[float] = []
             tables.append((set(times), read))
-            inner = make(what, times)
+            inner = make(what, times, kernels)
 
             def value(t: float) -> Any:
                 read.append(t)
@@ -123,7 +123,7 @@ def test_interact_fast_paths_equal_the_reference_paths(monkeypatch: pytest.Monke
         return made
 
     monkeypatch.setattr(inter, "_obstacle_script", recorded(inter._obstacle_script))
-    monkeypatch.setattr(inter, "_tabulated", recorded(inter._tabulated))
+    monkeypatch.setattr(inter, "_teach_script", recorded(inter._teach_script))
     monkeypatch.setattr(cl, "row_writer", both)
     monkeypatch.setattr(inter, "external_torque_estimator_from_config", twin)
     plan = inter.InteractionPlan(
@@ -223,29 +223,39 @@ def test_extra_columns_may_not_reuse_the_loop_signals() -> None:
         run_closed_loop(RunRequest(config, 0, 0.06), extra_log=clash)
 
 
-def test_obstacle_script_table_equals_obstacle_position() -> None:
-    """The precomputed script = `obstacle_position` at its times and off them (read-only)."""
-    config = load_config()
+@pytest.mark.parametrize("kernels", ["python", "numba"])
+def test_script_tables_equal_the_scripts(kernels: str, monkeypatch: pytest.MonkeyPatch) -> None:
+    """The precomputed obstacle and teach scripts = `obstacle_position` / `teach_twist` at their
+    times and off them (read-only), bit for bit; with numba the rotations in one kernel call."""
+    if kernels == "numba":
+        pytest.importorskip("numba")
+    from nullspace_balance.scenarios import loop_kernels
+    from nullspace_balance.sim.kernels import matvec3_matches_numpy
+
+    config = load_config(overrides=[f"performance.kernels={kernels}"])
     plane = inter.arm_plane(config)
-    times = [
-        *inter._event_times_s(11.0, config.control.sample_time_s),
-        *inter._sample_times_s(11.0, inter.TRACKER_PERIOD_S),
-    ]
-    assert 1832 * 0.006 in times and 0.0 + 1100 * 0.01 in times
-    script = inter._obstacle_script(plane, times)
-    off_grid = [0.0031, 2.5007, 6.9999, 9.123, 12.0]
-    for t in [*times[::7], *off_grid]:
-        value = script(t)
+    events = inter._event_times_s(11.0, config.control.sample_time_s)
+    samples = inter._sample_times_s(11.0, inter.TRACKER_PERIOD_S)
+    assert 1832 * 0.006 in events and 0.0 + 1100 * 0.01 in samples
+    rotated: list[int] = []
+    kernel = loop_kernels.rotate_rows
+
+    def counted(rotation: np.ndarray, vectors: np.ndarray, out: np.ndarray) -> None:
+        rotated.append(len(vectors))
+        kernel(rotation, vectors, out)
+
+    monkeypatch.setattr(loop_kernels, "rotate_rows", counted)
+    obstacle = inter._obstacle_script(plane, [*events, *samples], kernels)
+    twist = inter._teach_script(plane, samples, kernels)
+    if kernels == "numba" and matvec3_matches_numpy():
+        assert len(rotated) == 2 and rotated[0] > 1000 and rotated[1] == len(samples)
+    else:
+        assert not rotated
+    off_grid = [0.0031, 2.5007, 5.55555, 6.9999, 9.123, 12.0]
+    for t in [*events, *samples, *off_grid]:
+        value = obstacle(t)
         assert np.array_equal(value, inter.obstacle_position(t, plane)), t
         assert not value.flags.writeable
-
-
-def test_teach_script_table_equals_teach_twist() -> None:
-    """The tabulated teach device = `teach_twist` at its sample times and off them."""
-    config = load_config()
-    plane = inter.arm_plane(config)
-    times = inter._sample_times_s(11.0, inter.TEACH_PERIOD_S)
-    twist = inter._tabulated(lambda t: inter.teach_twist(t, plane), times)
-    for t in [*times[::5], 2.0031, 5.55555, 12.5]:
+    for t in [*samples, *off_grid]:
         assert np.array_equal(twist(t), inter.teach_twist(t, plane)), t
     assert not twist(3.0).flags.writeable and np.any(twist(3.0) != 0.0)

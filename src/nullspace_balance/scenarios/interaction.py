@@ -23,6 +23,7 @@ from nullspace_balance.controller.stack import StackRequest
 from nullspace_balance.devices.base import ScriptedDevice
 from nullspace_balance.errors import ScenarioTooShortError
 from nullspace_balance.ik.distance import MinimumGeomDistance
+from nullspace_balance.kernels import use_numba
 from nullspace_balance.log import LogRow
 from nullspace_balance.plots.balancing import tilt_figure
 from nullspace_balance.plots.interaction import (
@@ -104,35 +105,79 @@ def _obstacle_at(s_in: float, s_out: float, plane: ArmPlane) -> np.ndarray:
     return plane.p_world_elbow_m + plane.to_world(np.array(offset))
 
 
+def _to_world_rows(plane: ArmPlane, vectors: np.ndarray, kernels: str) -> np.ndarray:
+    """`plane.to_world` of every row of `vectors` (k, 3): in one numba call where the kernels are
+    selected and numpy's 3 x 3 matvec rounds here as the kernel does
+    (`sim.kernels.matvec3_matches_numpy`), else row by row; the same values."""
+    out = np.empty_like(vectors)
+    if use_numba(kernels):
+        from nullspace_balance.sim.kernels import matvec3_matches_numpy
+
+        if matvec3_matches_numpy():
+            from nullspace_balance.scenarios.loop_kernels import rotate_rows
+
+            rotate_rows(np.ascontiguousarray(plane.R_world_plane, dtype=float), vectors, out)
+            return out
+    for k in range(vectors.shape[0]):
+        out[k] = plane.to_world(vectors[k])
+    return out
+
+
 def _obstacle_script(
-    plane: ArmPlane, times_s: Iterable[float] = ()
+    plane: ArmPlane, times_s: Iterable[float] = (), kernels: str = "python"
 ) -> Callable[[float], np.ndarray]:
     """`obstacle_position(t, plane)` (read-only), computed beforehand at `times_s` (the closed
     loop's event times and the tracker's sample times: a scripted trajectory is known before the
-    run), else when called; one array per value of the ramps (it is constant before, between and
-    after them). The same values either way: `_obstacle_at` of the same ramps."""
-    by_ramps: dict[tuple[float, float], np.ndarray] = {}
+    run) for all of them at once, else when called. The same values either way: `_obstacle_at`'s
+    operations, entry-wise on the ramps' values (one row per distinct pair: the sphere is constant
+    before, between and after the ramps)."""
+    times = list(times_s)
+    ramps = [(_smooth_step(t, *OBSTACLE_APPROACH), _smooth_step(t, *OBSTACLE_LEAVE)) for t in times]
+    distinct = list(dict.fromkeys(ramps))
     table: dict[float, np.ndarray] = {}
-
-    def evaluate(t_s: float, keep: bool = False) -> np.ndarray:
-        ramps = (_smooth_step(t_s, *OBSTACLE_APPROACH), _smooth_step(t_s, *OBSTACLE_LEAVE))
-        value = by_ramps.get(ramps)
-        if value is None:
-            value = _obstacle_at(*ramps, plane)  # = obstacle_position(t_s, plane)
-            value.setflags(write=False)
-            if keep:
-                by_ramps[ramps] = value
-        return value
-
-    for t_s in times_s:
-        table[t_s] = evaluate(t_s, keep=True)
+    if distinct:
+        s = np.array(distinct)
+        start, stop = OBSTACLE_START_OFFSET_M, OBSTACLE_STOP_OFFSET_M
+        offset = start + s[:, :1] * (stop - start)  # = _obstacle_at's, entry by entry
+        offset = offset + s[:, 1:] * (start - stop)
+        positions = plane.p_world_elbow_m + _to_world_rows(plane, offset, kernels)
+        positions.setflags(write=False)
+        row = {pair: positions[i] for i, pair in enumerate(distinct)}
+        table = {t: row[pair] for t, pair in zip(times, ramps, strict=True)}
     lookup = table.get
 
     def position(t_s: float) -> np.ndarray:
         value = lookup(t_s)
-        return evaluate(t_s) if value is None else value
+        if value is None:
+            value = obstacle_position(t_s, plane)
+            value.setflags(write=False)
+        return value
 
     return position
+
+
+def _teach_script(
+    plane: ArmPlane, times_s: Iterable[float] = (), kernels: str = "python"
+) -> Callable[[float], np.ndarray]:
+    """`teach_twist(t, plane)`, computed beforehand at `times_s` (the device's sample times) for
+    all of them at once (read-only), else when called: `teach_twist`'s operations, the same
+    values."""
+    times = list(times_s)
+    table: dict[float, np.ndarray] = {}
+    if times:
+        legs = np.zeros((len(times), 3))
+        legs[:, 1] = [_smooth_leg_velocity(t, COMMAND_LEGS) for t in times]
+        twists = np.zeros((len(times), 6))
+        twists[:, :3] = _to_world_rows(plane, legs, kernels)
+        twists.setflags(write=False)
+        table = {t: twists[i] for i, t in enumerate(times)}
+    lookup = table.get
+
+    def twist(t_s: float) -> np.ndarray:
+        value = lookup(t_s)
+        return teach_twist(t_s, plane) if value is None else value
+
+    return twist
 
 
 def _event_times_s(duration_s: float, sample_time_s: float) -> list[float]:
@@ -144,24 +189,6 @@ def _sample_times_s(duration_s: float, period_s: float) -> list[float]:
     """The sample times of a device publishing every `period_s` from 0 over the run
     (`ScriptedDevice.latest`'s 0 + k period)."""
     return [float(0.0 + k * period_s) for k in range(math.floor(duration_s / period_s) + 2)]
-
-
-def _tabulated(
-    signal: Callable[[float], np.ndarray], times_s: Iterable[float]
-) -> Callable[[float], np.ndarray]:
-    """`signal` computed beforehand at `times_s` (read-only copies), else when called: the same
-    values."""
-    table: dict[float, np.ndarray] = {}
-    for t_s in times_s:
-        value = table[t_s] = np.array(signal(t_s), dtype=float)
-        value.setflags(write=False)
-    lookup = table.get
-
-    def sample(t_s: float) -> np.ndarray:
-        value = lookup(t_s)
-        return signal(t_s) if value is None else value
-
-    return sample
 
 
 def _last_sample(signal: Callable[[float], np.ndarray]) -> Callable[[float], np.ndarray]:
@@ -199,8 +226,9 @@ def run_plan(request: RunRequest, plan: InteractionPlan) -> ClosedLoopResult:
     push_force_n = plane.to_world(PUSH_FORCE_N)
     # the scripts are known before the run: computed beforehand at the times they are read
     duration = request.duration_s
+    kernels = config.performance.kernels
     teach_times = _sample_times_s(duration, TEACH_PERIOD_S) if plan.command else []
-    twist = _tabulated(lambda t: teach_twist(t, plane), teach_times)
+    twist = _teach_script(plane, teach_times, kernels)
     teach = ScriptedDevice(
         "teach_device", _last_sample(twist), period_s=TEACH_PERIOD_S, start_s=0.0
     )
@@ -212,7 +240,7 @@ def run_plan(request: RunRequest, plan: InteractionPlan) -> ClosedLoopResult:
         ),
         *(_sample_times_s(duration, TRACKER_PERIOD_S) if plan.avoid_subtask else []),
     ]
-    obstacle = _obstacle_script(plane, times)
+    obstacle = _obstacle_script(plane, times, kernels)
     tracker = ScriptedDevice(
         "tracker", _last_sample(obstacle), period_s=TRACKER_PERIOD_S, start_s=0.0
     )

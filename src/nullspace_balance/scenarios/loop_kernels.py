@@ -6,8 +6,9 @@ which outlives the loop).
 
 The numpy path's operations in the same order on the same floats (`math.sqrt` / `atan2` / `asin`
 / `acos` are libm's, the products and sums IEEE's): bit for bit the same values. The rotation
-error's matrix product stays numpy's (BLAS) in the caller; its trace is taken here. Imported only
-when the kernels are selected (it imports numba).
+error's matrix product stays numpy's (BLAS) in the caller; its trace is taken here.
+`rotate_rows`: the scripted interactions' plane-to-world rotations of a whole run at once, as
+numpy's matvec rounds them here. Imported only when the kernels are selected (it imports numba).
 """
 
 from __future__ import annotations
@@ -18,6 +19,7 @@ import numpy as np
 
 from nullspace_balance.kernels import jit
 from nullspace_balance.native import calls  # (a module: its helpers are no kernels here)
+from nullspace_balance.sim import cycle_parts as parts
 
 # `truth_into_row`'s int64 pack (`closed_loop._CompiledRowWriter`): addresses, then row offsets
 T_VALUES, T_ROD, T_FLANGE, T_ELBOW, T_Q, T_ROT_ERR, T_SETTINGS = range(7)
@@ -78,3 +80,15 @@ def truth_into_row(
     values[pack[T_I_STOPPED]] = stopped
     fall = settings[F_FALL_RAD]
     return abs(alpha) > fall or abs(beta) > fall
+
+
+@jit
+def rotate_rows(rotation: np.ndarray, vectors: np.ndarray, out: np.ndarray) -> None:
+    """out[k] = rotation (3 x 3) @ vectors[k], each entry as numpy's (3, 3) @ (3,) rounds it here
+    (`sim.cycle_parts.matvec3_row`; the caller checks `sim.kernels.matvec3_matches_numpy`)."""
+    for k in range(vectors.shape[0]):
+        v0, v1, v2 = vectors[k, 0], vectors[k, 1], vectors[k, 2]
+        for i in range(3):
+            out[k, i] = parts.matvec3_row(
+                rotation[i, 0], rotation[i, 1], rotation[i, 2], v0, v1, v2
+            )
