@@ -199,9 +199,10 @@ class _CompiledRowWriter(_RowWriter):
         values, deg, i_meas, i_est = self.row.values, _DEG_PER_RAD, self.i_meas, self.i_est
         np.dot(self.R0, self.R_flange_T, out=self.rot_err)
         robot = self.robot
+        # floats: the one specialisation loaded at construction
         fell = self.kernel(
-            self.pack, robot.data.time, float(self.mode_code(step.ik.mode)), step.step_time_us,
-            float(step.stopped),
+            self.pack, robot.data.time, float(self.mode_code(step.ik.mode)),
+            float(step.step_time_us), float(step.stopped),
         )  # fmt: skip
         bal = step.balance
         tilt_measured = frame.tilt_rad
