@@ -11,7 +11,7 @@ x in the plane, horizontal; y its normal; z in the plane, up.
 from __future__ import annotations
 
 import math
-from collections.abc import Callable
+from collections.abc import Callable, Iterable
 from dataclasses import dataclass
 from typing import Any
 
@@ -23,6 +23,8 @@ from nullspace_balance.controller.stack import StackRequest
 from nullspace_balance.devices.base import ScriptedDevice
 from nullspace_balance.errors import ScenarioTooShortError
 from nullspace_balance.ik.distance import MinimumGeomDistance
+from nullspace_balance.kernels import use_numba
+from nullspace_balance.log import LogRow
 from nullspace_balance.plots.balancing import tilt_figure
 from nullspace_balance.plots.interaction import (
     avoidance_figure,
@@ -34,6 +36,7 @@ from nullspace_balance.scenarios.arm_plane import ArmPlane, arm_plane
 from nullspace_balance.scenarios.base import RunRequest, Scenario, ScenarioResult
 from nullspace_balance.scenarios.closed_loop import (
     ClosedLoopResult,
+    ExtraColumns,
     balancing_metrics,
     run_closed_loop,
 )
@@ -56,6 +59,8 @@ OBSTACLE_START_OFFSET_M = np.array([0.05, 0.45, 0.05])
 OBSTACLE_STOP_OFFSET_M = np.array([0.05, 0.06, 0.05])
 OBSTACLE_APPROACH = (2.0, 7.0)  # start, end of the approach [s] (slow: the paper assumes it)
 OBSTACLE_LEAVE = (9.0, 11.0)
+TRACKER_PERIOD_S = 0.01  # the scripted tracker publishes every 10 ms
+TEACH_PERIOD_S = 0.01  # and the teach device
 
 
 def _smooth_leg_velocity(t_s: float, legs: tuple[tuple[float, float, float], ...]) -> float:
@@ -100,22 +105,90 @@ def _obstacle_at(s_in: float, s_out: float, plane: ArmPlane) -> np.ndarray:
     return plane.p_world_elbow_m + plane.to_world(np.array(offset))
 
 
-def _obstacle_script(plane: ArmPlane) -> Callable[[float], np.ndarray]:
-    """`obstacle_position(t, plane)`, computed again only when its ramps have moved (it is
-    constant before, between and after them): the same values, read-only."""
-    last: list[tuple[float, float, np.ndarray]] = []
+def _to_world_rows(plane: ArmPlane, vectors: np.ndarray, kernels: str) -> np.ndarray:
+    """`plane.to_world` of every row of `vectors` (k, 3): in one numba call where the kernels are
+    selected and numpy's 3 x 3 matvec rounds here as the kernel does
+    (`sim.kernels.matvec3_matches_numpy`), else row by row; the same values."""
+    out = np.empty_like(vectors)
+    if use_numba(kernels):
+        from nullspace_balance.sim.kernels import matvec3_matches_numpy
+
+        if matvec3_matches_numpy():
+            from nullspace_balance.scenarios.loop_kernels import rotate_rows
+
+            rotate_rows(np.ascontiguousarray(plane.R_world_plane, dtype=float), vectors, out)
+            return out
+    for k in range(vectors.shape[0]):
+        out[k] = plane.to_world(vectors[k])
+    return out
+
+
+def _obstacle_script(
+    plane: ArmPlane, times_s: Iterable[float] = (), kernels: str = "python"
+) -> Callable[[float], np.ndarray]:
+    """`obstacle_position(t, plane)` (read-only), computed beforehand at `times_s` (the closed
+    loop's event times and the tracker's sample times: a scripted trajectory is known before the
+    run) for all of them at once, else when called. The same values either way: `_obstacle_at`'s
+    operations, entry-wise on the ramps' values (one row per distinct pair: the sphere is constant
+    before, between and after the ramps)."""
+    times = list(times_s)
+    ramps = [(_smooth_step(t, *OBSTACLE_APPROACH), _smooth_step(t, *OBSTACLE_LEAVE)) for t in times]
+    distinct = list(dict.fromkeys(ramps))
+    table: dict[float, np.ndarray] = {}
+    if distinct:
+        s = np.array(distinct)
+        start, stop = OBSTACLE_START_OFFSET_M, OBSTACLE_STOP_OFFSET_M
+        offset = start + s[:, :1] * (stop - start)  # = _obstacle_at's, entry by entry
+        offset = offset + s[:, 1:] * (start - stop)
+        positions = plane.p_world_elbow_m + _to_world_rows(plane, offset, kernels)
+        positions.setflags(write=False)
+        row = {pair: positions[i] for i, pair in enumerate(distinct)}
+        table = {t: row[pair] for t, pair in zip(times, ramps, strict=True)}
+    lookup = table.get
 
     def position(t_s: float) -> np.ndarray:
-        s_in = _smooth_step(t_s, *OBSTACLE_APPROACH)
-        s_out = _smooth_step(t_s, *OBSTACLE_LEAVE)
-        if last and last[0][0] == s_in and last[0][1] == s_out:
-            return last[0][2]
-        value = _obstacle_at(s_in, s_out, plane)  # = obstacle_position(t_s, plane)
-        value.setflags(write=False)
-        last[:] = [(s_in, s_out, value)]
+        value = lookup(t_s)
+        if value is None:
+            value = obstacle_position(t_s, plane)
+            value.setflags(write=False)
         return value
 
     return position
+
+
+def _teach_script(
+    plane: ArmPlane, times_s: Iterable[float] = (), kernels: str = "python"
+) -> Callable[[float], np.ndarray]:
+    """`teach_twist(t, plane)`, computed beforehand at `times_s` (the device's sample times) for
+    all of them at once (read-only), else when called: `teach_twist`'s operations, the same
+    values."""
+    times = list(times_s)
+    table: dict[float, np.ndarray] = {}
+    if times:
+        legs = np.zeros((len(times), 3))
+        legs[:, 1] = [_smooth_leg_velocity(t, COMMAND_LEGS) for t in times]
+        twists = np.zeros((len(times), 6))
+        twists[:, :3] = _to_world_rows(plane, legs, kernels)
+        twists.setflags(write=False)
+        table = {t: twists[i] for i, t in enumerate(times)}
+    lookup = table.get
+
+    def twist(t_s: float) -> np.ndarray:
+        value = lookup(t_s)
+        return teach_twist(t_s, plane) if value is None else value
+
+    return twist
+
+
+def _event_times_s(duration_s: float, sample_time_s: float) -> list[float]:
+    """The times the closed loop calls its events at: k T for k below its cycle count."""
+    return [k * sample_time_s for k in range(round(duration_s / sample_time_s))]
+
+
+def _sample_times_s(duration_s: float, period_s: float) -> list[float]:
+    """The sample times of a device publishing every `period_s` from 0 over the run
+    (`ScriptedDevice.latest`'s 0 + k period)."""
+    return [float(0.0 + k * period_s) for k in range(math.floor(duration_s / period_s) + 2)]
 
 
 def _last_sample(signal: Callable[[float], np.ndarray]) -> Callable[[float], np.ndarray]:
@@ -151,11 +224,26 @@ def run_plan(request: RunRequest, plan: InteractionPlan) -> ClosedLoopResult:
     c = config.interaction
     plane = arm_plane(config)
     push_force_n = plane.to_world(PUSH_FORCE_N)
+    # the scripts are known before the run: computed beforehand at the times they are read
+    duration = request.duration_s
+    kernels = config.performance.kernels
+    teach_times = _sample_times_s(duration, TEACH_PERIOD_S) if plan.command else []
+    twist = _teach_script(plane, teach_times, kernels)
     teach = ScriptedDevice(
-        "teach_device", _last_sample(lambda t: teach_twist(t, plane)), period_s=0.01, start_s=0.0
+        "teach_device", _last_sample(twist), period_s=TEACH_PERIOD_S, start_s=0.0
     )
-    obstacle = _obstacle_script(plane)
-    tracker = ScriptedDevice("tracker", _last_sample(obstacle), period_s=0.01, start_s=0.0)
+    times = [
+        *(
+            _event_times_s(duration, config.control.sample_time_s)
+            if plan.avoid_obstacle_moves
+            else []
+        ),
+        *(_sample_times_s(duration, TRACKER_PERIOD_S) if plan.avoid_subtask else []),
+    ]
+    obstacle = _obstacle_script(plane, times, kernels)
+    tracker = ScriptedDevice(
+        "tracker", _last_sample(obstacle), period_s=TRACKER_PERIOD_S, start_s=0.0
+    )
     # the controller estimates with `interaction.touch_estimator`; the other kind runs beside it on
     # the same frames, for the comparison of both with the truth
     other_kind = "inverse_dynamics" if c.touch_estimator == "momentum" else "momentum"
@@ -192,18 +280,29 @@ def run_plan(request: RunRequest, plan: InteractionPlan) -> ClosedLoopResult:
         if plan.avoid_obstacle_moves:
             robot.set_obstacle_position(obstacle(t_s))
 
-    def extra(
-        robot: SimulatedRobot,
-        controller: NullspaceBalanceController,
-        frame: SensorFrame,
-        step: ControlStep,
-    ) -> dict[str, Any]:
-        return {
-            "obstacle_distance_m": true_distance[0](),  # = true_obstacle_distance_m(robot)
-            f"tau_ext_{c.touch_estimator}_nm": step.tau_ext_nm,
-            f"tau_ext_{other_kind}_nm": shadow.update(frame),
-        }
+    # the extra signals, written in place into the loop's row (`ExtraColumns`): the true
+    # obstacle distance (= true_obstacle_distance_m(robot)), the controller's estimate, the other
+    names = ("obstacle_distance_m", f"tau_ext_{c.touch_estimator}_nm", f"tau_ext_{other_kind}_nm")
+    n = int(np.shape(shadow.estimate_nm)[0])
 
+    def bind(row: LogRow) -> Callable[..., None]:
+        values, i_distance = row.values, row.offset(names[0])
+        v_estimate, v_shadow = row.view(names[1]), row.view(names[2])
+        distance, update = true_distance[0], shadow.update
+
+        def write(
+            robot: SimulatedRobot,
+            controller: NullspaceBalanceController,
+            frame: SensorFrame,
+            step: ControlStep,
+        ) -> None:
+            values[i_distance] = distance()
+            v_estimate[:] = step.tau_ext_nm
+            v_shadow[:] = update(frame)
+
+        return write
+
+    extra = ExtraColumns({names[0]: 1, names[1]: n, names[2]: n}, bind)
     return run_closed_loop(request, stack=stack, events=events, extra_log=extra)
 
 

@@ -155,15 +155,20 @@ class _NominalDynamics:
         return self._full_m[self._dof_grid].copy(), d.qfrc_bias[dof] - d.qfrc_passive[dof]
 
     def inverse(self, qdd_rad_s2: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        """mj_inverse at the state set last with arm acceleration `qdd`, hinge acceleration 0.
+        """mj_inverse at the state set last with arm acceleration `qdd`, hinge acceleration 0,
+        without its sensors (mj_inverseSkip(m, d, mjSTAGE_NONE, skipsensor=1): nothing reads
+        them; qfrc_inverse, qfrc_bias, qfrc_passive the same bits).
 
         Returns (tau_nom = M qdd + c + g - passive, c + g - passive), both (n,).
         """
         m, d, dof = self.model, self.data, self.index.arm_dof
         d.qacc[:] = 0.0
         d.qacc[dof] = qdd_rad_s2
-        mujoco.mj_inverse(m, d)
+        mujoco.mj_inverseSkip(m, d, _STAGE_NONE, 1)
         return d.qfrc_inverse[dof].copy(), d.qfrc_bias[dof] - d.qfrc_passive[dof]
+
+
+_STAGE_NONE = int(mujoco.mjtStage.mjSTAGE_NONE)
 
 
 class _LowPass:
@@ -264,26 +269,37 @@ class InverseDynamicsEstimator:
         # arm addresses: the update's step in one call
         # (`sensing.inverse_kernels.inverse_dynamics_step`)
         self._step_kernel: Any = None
+        self._rest_step_kernel: Any = None
         self._coeffs = np.array(self._acc_lp.coefficients)
         self._pack = np.zeros(0, dtype=np.int64)
         if use_numba(kernels):
             self._pack = self._fused_pack()
             if self._pack.size:
-                from nullspace_balance.sensing.inverse_kernels import inverse_dynamics_step
+                from nullspace_balance.sensing.inverse_kernels import (
+                    inverse_dynamics_step,
+                    inverse_rest_step,
+                )
 
                 self._step_kernel = inverse_dynamics_step
+                # `compiled_update_with_rest_offset`'s (warmed up by the RestOffsetEstimator)
+                self._rest_step_kernel = inverse_rest_step
                 v = self._estimate
                 warm_up(inverse_dynamics_step, v, v, v, self._pack, sample_time_s)
 
     def _fused_pack(self) -> np.ndarray:
         """`inverse_dynamics_step`'s int64 pack (`sensing.inverse_kernels.I_*`), empty when it
         cannot run."""
-        from nullspace_balance.native import address, mujoco_c
+        from nullspace_balance.native import address, function_address, mujoco_c
         from nullspace_balance.sensing import inverse_kernels as k
 
         mj, dyn = mujoco_c(), self._dyn
         qpos_index, dof = dyn._qpos_index, dyn._dof_index
-        if mj is None or not (isinstance(qpos_index, slice) and isinstance(dof, slice)):
+        inverse_skip = function_address("mj_inverseSkip")
+        if (
+            mj is None
+            or inverse_skip is None
+            or not (isinstance(qpos_index, slice) and isinstance(dof, slice))
+        ):
             return np.zeros(0, dtype=np.int64)
         d = dyn.data
         pack = np.zeros(k.INVERSE_PACK_SIZE, dtype=np.int64)
@@ -309,7 +325,7 @@ class InverseDynamicsEstimator:
             k.I_QPOS_START: qpos_index.start,
             k.I_DOF: dof.start,
             k.I_N: self._n,
-            k.I_INVERSE_FN: mj.inverse,
+            k.I_INVERSE_FN: inverse_skip,
         }
         for i, value in pointers.items():
             pack[i] = value
@@ -319,6 +335,43 @@ class InverseDynamicsEstimator:
     def estimate_nm(self) -> np.ndarray:
         """The last tau_ext [Nm] (a copy)."""
         return self._estimate.copy()
+
+    def warm_up_with_rest_offset(self, rest_pack: np.ndarray) -> None:
+        """Load `compiled_update_with_rest_offset`'s kernel (`inverse_kernels.inverse_rest_step`)
+        for a `RestOffsetEstimator`'s pack (called by it at its construction)."""
+        v = self._estimate
+        warm_up(self._rest_step_kernel, v, v, v, self._pack, self._T, rest_pack)
+
+    def compiled_update_with_rest_offset(self, frame: SensorFrame, rest_pack: np.ndarray) -> int:
+        """`update(frame)` with its raw estimate passed on to the rest offset's compiled step in
+        the same call (`sensing.inverse_kernels.inverse_rest_step`; `rest_pack`:
+        `RestOffsetEstimator`'s, whose raw array receives the estimate). Returns the rest step's
+        status (`REST_*`), or -1 when the compiled step cannot take the frame (nothing done: call
+        `update`)."""
+        if self._step_kernel is None or not self._started:
+            return -1
+        q, qd, tau, t = frame.q_rad, frame.qd_rad_s, frame.tau_sensed_nm, frame.t_s
+        if not (
+            type(q) is np.ndarray
+            and type(qd) is np.ndarray
+            and type(tau) is np.ndarray
+            and q.dtype == qd.dtype == tau.dtype == np.float64
+            and q.ndim == qd.ndim == tau.ndim == 1
+            and math.isfinite(t)
+        ):
+            return -1
+        dt = t - self._t_prev
+        if not (dt > 0.0):
+            dt = self._T
+        status = self._rest_step_kernel(q, qd, tau, self._pack, dt, rest_pack)
+        estimator = status >> 2
+        if estimator == 0:  # STEP_DONE
+            self._t_prev = t
+        elif estimator == 1:  # STEP_NOT_FINITE: the estimate held
+            self.rejected_frames += 1
+        else:  # STEP_GENERAL: nothing touched
+            return -1
+        return status & 3
 
     def reset(self, frame: SensorFrame) -> None:
         """Filters at steady state for the arm at rest in `frame`: estimate tau_sens - g(q)."""
