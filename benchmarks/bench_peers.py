@@ -33,7 +33,9 @@ Every path follows the same horizontal circle of the flange (radius 2 cm, 1 Hz) 
 Our rows run once per `[performance] kernels` setting (python; numba where installed), and the
 IK step also with `ik.priorities = "strict"` (the subtask levels in sequence, issue 14) and with
 `ik.method = "pseudoinverse"` (the eq. 11 baseline). Medians and p99 in microseconds, each path's median as a ratio to mink's (< 1: faster) and mink's
-median over the path's ("x faster"). Then the closed-loop real-time factor of `stabilize` and
+median over the path's ("x faster"). Then a head-to-head: our whole step (numba) and mink's step
+in five alternating rounds of n/5 steps, with each round's ratio (both measured at the same speed
+of the machine, which drifts over a run) and their median. Then the closed-loop real-time factor of `stabilize` and
 `interact` (1 kHz physics, 6 ms control, truth and log per step; no rendering, the figures are drawn
 after the timed loop), as the scenarios report it. Every path (ours, mink, pink, lean) is timed with
 Python's cyclic garbage collector paused, as the scenario loops run (`[performance]
@@ -373,6 +375,26 @@ def pink_ik(n: int) -> tuple[list[float], float] | None:
     return times, float(np.linalg.norm(reached[:2] - _circle(p0, n)))
 
 
+def head_to_head(n: int, rounds: int = 5) -> list[tuple[float, float, float, float]] | None:
+    """Our whole control step (numba kernels, default stack) and mink's step timed in `rounds`
+    alternating rounds of `n // rounds` steps each: per round (ours median, ours p99, mink
+    median, mink p99). The machine's speed drifts over a run; a ratio within one round compares
+    the two at the same speed. None without numba or mink."""
+    from nullspace_balance.kernels import numba_available
+
+    if not numba_available():
+        return None
+    m = max(n // rounds, 50)
+    out = []
+    for _ in range(rounds):
+        peer = mink_ik(m)
+        if peer is None:
+            return None
+        ours = _stats(ours_whole_step(m, ("performance.kernels=numba",)))
+        out.append((*ours, *_stats(peer[0])))
+    return out
+
+
 def kernel_settings() -> tuple[str, ...]:
     """The `[performance] kernels` settings to time: python, and numba where it is installed."""
     from nullspace_balance.kernels import numba_available
@@ -422,6 +444,18 @@ def main(n: int) -> None:
             f"{name:40s} {med:10.1f} {p99:10.1f} {med / base:8.2f} {base / med:9.2f} "
             f"{1e3 * error:13.3f}"
         )
+    pairs = head_to_head(n)
+    if pairs is not None:
+        print(f"head to head, {len(pairs)} alternating rounds of {max(n // len(pairs), 50)} steps:")
+        print(f"{'round':>5s} {'ours [numba] whole step':>24s} {'p99':>7s} {'mink':>7s} {'p99':>7s}"
+              f" {'x faster':>9s}")  # fmt: skip
+        for i, (ours_med, ours_p99, mink_med, mink_p99) in enumerate(pairs, 1):
+            print(
+                f"{i:5d} {ours_med:24.1f} {ours_p99:7.1f} {mink_med:7.1f} {mink_p99:7.1f} "
+                f"{mink_med / ours_med:9.2f}"
+            )
+        ratios = sorted(mink / ours for ours, _, mink, _ in pairs)
+        print(f"median of the rounds' ratios: {ratios[len(ratios) // 2]:.2f}x faster than mink")
     print("closed loop (wall clock; no rendering):")
     print(
         f"{'scenario':12s} {'kernels':8s} {'sim_s':>6s} {'real_time_factor':>17s} "
