@@ -12,6 +12,7 @@ other inputs take the general path, and without libmujoco's functions the bindin
 from __future__ import annotations
 
 import dataclasses
+from collections.abc import Callable
 
 import mujoco
 import numpy as np
@@ -21,6 +22,7 @@ from nullspace_balance.config import EXACT_PLANT_OVERRIDES, Config, load_config
 from nullspace_balance.model.build import build_model
 from nullspace_balance.robot import JointCommand, SensorFrame
 from nullspace_balance.sensing.external_torque import InverseDynamicsEstimator, MomentumObserver
+from nullspace_balance.sensing.rest_offset import RestOffsetEstimator
 from nullspace_balance.sim.plant import SimulatedRobot
 
 pytest.importorskip("numba")
@@ -286,19 +288,12 @@ def rest_frames(locked: Config) -> list[SensorFrame]:
     return out
 
 
-def test_observer_and_rest_offset_in_one_call(
-    nominal: mujoco.MjModel, rest_frames: list[SensorFrame]
-) -> None:
-    """`momentum_rest_step` (one call) = the two compiled steps one after the other, bit for bit;
-    = the numpy path to round-off; the same offsets learned and frames rejected."""
-    from nullspace_balance.sensing.rest_offset import RestOffsetEstimator, RestOffsetSettings
-
-    settings = RestOffsetSettings(window_s=0.3, speed_rad_s=0.05, relearn_rad=0.05)
-
-    def make(kernels: str) -> RestOffsetEstimator:
-        observer = MomentumObserver(nominal, 0.006, K_O_1_S, kernels=kernels)
-        return RestOffsetEstimator(observer, settings, 0.006, kernels=kernels)
-
+def _fused_separate_numpy(
+    make: Callable[[str], RestOffsetEstimator], rest_frames: list[SensorFrame]
+) -> tuple[RestOffsetEstimator, RestOffsetEstimator, RestOffsetEstimator, list[np.ndarray]]:
+    """Three rest-offset estimators run on `rest_frames`: the fused compiled call (its statuses
+    counted: it ran, learned and fell back), the two compiled steps one after the other, and
+    the numpy path; with their estimates per frame."""
     fused, separate, numpy_path = make("numba"), make("numba"), make("python")
     assert fused._fused is not None and numpy_path._fused is None
     separate._fused = None
@@ -315,6 +310,23 @@ def test_observer_and_rest_offset_in_one_call(
         est.reset(rest_frames[0])
         runs.append(np.array([est.update(f) for f in rest_frames[1:]]))
     assert statuses.count(0) > 300 and statuses.count(1) >= 1 and statuses.count(-1) >= 15
+    return fused, separate, numpy_path, runs
+
+
+def test_observer_and_rest_offset_in_one_call(
+    nominal: mujoco.MjModel, rest_frames: list[SensorFrame]
+) -> None:
+    """`momentum_rest_step` (one call) = the two compiled steps one after the other, bit for bit;
+    = the numpy path to round-off; the same offsets learned and frames rejected."""
+    from nullspace_balance.sensing.rest_offset import RestOffsetEstimator, RestOffsetSettings
+
+    settings = RestOffsetSettings(window_s=0.3, speed_rad_s=0.05, relearn_rad=0.05)
+
+    def make(kernels: str) -> RestOffsetEstimator:
+        observer = MomentumObserver(nominal, 0.006, K_O_1_S, kernels=kernels)
+        return RestOffsetEstimator(observer, settings, 0.006, kernels=kernels)
+
+    fused, separate, numpy_path, runs = _fused_separate_numpy(make, rest_frames)
     assert np.array_equal(runs[0], runs[1])
     scale = np.max(np.abs(runs[2]))
     assert scale > 1.0  # the push
@@ -349,22 +361,7 @@ def test_inverse_dynamics_and_rest_offset_in_one_call(
             _inverse_dynamics(nominal, kernels), settings, 0.006, kernels=kernels
         )
 
-    fused, separate, numpy_path = make("numba"), make("numba"), make("python")
-    assert fused._fused is not None and numpy_path._fused is None
-    separate._fused = None
-    statuses: list[int] = []
-    call = fused._fused
-
-    def counted(frame: SensorFrame, pack: np.ndarray) -> int:
-        statuses.append(call(frame, pack))
-        return statuses[-1]
-
-    fused._fused = counted
-    runs = []
-    for est in (fused, separate, numpy_path):
-        est.reset(rest_frames[0])
-        runs.append(np.array([est.update(f) for f in rest_frames[1:]]))
-    assert statuses.count(0) > 300 and statuses.count(1) >= 1 and statuses.count(-1) >= 15
+    fused, separate, numpy_path, runs = _fused_separate_numpy(make, rest_frames)
     assert np.max(np.abs(runs[2])) > 1.0  # the push
     assert np.array_equal(runs[0], runs[1])
     assert np.array_equal(runs[0], runs[2])

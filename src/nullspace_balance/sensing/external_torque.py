@@ -342,14 +342,9 @@ class InverseDynamicsEstimator:
         v = self._estimate
         warm_up(self._rest_step_kernel, v, v, v, self._pack, self._T, rest_pack)
 
-    def compiled_update_with_rest_offset(self, frame: SensorFrame, rest_pack: np.ndarray) -> int:
-        """`update(frame)` with its raw estimate passed on to the rest offset's compiled step in
-        the same call (`sensing.inverse_kernels.inverse_rest_step`; `rest_pack`:
-        `RestOffsetEstimator`'s, whose raw array receives the estimate). Returns the rest step's
-        status (`REST_*`), or -1 when the compiled step cannot take the frame (nothing done: call
-        `update`)."""
-        if self._step_kernel is None or not self._started:
-            return -1
+    def _compiled_dt(self, frame: SensorFrame) -> float | None:
+        """The step's dt for the compiled step (the nominal period when time did not advance),
+        or None when the frame's arrays are not float64 vectors or its time is not finite."""
         q, qd, tau, t = frame.q_rad, frame.qd_rad_s, frame.tau_sensed_nm, frame.t_s
         if not (
             type(q) is np.ndarray
@@ -359,14 +354,27 @@ class InverseDynamicsEstimator:
             and q.ndim == qd.ndim == tau.ndim == 1
             and math.isfinite(t)
         ):
-            return -1
+            return None
         dt = t - self._t_prev
-        if not (dt > 0.0):
-            dt = self._T
-        status = self._rest_step_kernel(q, qd, tau, self._pack, dt, rest_pack)
+        return dt if dt > 0.0 else self._T
+
+    def compiled_update_with_rest_offset(self, frame: SensorFrame, rest_pack: np.ndarray) -> int:
+        """`update(frame)` with its raw estimate passed on to the rest offset's compiled step in
+        the same call (`sensing.inverse_kernels.inverse_rest_step`; `rest_pack`:
+        `RestOffsetEstimator`'s, whose raw array receives the estimate). Returns the rest step's
+        status (`REST_*`), or -1 when the compiled step cannot take the frame (nothing done: call
+        `update`)."""
+        if self._step_kernel is None or not self._started:
+            return -1
+        dt = self._compiled_dt(frame)
+        if dt is None:
+            return -1
+        status = self._rest_step_kernel(
+            frame.q_rad, frame.qd_rad_s, frame.tau_sensed_nm, self._pack, dt, rest_pack
+        )
         estimator = status >> 2
         if estimator == 0:  # STEP_DONE
-            self._t_prev = t
+            self._t_prev = frame.t_s
         elif estimator == 1:  # STEP_NOT_FINITE: the estimate held
             self.rejected_frames += 1
         else:  # STEP_GENERAL: nothing touched
@@ -393,27 +401,16 @@ class InverseDynamicsEstimator:
     def update(self, frame: SensorFrame) -> np.ndarray:
         """tau_ext [Nm] (7,) = tau_sens - tau_nom; a non-finite frame holds the last value."""
         step = self._step_kernel
-        if step is not None and self._started:
-            q, qd, tau, t = frame.q_rad, frame.qd_rad_s, frame.tau_sensed_nm, frame.t_s
-            if (
-                type(q) is np.ndarray
-                and type(qd) is np.ndarray
-                and type(tau) is np.ndarray
-                and q.dtype == qd.dtype == tau.dtype == np.float64
-                and q.ndim == qd.ndim == tau.ndim == 1
-                and math.isfinite(t)
-            ):
-                dt = t - self._t_prev
-                if not (dt > 0.0):
-                    dt = self._T
-                status = step(q, qd, tau, self._pack, dt)
-                if status == 0:  # STEP_DONE
-                    self._t_prev = t
-                    return self._estimate.copy()
-                if status == 1:  # STEP_NOT_FINITE: as `_finite_frame` would have found
-                    self.rejected_frames += 1
-                    return self._estimate.copy()
-                # STEP_GENERAL: the general path below
+        dt = None if step is None or not self._started else self._compiled_dt(frame)
+        if dt is not None:
+            status = step(frame.q_rad, frame.qd_rad_s, frame.tau_sensed_nm, self._pack, dt)
+            if status == 0:  # STEP_DONE
+                self._t_prev = frame.t_s
+                return self._estimate.copy()
+            if status == 1:  # STEP_NOT_FINITE: as `_finite_frame` would have found
+                self.rejected_frames += 1
+                return self._estimate.copy()
+            # STEP_GENERAL: the general path below
         if not _finite_frame(frame):
             self.rejected_frames += 1
             return self._estimate.copy()
