@@ -375,11 +375,12 @@ def pink_ik(n: int) -> tuple[list[float], float] | None:
     return times, float(np.linalg.norm(reached[:2] - _circle(p0, n)))
 
 
-def head_to_head(n: int, rounds: int = 5) -> list[tuple[float, float, float, float]] | None:
+def head_to_head(n: int, rounds: int = 5) -> list[tuple[float, float]] | None:
     """Our whole control step (numba kernels, default stack) and mink's step timed in `rounds`
-    alternating rounds of `n // rounds` steps each: per round (ours median, ours p99, mink
-    median, mink p99). The machine's speed drifts over a run; a ratio within one round compares
-    the two at the same speed. None without numba or mink."""
+    alternating rounds of `n // rounds` steps each: per round (ours median, mink median). The
+    machine's speed drifts over a run; a ratio within one round compares the two at the same
+    speed. (No p99 here: in a short round a fresh controller's first steps are its tail.) None
+    without numba or mink."""
     from nullspace_balance.kernels import numba_available
 
     if not numba_available():
@@ -390,8 +391,8 @@ def head_to_head(n: int, rounds: int = 5) -> list[tuple[float, float, float, flo
         peer = mink_ik(m)
         if peer is None:
             return None
-        ours = _stats(ours_whole_step(m, ("performance.kernels=numba",)))
-        out.append((*ours, *_stats(peer[0])))
+        ours = _stats(ours_whole_step(m, ("performance.kernels=numba",)))[0]
+        out.append((ours, _stats(peer[0])[0]))
     return out
 
 
@@ -447,14 +448,10 @@ def main(n: int) -> None:
     pairs = head_to_head(n)
     if pairs is not None:
         print(f"head to head, {len(pairs)} alternating rounds of {max(n // len(pairs), 50)} steps:")
-        print(f"{'round':>5s} {'ours [numba] whole step':>24s} {'p99':>7s} {'mink':>7s} {'p99':>7s}"
-              f" {'x faster':>9s}")  # fmt: skip
-        for i, (ours_med, ours_p99, mink_med, mink_p99) in enumerate(pairs, 1):
-            print(
-                f"{i:5d} {ours_med:24.1f} {ours_p99:7.1f} {mink_med:7.1f} {mink_p99:7.1f} "
-                f"{mink_med / ours_med:9.2f}"
-            )
-        ratios = sorted(mink / ours for ours, _, mink, _ in pairs)
+        print(f"{'round':>5s} {'ours [numba] whole step':>24s} {'mink':>7s} {'x faster':>9s}")
+        for i, (ours_med, mink_med) in enumerate(pairs, 1):
+            print(f"{i:5d} {ours_med:24.1f} {mink_med:7.1f} {mink_med / ours_med:9.2f}")
+        ratios = sorted(mink / ours for ours, mink in pairs)
         print(f"median of the rounds' ratios: {ratios[len(ratios) // 2]:.2f}x faster than mink")
     print("closed loop (wall clock; no rendering):")
     print(
