@@ -11,8 +11,12 @@ fallbacks are forced by handing the kernel a settings pack that its IK or its su
 equilibrium and the LQR weights are changed (the arrays the kernel addresses are replaced). Every
 field of every step and the controllers' state after it must be equal, and the kernel must have
 decided most steps.
-With the touch subtask in the stack (rows written in Python) the kernel runs the stages before the
-IK, and the IK's own step and the supervisor's compiled check finish each step.
+With the touch subtask in the stack (its rows in the IK's interaction program, `ik.kernels`) the
+kernel stages nothing but tau_ext itself: the stepper's stagers fill the program's other inputs
+before the call (`IkStepper.fused_stage`). The whole interaction stack (a teach device that falls
+silent, touch, a tracker whose obstacle appears late and whose sample the stager refuses for a
+while) is replayed on recorded `interact` frames: a refused stager sends that step's IK to the
+staged step (the Python writers), and both controllers must agree step by step.
 """
 
 from __future__ import annotations
@@ -194,11 +198,91 @@ def test_fused_step_equals_staged_step(
     n = len(replay) - 1
     assert fused.fused_steps == codes[k.DONE_PASSED] + codes[k.DONE_CLIPPED]
     assert codes[k.STAGED] >= 5, codes  # the injected faults
-    partial = sum(codes[c] for c in range(k.LEARN, k.SUPERVISOR + 1))  # some stages staged
-    if touch:  # every step that reached the IK stopped before it
-        assert fused.fused_steps == 0
-        assert fused.fused_partial_steps == partial > n - 60, codes
-    else:  # decided in one call but the faults, the stop and the forced fallbacks
-        assert fused.fused_steps > n - 60, codes
-        assert codes[k.IK] >= 5 and codes[k.SUPERVISOR] >= 6, codes
-        assert fused.fused_partial_steps == partial
+    partial = sum(codes[c] for c in (*range(k.LEARN, k.SUPERVISOR + 1), k.IK_SOLVE))
+    # decided in one call but the faults, the stop and the forced fallbacks
+    assert fused.fused_steps > n - 60, codes
+    assert codes[k.IK_SOLVE] >= 5 and codes[k.SUPERVISOR] >= 6, codes
+    assert fused.fused_partial_steps == partial
+    stepper, reference = fused.ik._stepper, staged.ik._stepper
+    if touch:  # the program ran in the fused kernel as often as in the staged IK
+        assert stepper.native_program_steps == reference.native_program_steps > n - 60
+        assert stepper.native_program_fallbacks == reference.native_program_fallbacks == 0
+
+
+class _RefusedSample:
+    """A device whose samples inside [t_on, t_off) are an ndarray subclass (`_obstacle_stager`
+    and `_device_stager` refuse them: the Python writers decide those steps)."""
+
+    def __init__(self, inner: Any, t_on_s: float, t_off_s: float) -> None:
+        self.inner, self.t_on_s, self.t_off_s = inner, t_on_s, t_off_s
+
+    def latest(self, t_s: float) -> Any:
+        sample = self.inner.latest(t_s)
+        if sample is None or not self.t_on_s <= t_s < self.t_off_s:
+            return sample
+        return dataclasses.replace(sample, value=sample.value.view(_Sub))
+
+
+class _Sub(np.ndarray):
+    pass
+
+
+@pytest.mark.acceptance
+def test_fused_interaction_step_equals_staged_step(monkeypatch: pytest.MonkeyPatch) -> None:
+    """The interaction stack's program in the fused kernel (module text)."""
+    from nullspace_balance.controller import kernels as k
+    from nullspace_balance.devices.base import ScriptedDevice
+
+    frames = _record_frames(monkeypatch, "interact", 3.2)
+    replay = _faulty(frames, "reflex")
+    t0 = replay[0].t_s
+    n = len(replay) - 1
+    T = 0.006
+
+    def controller() -> NullspaceBalanceController:
+        from nullspace_balance.sim.plant import SimulatedRobot
+
+        config = load_config(overrides=["performance.kernels=numba"])
+        c = NullspaceBalanceController(config, SimulatedRobot(config).description)
+        c.reset(replay[0])
+        center = c.kinematics.flange.p_world_m + np.array([0.08, 0.08, 0.0])
+        twist = np.array([0.0, 0.02, 0.0, 0.0, 0.0, 0.0])
+        teach = ScriptedDevice("teach", lambda t: twist, period_s=0.02, stop_s=t0 + 250 * T)
+        tracker = ScriptedDevice(
+            "tracker", lambda t: center + 1e-3 * t, period_s=0.01, start_s=t0 + 20 * T
+        )
+        refused = _RefusedSample(tracker, t0 + 150 * T, t0 + 160 * T)
+        c.install(StackRequest(teach_device=teach, touch=True, tracker=refused))  # type: ignore[arg-type]
+        return c
+
+    fused = controller()
+    if fused._fused is None:
+        pytest.skip("libmujoco's functions not found: no fused step")
+    staged = controller()
+    staged._fused = None
+    stepper, reference = fused.ik._stepper, staged.ik._stepper
+    codes: Counter[int] = Counter()
+    force = {c: "ik" for c in range(130, 135)} | {c: "supervisor" for c in range(135, 140)}
+    monkeypatch.setattr(k, "control_step", _counting(k.control_step, codes, force))
+    factors = set()
+    for i, frame in enumerate(replay[1:]):
+        where = f"interact step {i}"
+        _assert_same(_step_fields(fused.step(frame)), _step_fields(staged.step(frame)), where)
+        _assert_same(_state(fused), _state(staged), where)
+        for a, b in zip(fused.ik.subtasks, staged.ik.subtasks, strict=True):
+            for name in ("last_factor", "last_tau_ext_nm"):
+                x, y = getattr(a, name, None), getattr(b, name, None)
+                assert (x is None) == (y is None), (where, name)
+                if x is not None:
+                    np.testing.assert_array_equal(x, y, err_msg=f"{where}: {name}")
+                    if name == "last_factor":
+                        factors.add(float(x))
+    assert stepper._program is not None and stepper._program[4]  # the obstacle query too
+    assert fused.supervisor.stopped, fused.supervisor.reason
+    assert len(factors) > 1  # the obstacle came near: the avoidance yielded
+    assert fused.fused_steps == codes[k.DONE_PASSED] + codes[k.DONE_CLIPPED] > n - 80, codes
+    assert codes[k.IK_SOLVE] >= 5 and codes[k.SUPERVISOR] >= 6, codes
+    assert codes[k.IK] >= 10, codes  # the refused samples: the IK's own step
+    # the program ran in the kernel (counted as in the staged IK); the refused steps fell back
+    assert stepper.native_program_steps == reference.native_program_steps > n - 80
+    assert stepper.native_program_fallbacks == reference.native_program_fallbacks >= 10

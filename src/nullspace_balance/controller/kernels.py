@@ -13,8 +13,10 @@
 
 The same operations on the same values as the stages' kernels (it calls them), so the fused step
 equals the staged one bit for bit. Where the IK is not one direct kernel call (a stack with rows
-written in Python: touch, command, avoidance), the kernel stops before it (`K_IK_DIRECT` 0) and the
-caller runs the IK's own step and the supervisor's compiled check. Whatever a stage cannot decide in the kernel stops it with a
+written in Python, or an interaction program whose inputs the caller could not stage), the kernel
+stops before it (`K_IK_DIRECT` 0) and the caller runs the IK's own step and the supervisor's
+compiled check. The interaction program's inputs (devices, obstacles, parameters) are staged by
+the caller before the call (`IkStepper.fused_stage`), its tau_ext input written here. Whatever a stage cannot decide in the kernel stops it with a
 code that says which stages are done (their state written, as the staged step writes it); the
 caller runs the rest of the staged step (`controller.loop`). The arrays come as addresses in one
 int64 pack (`K_*`), the constant settings in one float64 pack (`F_*`); the results land in `out`
@@ -45,7 +47,8 @@ K_Q_MIN, K_Q_MAX, K_Q_PROPOSED = 21, 22, 23  # the supervisor's arrays (n,)
 K_N, K_COMPENSATOR = 24, 25  # joints; 1: the compensator is on
 K_IK_DIRECT = 26  # 1: the IK's direct fused step here; 0: stop before it (code IK; K_IK_IW is
 # then the kinematics' own workspace, `ArmKinematics.use_native`, for the FK alone)
-INT_PACK_SIZE = 27
+K_TAU_IN = 27  # the IK program's tau_ext input slot (`IkStepper.fused_stage`; 0: none)
+INT_PACK_SIZE = 28
 
 # the float64 pack: constant settings
 F_LIM, F_T_BALANCE = 0, 1  # balance: max |u|, sample time
@@ -72,6 +75,7 @@ FOLLOW = 5  # balance and external torque done: follow and the supervisor in Pyt
 IK = 6  # ... and the compensator and target: the IK step and the supervisor in Python
 SUPERVISOR = 7  # ... and a HARD IK step: the supervisor in Python
 ESTIMATE = 8  # balance done, the estimator's step refused the frame (untouched): from its update on
+IK_SOLVE = 9  # ... and the IK's direct kernel ran, not an accepted HARD step: its checked solve
 
 # `out`: the balance kernel's layout first (`pendulum.kernels`), then (n joints)
 O_BALANCE = 0
@@ -234,7 +238,13 @@ def control_step(
     out[o_z + 3] = z1_1
     if ipack[K_IK_DIRECT] == 0:  # an IK with rows written in Python: the caller steps it
         return IK + tag
-    # IK (`IkStepper._native_step`, the direct fused step)
+    # IK (`IkStepper._native_step`, the direct fused step); the interaction program's tau_ext
+    # input as `_tau_stager` writes it (its other inputs staged by the caller)
+    if ipack[K_TAU_IN] != 0:
+        tau_in = calls.float_array(ipack[K_TAU_IN], 1 + n)
+        for i in range(n):
+            tau_in[1 + i] = tau_ext[i]
+        tau_in[0] = 1.0
     q_copy = out[o_q : o_q + n]
     for i in range(n):
         q_copy[i] = q_cmd[i]
@@ -256,7 +266,7 @@ def control_step(
     out[o_res] = residual
     out[o_res + 1] = iw[ik_kernels.IW_QP_ITER]
     if not (0.0 <= residual <= fpack[F_EQ_TOL]):  # -1: bound violation; NaN: non-finite
-        return IK + tag
+        return IK_SOLVE + tag
     # supervisor (`Supervisor.check_step` of a running step)
     good = out[o_good : o_good + n]
     code = safety_kernels.check_step(

@@ -405,7 +405,6 @@ class NullspaceBalanceController:
         ipack[k.K_G_ROWS] = rows
         ipack[k.K_G_COLS] = rows + 3
         ipack[k.K_N] = self._q_shape[0]
-        ipack[k.K_IK_DIRECT] = 0 if ik_fw is fpack else 1
         mo, rest = refs[11], refs[12]
         assert isinstance(mo, MomentumObserver)
         if mo._n != n[0] or (isinstance(rest, RestOffsetEstimator) and rest._offset.shape != n):
@@ -486,12 +485,18 @@ class NullspaceBalanceController:
         estimator = self._fused_estimator()
         if estimator is None:
             return None
-        workspaces = ik._stepper.fused_pack(main_task, ik.subtasks)
+        stepper = ik._stepper
+        workspaces = stepper.fused_pack(main_task, ik.subtasks)
+        tau_in = 0  # the interaction program's tau_ext input (`fused_stage`), or 0
         if workspaces is None:  # the stages before the IK in the kernel, the IK's own step after
             kin_native = ik.kinematics._native
             if kin_native is None:
                 return None
             workspaces = (kin_native[1], fpack)
+            direct = 0
+        else:  # the interaction program's inputs but tau_ext (the kernel writes it)
+            tau_in = stepper.fused_stage(t, ik._obstacles)
+            direct = 1 if tau_in >= 0 else 0  # refused: the IK's own step (it falls back)
         mo, rest = estimator
         oa, ob = b._obs_alpha, b._obs_beta
         refs = self._fused_refs
@@ -538,6 +543,8 @@ class NullspaceBalanceController:
         z1: Sequence[float] = (0.0, 0.0)
         if comp is not None:
             z0, z1 = comp._z0, comp._z1
+        ipack[k.K_IK_DIRECT] = direct
+        ipack[k.K_TAU_IN] = tau_in if direct else 0
         x_d_x, x_d_y = self._x_d_now.tolist()
         out = np.empty(layout[-1])
         flags = np.empty(4, dtype=bool)  # the balance command's clipped_xy and measurement_used
@@ -581,17 +588,21 @@ class NullspaceBalanceController:
             x_d = self._x_d_now
             self._x_d_now = out[o_now : o_now + 2]
             x_target = out[o_target : o_target + 2]
-            if code == k.IK:  # not run here, or not an accepted HARD step: the IK's own step
+            if code == k.IK:  # not run here (rows in Python, inputs not staged): the IK's own step
                 ik.kinematics.updated_natively(q.copy())  # as `flange_position` leaves it
                 ik_step = ik.step(frame, x_d, out[o_vel : o_vel + 2], tau_ext)
-            else:
-                ik.kinematics.updated_natively(out[o_q : o_q + n])
-                if ik.tracker is not None:  # measured once per step, as on the staged path
-                    ik._obstacles(t)
-                ik.mode_counts["hard"] += 1
-                ik_step = IkStep.of(
-                    out[o_dq : o_dq + n], IkMode.HARD, residual, "daqp: optimal", int(iterations)
-                )
+            else:  # the IK's direct kernel ran (`IkStepper._native_step`'s rest)
+                obstacles = ik._obstacles if ik.tracker is not None else None
+                stepper.fused_done(out[o_q : o_q + n], tau_ext, t, obstacles)
+                if code == k.IK_SOLVE:  # not an accepted HARD step: the checked solve
+                    ik_step = stepper.fused_solve()
+                    ik.mode_counts[ik._mode_key[ik_step.mode]] += 1
+                else:
+                    ik.mode_counts["hard"] += 1
+                    ik_step = IkStep.of(
+                        out[o_dq : o_dq + n], IkMode.HARD, residual, "daqp: optimal",
+                        int(iterations),
+                    )  # fmt: skip
         # supervisor
         reason: StopReason
         if code <= k.DONE_CLIPPED:

@@ -119,6 +119,10 @@ class IkStepper:
         self._program: tuple[Any, ...] | None = None
         self._stage_inputs: tuple[Callable[[float, np.ndarray | None], bool], ...] = ()
         self._post_outputs: tuple[Callable[[np.ndarray | None], None], ...] = ()
+        # for the fused control step (`fused_stage`): the stagers but tau_ext's, and the address
+        # of tau_ext's input slot (0: none), which `controller.kernels.control_step` writes
+        self._pre_stage: tuple[Callable[[float, np.ndarray | None], bool], ...] = ()
+        self._tau_input_address = 0
         # steps whose interaction rows the kernel wrote, and those that fell back to Python
         self.native_program_steps = 0
         self.native_program_fallbacks = 0
@@ -301,6 +305,8 @@ class IkStepper:
         self._program = None
         self._stage_inputs = ()
         self._post_outputs = ()
+        self._pre_stage = ()
+        self._tau_input_address = 0
         if python:
             self._plan_program(plan, python, obstacles)
         self._fused = not python or self._program is not None
@@ -483,17 +489,21 @@ class IkStepper:
             stagers.append(_obstacle_stager(obstacles, query, values, count, distmax, k_max))  # type: ignore[arg-type]
         for entry in devices.values():
             stagers.append(_device_stager(entry[2], entry[3], values, int(entry[0]), entry[1]))
+        pre_stage = list(stagers)
         if tau:
             stagers.append(_tau_stager(values, tau[0], n))
         for touch, op, f in touches:
             stagers.append(_touch_stager(touch, program, k.P_HEADER + k.OP_SIZE * op, values, f,
                                          self))  # fmt: skip
         stagers.append(_param_stager(tuple(params), tuple(f for _w, f in yields), values))
+        pre_stage += stagers[len(pre_stage) + (1 if tau else 0) :]
         iw[k.IW_PROGRAM] = program.ctypes.data
         iw[k.IW_INPUTS] = values.ctypes.data
         # kept alive with the plan's arrays: the workspace holds their addresses
         self._program = (program, values, plan, query, needs_obstacles, obstacles)
         self._stage_inputs = tuple(stagers)
+        self._pre_stage = tuple(pre_stage)
+        self._tau_input_address = values.ctypes.data + 8 * tau[0] if tau else 0
         if yields or touches:
             post = _outputs_post(tuple(yields), tuple((t, f) for t, _op, f in touches), values)
             self._post_outputs = (post,)
@@ -724,16 +734,17 @@ class IkStepper:
         """The native workspaces (iw, fw) of the direct fused step (`ik.kernels.native_step`)
         that `step(q, main_task, subtasks, ...)` would call for a float64 (n,) q, for a caller
         that runs that kernel itself (`controller.kernels.control_step`); None when `step` would
-        take another path (a new stack, a subtask left to Python, no direct daqp, per-step stage
-        inputs, a subclass's own `step`). Records the main task's arrays as `step` does."""
+        take another path (a new stack, a subtask left to Python, no direct daqp, a subclass's
+        own `step`). Records the main task's arrays as `step` does. With the interaction
+        program (`_program`) the caller stages its inputs with `fused_stage` before the kernel
+        and finishes with `fused_done` after it."""
         native = self._native
-        stage_inputs: tuple[object, ...] = getattr(self, "_stage_inputs", ())
         if (
             type(self) is not IkStepper
             or native is None
             or self._direct is None
             or not self._fused
-            or stage_inputs
+            or (self._stage_inputs and self._program is None)
             or self._plan is None
             or self.bounds is not self._native_bounds
             or self.solver is not self._native_owners[0]
@@ -749,6 +760,51 @@ class IkStepper:
             self._task = main_task
             self._task_arrays = (R, rotvec)
         return native[3], native[4]
+
+    def fused_stage(self, t_s: float, obstacles: ObstaclesFunction | None) -> int:
+        """`_native_step`'s staging for a caller that runs `native_step` itself after computing
+        tau_ext (`controller.kernels.control_step`): the interaction program's inputs but tau_ext
+        (the devices, the obstacle positions, the parameters). Returns the address of tau_ext's
+        input slot for the caller's kernel to write (1.0, then tau_ext), 0 without one (or
+        without a program), -1 when `step` would not run the program (a stager refuses, another
+        obstacle source): then the caller runs `step` (which stages again and falls back)."""
+        program = self._program
+        if program is None:
+            return 0
+        if program[4] and obstacles is not program[5]:
+            return -1
+        for stage in self._pre_stage:
+            if not stage(t_s, None):
+                return -1
+        return self._tau_input_address
+
+    def fused_done(
+        self,
+        q_rad: np.ndarray,
+        tau_ext_nm: np.ndarray | None,
+        t_s: float,
+        obstacles: ObstaclesFunction | None,
+    ) -> None:
+        """What `_native_step` does after its direct kernel call, for a caller that made that
+        call (`fused_stage` staged it): the kinematics now at `q_rad` (the kernel's copy), the
+        obstacle measurement where the kernel did not query, the outputs back to the subtasks."""
+        self.kinematics.updated_natively(q_rad)
+        program = self._program
+        if program is not None:
+            self.native_program_steps += 1
+            if program[4]:
+                obstacles = None  # measured by the kernel
+        if obstacles is not None:  # measured once per step, as on the other paths
+            obstacles(t_s)
+        for post in self._post_outputs:
+            post(tau_ext_nm)
+
+    def fused_solve(self) -> IkStep:
+        """`_native_step`'s checked solve after a direct kernel call whose step was not an
+        accepted HARD one (`fused_done` first): `IkSolver.solve_prepared` on the plan's rows."""
+        plan = self._plan
+        assert plan is not None
+        return self.solver.solve_prepared(self._J, self._dx, plan.H, plan.g, self._lo, self._hi)
 
 
 Stager = Callable[[float, "np.ndarray | None"], bool]
