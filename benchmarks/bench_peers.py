@@ -21,8 +21,8 @@ Every path follows the same horizontal circle of the flange (radius 2 cm, 1 Hz) 
   gradient, avoidance of a tracked obstacle 12 cm from the elbow with its distance query, a teach
   device jogging the elbow, touch on the external-torque estimate; the stack of
   tests/controller/test_step_reference.py): observer, LQR, compensation, tau_ext, distances, IK,
-  supervisor; and its IK stage alone (`RedundantIk.step` timed inside that step: the subtasks'
-  inputs, the obstacle-distance query, the rows and the QP);
+  supervisor; and its IK stage alone (`RedundantIk.step` timed inside the staged step, the fused
+  one off: the subtasks' inputs, the obstacle-distance query, the rows and the QP);
 - mink 1.3 `solve_ik`: the flange FrameTask as a hard constraint (6 rows: mink cannot free world z),
   a posture task in the cost, configuration and velocity limits, daqp; plus `integrate_inplace`;
 - pink 4.4 `solve_ik`: the same on Pinocchio (which reads our MJCF), configuration and velocity
@@ -265,7 +265,10 @@ def _replayed_step_times(
         robot.wait_for_next_cycle()
     controller = make(robot, frames[0], extra)
     times: list[float] = []
-    if time_ik:  # the IK stage's own calls, timed inside the step
+    if time_ik:  # the IK stage's own calls, timed inside the staged step
+        # (the fused step runs the IK inside its kernel: `RedundantIk.step` is called only on
+        # its fallbacks, so the stage is timed with the fused step off)
+        controller._fused = None
         ik = controller.ik
         ik_step = ik.step
         clock = CLOCK_NS
