@@ -32,6 +32,10 @@ fresh samples, tau_ext, the subtasks' parameters), so that stack's usual HARD st
 kernel call too. A step whose inputs a stager refuses (e.g. a sample that is not a float64
 array) or whose obstacle source is not the plan's runs the subtasks' `write_rows` in Python
 between two kernel calls instead (`_python_writers_step`, counted in `native_program_fallbacks`).
+The fused control step (`controller.kernels.control_step`) runs that kernel itself: it stages
+with `fused_stage` (every stager but tau_ext's, which the control kernel writes from its own
+estimate), calls `native_step` and finishes with `fused_done` (and `fused_solve` for a step that
+is not an accepted HARD one); a refused stager sends the step to `step`, which stages again.
 """
 
 from __future__ import annotations
