@@ -16,7 +16,8 @@ kernel stages nothing but tau_ext itself: the stepper's stagers fill the program
 before the call (`IkStepper.fused_stage`). The whole interaction stack (a teach device that falls
 silent, touch, a tracker whose obstacle appears late and whose sample the stager refuses for a
 while) is replayed on recorded `interact` frames: a refused stager sends that step's IK to the
-staged step (the Python writers), and both controllers must agree step by step.
+staged step (the Python writers), two targets 30 cm off make the HARD step infeasible (the
+checked solve after the kernel: SOFT), and both controllers must agree step by step.
 """
 
 from __future__ import annotations
@@ -267,6 +268,9 @@ def test_fused_interaction_step_equals_staged_step(monkeypatch: pytest.MonkeyPat
     factors = set()
     for i, frame in enumerate(replay[1:]):
         where = f"interact step {i}"
+        if i in (120, 121):  # a target 30 cm off: the HARD step is infeasible (SOFT or HOLD)
+            for c in (fused, staged):
+                c._x_d_now = c._x_d_now + np.array([0.3, 0.0])
         _assert_same(_step_fields(fused.step(frame)), _step_fields(staged.step(frame)), where)
         _assert_same(_state(fused), _state(staged), where)
         for a, b in zip(fused.ik.subtasks, staged.ik.subtasks, strict=True):
@@ -281,8 +285,10 @@ def test_fused_interaction_step_equals_staged_step(monkeypatch: pytest.MonkeyPat
     assert fused.supervisor.stopped, fused.supervisor.reason
     assert len(factors) > 1  # the obstacle came near: the avoidance yielded
     assert fused.fused_steps == codes[k.DONE_PASSED] + codes[k.DONE_CLIPPED] > n - 80, codes
-    assert codes[k.IK_SOLVE] >= 5 and codes[k.SUPERVISOR] >= 6, codes
+    assert codes[k.IK_SOLVE] >= 5 + 2 and codes[k.SUPERVISOR] >= 6, codes  # forced, infeasible
     assert codes[k.IK] >= 10, codes  # the refused samples: the IK's own step
+    counts = fused.mode_counts
+    assert counts["soft"] + counts["hold"] >= 2, counts  # the infeasible targets' checked solves
     # the program ran in the kernel (counted as in the staged IK); the refused steps fell back
     assert stepper.native_program_steps == reference.native_program_steps > n - 80
     assert stepper.native_program_fallbacks == reference.native_program_fallbacks >= 10
