@@ -16,9 +16,11 @@ equals the staged one bit for bit. Where the IK is not one direct kernel call (a
 written in Python, or an interaction program whose inputs the caller could not stage), the kernel
 stops before it (`K_IK_DIRECT` 0) and the caller runs the IK's own step and the supervisor's
 compiled check. The interaction program's inputs (devices, obstacles, parameters) are staged by
-the caller before the call (`IkStepper.fused_stage`), its tau_ext input written here. Whatever a stage cannot decide in the kernel stops it with a
-code that says which stages are done (their state written, as the staged step writes it); the
-caller runs the rest of the staged step (`controller.loop`). The arrays come as addresses in one
+the caller before the call (`IkStepper.fused_stage`), its tau_ext input written here; an IK step
+that is not an accepted HARD one returns `IK_SOLVE` (its rows are written: the caller solves them
+with the checked path, `IkStepper.fused_solve`, as `_native_step` does). Whatever a stage cannot
+decide in the kernel stops it with a code that says which stages are done (their state written, as
+the staged step writes it); the caller runs the rest of the staged step (`controller.loop`). The arrays come as addresses in one
 int64 pack (`K_*`), the constant settings in one float64 pack (`F_*`); the results land in `out`
 (`O_*`, offsets from `layout`). Imported only when the kernels are selected (it imports numba).
 """
