@@ -76,6 +76,24 @@ def _finite_frame(frame: SensorFrame) -> bool:
     return math.isfinite(frame.t_s)
 
 
+def compiled_frame_dt(frame: SensorFrame, t_prev_s: float, period_s: float) -> float | None:
+    """The time step since `t_prev_s` for an estimator's compiled step (`period_s` when time did
+    not advance), or None when the frame's q, qd, tau are not float64 vectors or its time is not
+    finite (the general path then decides)."""
+    q, qd, tau, t = frame.q_rad, frame.qd_rad_s, frame.tau_sensed_nm, frame.t_s
+    if not (
+        type(q) is np.ndarray
+        and type(qd) is np.ndarray
+        and type(tau) is np.ndarray
+        and q.dtype == qd.dtype == tau.dtype == np.float64
+        and q.ndim == qd.ndim == tau.ndim == 1
+        and math.isfinite(t)
+    ):
+        return None
+    dt = t - t_prev_s
+    return dt if dt > 0.0 else period_s
+
+
 class _NominalDynamics:
     """The nominal model on its own MjData: arm joints from the frame, pendulum hinges held at 0."""
 
@@ -343,20 +361,8 @@ class InverseDynamicsEstimator:
         warm_up(self._rest_step_kernel, v, v, v, self._pack, self._T, rest_pack)
 
     def _compiled_dt(self, frame: SensorFrame) -> float | None:
-        """The step's dt for the compiled step (the nominal period when time did not advance),
-        or None when the frame's arrays are not float64 vectors or its time is not finite."""
-        q, qd, tau, t = frame.q_rad, frame.qd_rad_s, frame.tau_sensed_nm, frame.t_s
-        if not (
-            type(q) is np.ndarray
-            and type(qd) is np.ndarray
-            and type(tau) is np.ndarray
-            and q.dtype == qd.dtype == tau.dtype == np.float64
-            and q.ndim == qd.ndim == tau.ndim == 1
-            and math.isfinite(t)
-        ):
-            return None
-        dt = t - self._t_prev
-        return dt if dt > 0.0 else self._T
+        """`compiled_frame_dt` from this estimator's last time and period."""
+        return compiled_frame_dt(frame, self._t_prev, self._T)
 
     def compiled_update_with_rest_offset(self, frame: SensorFrame, rest_pack: np.ndarray) -> int:
         """`update(frame)` with its raw estimate passed on to the rest offset's compiled step in
@@ -573,20 +579,9 @@ class MomentumObserver:
     def _compiled_timing(self, frame: SensorFrame) -> tuple[float, float] | None:
         """(dt, K_d) of `frame` for the compiled step, None when it cannot take the frame (not
         started, not three float64 vectors, or t not finite: the general path)."""
-        q, qd, tau, t = frame.q_rad, frame.qd_rad_s, frame.tau_sensed_nm, frame.t_s
-        if not (
-            self._started
-            and type(q) is np.ndarray
-            and type(qd) is np.ndarray
-            and type(tau) is np.ndarray
-            and q.dtype == qd.dtype == tau.dtype == np.float64
-            and q.ndim == qd.ndim == tau.ndim == 1
-            and math.isfinite(t)
-        ):
+        dt = compiled_frame_dt(frame, self._t_prev, self._T) if self._started else None
+        if dt is None:
             return None
-        dt = t - self._t_prev
-        if not (dt > 0.0):
-            dt = self._T
         gain, kd = self._kd_nominal
         if dt != self._T or gain != self.gain_1_s:
             kd = self.discrete_gain_1_s(dt)
