@@ -536,9 +536,7 @@ class NullspaceBalanceController:
         dt = t - mo._t_prev
         if not (dt > 0.0):
             dt = mo._T
-        gain, kd = mo._kd_nominal
-        if dt != mo._T or gain != mo.gain_1_s:
-            kd = mo.discrete_gain_1_s(dt)
+        kd = mo.gain_for_step(dt)
         z0: Sequence[float] = (0.0, 0.0)
         z1: Sequence[float] = (0.0, 0.0)
         if comp is not None:

@@ -576,16 +576,21 @@ class MomentumObserver:
         """The last tau_ext = -r [Nm] (a copy)."""
         return -self._r
 
+    def gain_for_step(self, dt_s: float) -> float:
+        """K_d of a step of `dt_s`: the one designed at construction for the nominal period and
+        gain, else `discrete_gain_1_s(dt_s)`."""
+        gain, kd = self._kd_nominal
+        if dt_s != self._T or gain != self.gain_1_s:
+            kd = self.discrete_gain_1_s(dt_s)
+        return kd
+
     def _compiled_timing(self, frame: SensorFrame) -> tuple[float, float] | None:
         """(dt, K_d) of `frame` for the compiled step, None when it cannot take the frame (not
         started, not three float64 vectors, or t not finite: the general path)."""
         dt = compiled_frame_dt(frame, self._t_prev, self._T) if self._started else None
         if dt is None:
             return None
-        gain, kd = self._kd_nominal
-        if dt != self._T or gain != self.gain_1_s:
-            kd = self.discrete_gain_1_s(dt)
-        return dt, kd
+        return dt, self.gain_for_step(dt)
 
     def compiled_update_with_rest_offset(self, frame: SensorFrame, rest_pack: np.ndarray) -> int:
         """`update(frame)` with its raw estimate passed on to the rest offset's compiled step in
@@ -670,9 +675,7 @@ class MomentumObserver:
         np.copyto(qd, frame.qd_rad_s)
         self._dyn.evaluate_into(frame.q_rad, qd, mass, bias)
         sigma, r, t1, t2, dm = self._sigma, self._r, self._t1, self._t2, self._dm
-        gain, kd = self._kd_nominal
-        if dt != self._T or gain != self.gain_1_s:
-            kd = self.discrete_gain_1_s(dt)
+        kd = self.gain_for_step(dt)
         tau = frame.tau_sensed_nm
         if self._kernel is not None and type(tau) is np.ndarray and tau.dtype == np.float64:
             self._kernel(
