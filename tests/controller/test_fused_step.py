@@ -199,7 +199,7 @@ def test_fused_step_equals_staged_step(
     n = len(replay) - 1
     assert fused.fused_steps == codes[k.DONE_PASSED] + codes[k.DONE_CLIPPED]
     assert codes[k.STAGED] >= 5, codes  # the injected faults
-    partial = sum(codes[c] for c in (*range(k.LEARN, k.SUPERVISOR + 1), k.IK_SOLVE))
+    partial = sum(codes[c] for c in (*range(k.REST, k.SUPERVISOR + 1), k.IK_SOLVE))
     # decided in one call but the faults, the stop and the forced fallbacks
     assert fused.fused_steps > n - 60, codes
     assert codes[k.IK_SOLVE] >= 5 and codes[k.SUPERVISOR] >= 6, codes

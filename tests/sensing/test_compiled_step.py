@@ -292,16 +292,19 @@ def _fused_separate_numpy(
     make: Callable[[str], RestOffsetEstimator], rest_frames: list[SensorFrame]
 ) -> tuple[RestOffsetEstimator, RestOffsetEstimator, RestOffsetEstimator, list[np.ndarray]]:
     """Three rest-offset estimators run on `rest_frames`: the fused compiled call (its statuses
-    counted: it ran, learned and fell back), the two compiled steps one after the other, and
-    the numpy path; with their estimates per frame."""
+    counted: it ran, learned a window inside the call and fell back), the two compiled steps one
+    after the other, and the numpy path; with their estimates per frame."""
     fused, separate, numpy_path = make("numba"), make("numba"), make("python")
     assert fused._fused is not None and numpy_path._fused is None
     separate._fused = None
     statuses: list[int] = []
+    learned_in_call = []
     call = fused._fused
 
     def counted(frame: SensorFrame, pack: np.ndarray) -> int:
+        before = fused.learned_count
         statuses.append(call(frame, pack))
+        learned_in_call.append(fused.learned_count - before)
         return statuses[-1]
 
     fused._fused = counted
@@ -309,7 +312,8 @@ def _fused_separate_numpy(
     for est in (fused, separate, numpy_path):
         est.reset(rest_frames[0])
         runs.append(np.array([est.update(f) for f in rest_frames[1:]]))
-    assert statuses.count(0) > 300 and statuses.count(1) >= 1 and statuses.count(-1) >= 15
+    assert statuses.count(0) > 300 and statuses.count(-1) >= 15
+    assert sum(learned_in_call) >= 2 and set(learned_in_call) == {0, 1}  # windows learned inside
     return fused, separate, numpy_path, runs
 
 

@@ -71,13 +71,12 @@ EST_STARTUP_FIRST = 3  # ... its first start-up frame (the offset is the raw est
 DONE_PASSED = 0  # every stage done; the supervisor passed the command
 DONE_CLIPPED = 1  # ... and clipped it
 STAGED = 2  # nothing decided (the FK at the measured q may have run): the whole staged step
-LEARN = 3  # balance and observer done, the rest offset learns its window (Python), then follow
-REST = 4  # balance and observer done, the rest offset's update in Python, then follow
-FOLLOW = 5  # balance and external torque done: follow and the supervisor in Python
-IK = 6  # ... and the compensator and target: the IK step and the supervisor in Python
-SUPERVISOR = 7  # ... and a HARD IK step: the supervisor in Python
-ESTIMATE = 8  # balance done, the estimator's step refused the frame (untouched): from its update on
-IK_SOLVE = 9  # ... and the IK's direct kernel ran, not an accepted HARD step: its checked solve
+REST = 3  # balance and observer done, the rest offset's update in Python, then follow
+FOLLOW = 4  # balance and external torque done: follow and the supervisor in Python
+IK = 5  # ... and the compensator and target: the IK step and the supervisor in Python
+SUPERVISOR = 6  # ... and a HARD IK step: the supervisor in Python
+ESTIMATE = 7  # balance done, the estimator's step refused the frame (untouched): from its update on
+IK_SOLVE = 8  # ... and the IK's direct kernel ran, not an accepted HARD step: its checked solve
 
 # `out`: the balance kernel's layout first (`pendulum.kernels`), then (n joints)
 O_BALANCE = 0
@@ -177,10 +176,7 @@ def control_step(
         status = sensing_kernels.momentum_rest_step(q, qd, tau, momentum, dt, kd, rest)
         if status >> 2 != sensing_kernels.STEP_DONE:  # (excluded by the caller and above)
             return ESTIMATE + tag
-        status &= 3
-        if status == sensing_kernels.REST_LEARN:
-            return LEARN + tag
-        if status != sensing_kernels.REST_DONE:
+        if status & 3 != sensing_kernels.REST_DONE:  # (a full window is learned in the call)
             return REST + tag
         estimate = calls.float_array(rest[sensing_kernels.R_ESTIMATE], n)
         for i in range(n):

@@ -560,10 +560,6 @@ class NullspaceBalanceController:
         n = shape[0]
         if code == k.ESTIMATE:  # the observer's step refused the frame: its own update
             tau_ext = self.external_torque.update(frame)
-        elif code == k.LEARN:  # the observer's step is done; the rest offset learns
-            assert rest is not None
-            mo._t_prev = t
-            tau_ext = rest._learn_and_subtract(rest._raw.copy(), q)
         elif code == k.REST:  # ... the rest offset's update on its raw estimate
             assert rest is not None
             mo._t_prev = t
@@ -577,7 +573,7 @@ class NullspaceBalanceController:
                 if not rest.starting_up:
                     rest.learned_count += 1
         # compensator, target, IK
-        if k.LEARN <= code <= k.FOLLOW or code == k.ESTIMATE:  # the compensator has not run
+        if k.REST <= code <= k.FOLLOW or code == k.ESTIMATE:  # the compensator has not run
             ik_step, x_target = self.follow(frame, bal.x_d_xy_m, tau_ext)
         else:
             z00, z01, z10, z11, residual, iterations = out[o_z : o_res + 2].tolist()

@@ -138,14 +138,43 @@ def momentum_step(
 
 
 # `rest_offset_step`'s state (`RestOffsetEstimator._state`, float64): window count and head,
-# the start-up offset still provisional (1.0 / 0.0), the settings' speed and relearn bounds
-S_COUNT, S_HEAD, S_PROVISIONAL, S_SPEED, S_RELEARN = range(5)
-STATE_SIZE = 5
+# the start-up offset still provisional (1.0 / 0.0), the settings' speed and relearn bounds, and
+# the offsets taken (`RestOffsetEstimator.learned_count`)
+S_COUNT, S_HEAD, S_PROVISIONAL, S_SPEED, S_RELEARN, S_LEARNED = range(6)
+STATE_SIZE = 6
 # its int64 pack (`RestOffsetEstimator._pack`): the estimator's owned arrays and their sizes
 R_OFFSET, R_Q_LEARNED, R_ESTIMATE, R_RAW, R_RING, R_STATE, R_N, R_ROWS = range(8)
 REST_PACK_SIZE = 8
 
-REST_DONE, REST_LEARN, REST_GENERAL = 0, 1, 2
+REST_DONE, REST_GENERAL = 0, 2
+
+
+@jit
+def _learn_window(
+    ring: np.ndarray,
+    head: int,
+    q: np.ndarray,
+    q_learned: np.ndarray,
+    offset: np.ndarray,
+    state: np.ndarray,
+) -> None:
+    """`RestOffsetEstimator._learn_and_subtract`'s learn of a full window: offset = the mean of
+    its rows oldest first (row `head` on), summed row by row as `np.mean(rows, axis=0)` does, then
+    divided by their count; the pose q learned, the offset no longer provisional, one more taken."""
+    rows, n = ring.shape
+    for i in range(n):
+        offset[i] = ring[head, i]  # the first row, as the reduction starts (-0.0 kept)
+    for k in range(1, rows):
+        row = head + k
+        if row >= rows:
+            row -= rows
+        for i in range(n):
+            offset[i] += ring[row, i]
+    for i in range(n):
+        offset[i] = offset[i] / rows
+        q_learned[i] = q[i]
+    state[S_PROVISIONAL] = 0.0
+    state[S_LEARNED] += 1.0
 
 
 @jit
@@ -156,8 +185,8 @@ def rest_offset_step(raw: np.ndarray, q: np.ndarray, qd: np.ndarray, pack: np.nd
     as rest when every qd is finite with max |qd| < speed and every q is finite: raw goes into the
     window (the ring's row `head`), otherwise a non-empty window is emptied. A full window at a
     provisional offset, or at a pose more than `relearn` (largest joint) from the learned one:
-    REST_LEARN (the caller learns the window's mean, then subtracts). Else estimate = raw -
-    offset: REST_DONE."""
+    the window's mean is learned here (`_learn_window`). Then estimate = raw - offset:
+    REST_DONE."""
     n, rows = pack[R_N], pack[R_ROWS]
     if raw.shape[0] != n or q.shape[0] != n or qd.shape[0] != n:
         return REST_GENERAL
@@ -187,20 +216,22 @@ def rest_offset_step(raw: np.ndarray, q: np.ndarray, qd: np.ndarray, pack: np.nd
         count = 0
     state[S_COUNT] = count
     state[S_HEAD] = head
+    q_learned = calls.float_array(pack[R_Q_LEARNED], n)
     if count == rows:
-        if state[S_PROVISIONAL] != 0.0:
-            return REST_LEARN
-        # float(np.max(np.abs(q - q_learned))) > relearn: a NaN difference makes the max NaN
-        q_learned = calls.float_array(pack[R_Q_LEARNED], n)
-        farthest = -np.inf
-        for i in range(n):
-            gap = abs(q[i] - q_learned[i])
-            if np.isnan(gap):
-                farthest = np.nan
-                break
-            farthest = max(farthest, gap)
-        if farthest > state[S_RELEARN]:
-            return REST_LEARN
+        learn = state[S_PROVISIONAL] != 0.0
+        if not learn:
+            # float(np.max(np.abs(q - q_learned))) > relearn: a NaN difference makes the max NaN
+            farthest = -np.inf
+            for i in range(n):
+                gap = abs(q[i] - q_learned[i])
+                if np.isnan(gap):
+                    farthest = np.nan
+                    break
+                farthest = max(farthest, gap)
+            learn = farthest > state[S_RELEARN]
+        if learn:
+            _learn_window(calls.float_matrix(pack[R_RING], rows, n), head, q, q_learned,
+                          calls.float_array(pack[R_OFFSET], n), state)  # fmt: skip
     offset = calls.float_array(pack[R_OFFSET], n)
     estimate = calls.float_array(pack[R_ESTIMATE], n)
     for i in range(n):

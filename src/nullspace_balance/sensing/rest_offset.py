@@ -138,14 +138,14 @@ class RestOffsetEstimator:
         self._has_learned_pose = False
         self._estimate = np.zeros_like(self._offset)
         self._raw = np.zeros_like(self._offset)
-        self.learned_count = 0  # offsets taken: the start-up one, then one per new rest pose
         self._startup_count = 0
         # the rest window: the last `_window_frames` raw estimates of a rest, oldest at row
         # head - count (mod rows); count, head, whether the start-up offset is still provisional
         # (until the first rest window replaces it) and the settings' bounds in `_state`
         # (`sensing.kernels.S_*`)
         self._ring = np.zeros((self._window_frames, self._offset.size))
-        self._state = np.array([0.0, 0.0, 1.0, settings.speed_rad_s, settings.relearn_rad])
+        # and the offsets taken (`learned_count`)
+        self._state = np.array([0.0, 0.0, 1.0, settings.speed_rad_s, settings.relearn_rad, 0.0])
         # `[performance] kernels`: the update's logic after the start-up in one numba kernel on
         # the addresses in `_pack` (`sensing.kernels.R_*`); and in the same call as the wrapped
         # observer's compiled step where it has one (`compiled_update_with_rest_offset`)
@@ -177,6 +177,15 @@ class RestOffsetEstimator:
                 else:  # the momentum observer's (`sensing.kernels.momentum_rest_step`)
                     inner_pack = inner._pack  # type: ignore[attr-defined]
                     warm_up(k.momentum_rest_step, v, v, v, inner_pack, self._T, self._T, pack)
+
+    @property
+    def learned_count(self) -> int:
+        """Offsets taken: the start-up one, then one per new rest pose."""
+        return int(self._state[5])
+
+    @learned_count.setter
+    def learned_count(self, value: int) -> None:
+        self._state[5] = float(value)
 
     @property
     def _provisional(self) -> bool:
@@ -267,20 +276,11 @@ class RestOffsetEstimator:
         ):
             # the wrapped estimator's compiled step and this one's in one call
             status = fused(frame, self._pack)
-            if status == 0:  # REST_DONE: raw - offset in `_estimate`
+            if status == 0:  # REST_DONE: raw - offset in `_estimate` (a full window learned)
                 return self._estimate.copy()
-            if status == 1:  # REST_LEARN: the window is in the ring, learn and subtract
-                return self._learn_and_subtract(self._raw.copy(), frame.q_rad)
             if status == 2:  # REST_GENERAL: the observer's step is done, this one's below
                 return self._update_after(self._raw.copy(), frame)
         return self._update_after(self.inner.update(frame), frame)
-
-    def _learn_and_subtract(self, raw: np.ndarray, q: np.ndarray) -> np.ndarray:
-        self._learn(self._window_mean(), np.asarray(q, dtype=float))
-        self._provisional = False
-        estimate = raw - self._offset
-        np.copyto(self._estimate, estimate)
-        return estimate
 
     def _update_after(self, raw: np.ndarray, frame: SensorFrame) -> np.ndarray:
         """`update` once the wrapped estimator returned `raw`."""
@@ -299,10 +299,8 @@ class RestOffsetEstimator:
             and raw.ndim == q.ndim == qd.ndim == 1
         ):
             status = kernel(raw, q, qd, self._pack)
-            if status == 0:  # REST_DONE: raw - offset in `_estimate`
+            if status == 0:  # REST_DONE: raw - offset in `_estimate` (a full window learned)
                 return self._estimate.copy()
-            if status == 1:  # REST_LEARN: the window is in the ring, learn and subtract
-                return self._learn_and_subtract(raw, q)
             # REST_GENERAL: below
         state = self._state
         if self._still(frame) and _all_finite(frame.q_rad):
