@@ -210,6 +210,34 @@ def test_fused_step_equals_staged_step(
         assert stepper.native_program_fallbacks == reference.native_program_fallbacks == 0
 
 
+@pytest.mark.parametrize("touch", [False, True])
+def test_first_step_is_fused_on_packs_filled_ahead(
+    monkeypatch: pytest.MonkeyPatch, touch: bool
+) -> None:
+    """`reset` and `install` plan the IK's arrays and fill the kernel's packs: the first step
+    after them is decided by the kernel, with nothing planned or filled inside it (no 0.2-0.5 ms
+    first step)."""
+    from nullspace_balance.ik.stepper import IkStepper
+    from nullspace_balance.sim.plant import SimulatedRobot
+
+    config = load_config(overrides=["performance.kernels=numba"])
+    robot = SimulatedRobot(config, seed=0)
+    controller = _controller((), robot.read(), touch)
+    if controller._fused is None:
+        pytest.skip("libmujoco's functions not found: no fused step")
+    assert controller._fused_refs is not None and controller.ik._stepper._plan is not None
+
+    def refused(*args: object) -> None:
+        raise AssertionError("planned or filled inside the first step")
+
+    monkeypatch.setattr(NullspaceBalanceController, "_fill_packs", refused)
+    monkeypatch.setattr(IkStepper, "_plan_for", refused)
+    robot.wait_for_next_cycle()
+    step = controller.step(robot.read())
+    assert controller.fused_steps == 1 and controller.fused_partial_steps == 0
+    assert not step.stopped and np.all(np.isfinite(step.command.q_target_rad))
+
+
 class _RefusedSample:
     """A device whose samples inside [t_on, t_off) are an ndarray subclass (`_obstacle_stager`
     and `_device_stager` refuse them: the Python writers decide those steps)."""

@@ -192,8 +192,8 @@ def _rest_script() -> list[tuple[np.ndarray, SensorFrame]]:
 
 
 def test_rest_offset_compiled_step_equals_numpy_path_bitwise(replay_estimator: type) -> None:
-    """The same learner decisions and values bit for bit (the subtraction is the only
-    arithmetic; the window's mean is numpy's on both paths)."""
+    """The same learner decisions and values bit for bit (the subtraction and the window's mean,
+    `learn_window` in the kernel, `np.mean` on the numpy path, are the only arithmetic)."""
     from nullspace_balance.sensing.rest_offset import RestOffsetEstimator, RestOffsetSettings
 
     settings = RestOffsetSettings(window_s=0.3, speed_rad_s=0.05, relearn_rad=0.05)
@@ -213,6 +213,27 @@ def test_rest_offset_compiled_step_equals_numpy_path_bitwise(replay_estimator: t
     assert np.array_equal(pa.offset_nm, nb.offset_nm)
     assert np.array_equal(np.asarray(pa.q_learned_rad), np.asarray(nb.q_learned_rad))
     assert np.array_equal(pa._state, nb._state) and np.array_equal(pa._ring, nb._ring)
+
+
+def test_learn_window_is_numpy_mean_of_the_rows_oldest_first_bitwise() -> None:
+    """The kernel's window mean = `RestOffsetEstimator._window_mean` (np.mean over the rows from
+    the oldest, row `head`, on) bit for bit, a column of -0.0 too; the pose copied, the offset no longer
+    provisional, one more offset counted."""
+    from nullspace_balance.sensing import kernels as k
+
+    rng = np.random.default_rng(3)
+    for rows in (1, 2, 9, 50, 333):
+        for head in {0, 1, rows // 2, rows - 1}:
+            ring = rng.normal(size=(rows, 7)) * 10.0 ** rng.uniform(-3, 3, size=7)
+            ring[:, 6] = -0.0
+            q = rng.normal(size=7)
+            offset, q_learned = np.full(7, np.nan), np.zeros(7)
+            state = np.array([rows, head, 1.0, 0.05, 0.05, 2.0])
+            k.learn_window(ring, head, q, q_learned, offset, state)
+            expected = np.mean(np.concatenate((ring[head:], ring[:head])), axis=0)
+            assert offset.tobytes() == expected.tobytes(), (rows, head)
+            assert np.array_equal(q_learned, q)
+            assert state[k.S_PROVISIONAL] == 0.0 and state[k.S_LEARNED] == 3.0
 
 
 def _inverse_dynamics(nominal: mujoco.MjModel, kernels: str) -> InverseDynamicsEstimator:

@@ -121,6 +121,13 @@ class RedundantIk:
         self._main_task = MainTask(flange.R_world, self._config.ik.main_task_gain, self._T)
         return flange.p_world_m.copy()
 
+    def prepare(self, frame: SensorFrame) -> None:
+        """Allocate the step's plan for the current stack at q_cmd ahead of the first step
+        (`IkStepper.prepare`; the first step with another stack does it itself)."""
+        if self._main_task is None:
+            raise NotResetError("RedundantIk.prepare: call reset(q) first")
+        self._stepper.prepare(self.q_cmd_rad, self.subtasks, frame, None, self._obstacles)
+
     def flange_position(self, q_rad: np.ndarray) -> np.ndarray:
         """World flange position at `q_rad` (forward kinematics, eq. 8)."""
         self.kinematics.update(q_rad)

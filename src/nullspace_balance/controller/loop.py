@@ -31,6 +31,7 @@ from nullspace_balance.controller.stack import StackRequest, build_stack
 from nullspace_balance.errors import ConfigError, NullspaceBalanceError
 from nullspace_balance.ik.kinematics import ArmKinematics
 from nullspace_balance.ik.linear import IkMode, IkStep
+from nullspace_balance.ik.main_task import MainTask
 from nullspace_balance.ik.solve import IkSolver
 from nullspace_balance.ik.subtasks import Subtask
 from nullspace_balance.kernels import use_numba, warm_up
@@ -153,6 +154,18 @@ class ControlStep:
         return step
 
 
+def _kernel_array(array: object, shape: tuple[int, ...], written: bool) -> bool:
+    """`array` is what a compiled kernel indexes at its address: a C-contiguous float64
+    ndarray of `shape` (writeable if the kernel writes it)."""
+    return (
+        type(array) is np.ndarray
+        and array.dtype == np.float64
+        and array.shape == shape
+        and array.flags.c_contiguous
+        and (array.flags.writeable or not written)
+    )
+
+
 class NullspaceBalanceController:
     """Balances the rod with the main task while the subtasks use the two redundant DOF."""
 
@@ -175,6 +188,7 @@ class NullspaceBalanceController:
         self._compensator = None if comp is None else CartesianCompensator(comp)
         self._x_d_now = np.zeros(2)  # the trajectory's position due at the current instant t_k
         self._last_tilt: np.ndarray | None = None
+        self._reset_frame: SensorFrame | None = None  # the frame of the last `reset`
         self.supervisor = Supervisor(
             description,
             SupervisorSettings(
@@ -234,6 +248,9 @@ class NullspaceBalanceController:
         self.ik.kinematics.update(self.ik.q_cmd_rad)
         self.ik.subtasks = build_stack(self._config, self.kinematics, self._description, request)
         self.ik.tracker = request.tracker
+        if self._reset_frame is not None:  # the step's arrays now, not in the first step
+            self.ik.prepare(self._reset_frame)
+            self._prefill_fused()
 
     def set_balance_weights(self, q_diag: Sequence[float], q_u: float) -> None:
         """Re-tune the LQR of eq. 4 between two steps: Q_x = diag(q_diag) over [angle, rate,
@@ -274,11 +291,16 @@ class NullspaceBalanceController:
         if self._compensator is not None:
             self._compensator.reset(ee_xy)
         self._x_d_now = ee_xy.copy()
-        self._last_tilt = None
+        # no reading yet: NaN equals no sample, so the first is never taken for a repeat, and the
+        # first step runs on the compiled paths too
+        self._last_tilt = np.full(2, np.nan)
         self.external_torque.reset(frame)
         self.supervisor.reset(self.ik.q_cmd_rad)
         for subtask in self.ik.subtasks:
             subtask.reset()
+        self._reset_frame = frame
+        self.ik.prepare(frame)  # the step's arrays for the stack now, not in the first step
+        self._prefill_fused()
 
     def follow(
         self,
@@ -388,15 +410,9 @@ class NullspaceBalanceController:
             (k.K_IK_FW, ik_fw, ik_fw.shape, False),
         )  # fmt: skip
         for index, array, shape, written in arrays:
-            if not (
-                type(array) is np.ndarray
-                and array.dtype == np.float64
-                and array.shape == shape
-                and array.flags.c_contiguous
-                and (array.flags.writeable or not written)
-            ):
+            if not _kernel_array(array, shape, written):
                 return False
-            ipack[index] = array.ctypes.data
+            ipack[index] = array.ctypes.data  # type: ignore[attr-defined]
         if not (ik_iw.dtype == np.int64 and ik_iw.flags.c_contiguous):
             return False
         ipack[k.K_IK_IW] = ik_iw.ctypes.data
@@ -432,9 +448,12 @@ class NullspaceBalanceController:
         self._fused_refs = refs
         return True
 
-    def _fused_estimator(self) -> tuple[MomentumObserver, RestOffsetEstimator | None] | None:
-        """The momentum observer on its compiled step, and the rest offset around it (or None),
-        when the external-torque estimate is one of those; else None."""
+    def _fused_estimator(
+        self, started: bool = True
+    ) -> tuple[MomentumObserver, RestOffsetEstimator | None] | None:
+        """The momentum observer on its compiled step (and `started` unless False), and the rest
+        offset around it (or None), when the external-torque estimate is one of those; else
+        None."""
         est = self.external_torque
         rest = None
         if type(est) is RestOffsetEstimator:
@@ -442,9 +461,84 @@ class NullspaceBalanceController:
             est = est.inner
             if rest._fused is None:
                 return None
-        if type(est) is not MomentumObserver or est._step_kernel is None or not est._started:
+        if type(est) is not MomentumObserver or est._step_kernel is None:
+            return None
+        if started and not est._started:
             return None
         return est, rest
+
+    def _fused_workspaces(
+        self, main_task: MainTask
+    ) -> tuple[tuple[np.ndarray, np.ndarray], bool] | None:
+        """The IK workspaces (iw, fw) that the fused kernel runs on, and whether it runs the IK's
+        direct step (`IkStepper.fused_pack`; else only the stages before the IK, on the
+        kinematics' own workspace); None without a native kinematics."""
+        ik = self.ik
+        workspaces = ik._stepper.fused_pack(main_task, ik.subtasks)
+        if workspaces is not None:
+            return workspaces, True
+        kin_native = ik.kinematics._native
+        if kin_native is None:
+            return None
+        return (kin_native[1], self._fused[3]), False
+
+    def _packs_current(
+        self,
+        last: np.ndarray,
+        mo: MomentumObserver,
+        rest: RestOffsetEstimator | None,
+        main_task: MainTask,
+        workspaces: tuple[np.ndarray, np.ndarray],
+    ) -> bool:
+        """The fused kernel's packs point to the stages' current arrays: filled anew
+        (`_fill_packs`) when one of them was replaced, only the last reading's address when it
+        alone is new (a staged step's `_usable_tilt` makes its own array). False when an array
+        is not what the kernel indexes (then the staged step runs)."""
+        b = self.balance
+        oa, ob = b._obs_alpha, b._obs_beta
+        refs = self._fused_refs
+        if (
+            refs is None
+            or oa._x is not refs[1]
+            or ob._x is not refs[2]
+            or b._x_d is not refs[3]
+            or b._xd_dot is not refs[4]
+            or b._u_prev is not refs[5]
+            or b._r0 is not refs[6]
+            or b.lqr_alpha.k is not refs[7]
+            or b.lqr_beta.k is not refs[8]
+            or main_task.R_desired is not refs[9]
+            or main_task._rotvec is not refs[10]
+            or mo is not refs[11]
+            or rest is not refs[12]
+            or workspaces[0] is not refs[13]
+        ):
+            refs = (
+                last, oa._x, ob._x, b._x_d, b._xd_dot, b._u_prev, b._r0, b.lqr_alpha.k,
+                b.lqr_beta.k, main_task.R_desired, main_task._rotvec, mo, rest, workspaces[0],
+            )  # fmt: skip
+            if not self._fill_packs(workspaces[0], workspaces[1], refs):
+                self._fused_refs = None
+                return False
+            return True
+        if last is not refs[0]:
+            if not _kernel_array(last, (2,), True):
+                return False
+            k, ipack = self._fused[0], self._fused[2]
+            ipack[k.K_LAST_TILT] = last.ctypes.data
+            self._fused_refs = (last, *refs[1:])
+        return True
+
+    def _prefill_fused(self) -> None:
+        """Fill the fused kernel's packs at `reset` and `install`, not in the first fused step
+        (with a placeholder for the last reading, whose own array that step points to)."""
+        main_task = self.ik._main_task
+        estimator = self._fused_estimator(started=False)
+        if self._fused is None or main_task is None or estimator is None:
+            return
+        chosen = self._fused_workspaces(main_task)
+        if chosen is not None:
+            self._packs_current(np.zeros(2), *estimator, main_task, chosen[0])
 
     def _step_fused(self, frame: SensorFrame, t0: float) -> ControlStep | None:
         """`step` in one kernel call (`controller.kernels.control_step`) when every stage is on
@@ -486,44 +580,18 @@ class NullspaceBalanceController:
         if estimator is None:
             return None
         stepper = ik._stepper
-        workspaces = stepper.fused_pack(main_task, ik.subtasks)
+        chosen = self._fused_workspaces(main_task)
+        if chosen is None:
+            return None
+        workspaces, direct_ik = chosen
         tau_in = 0  # the interaction program's tau_ext input (`fused_stage`), or 0
-        if workspaces is None:  # the stages before the IK in the kernel, the IK's own step after
-            kin_native = ik.kinematics._native
-            if kin_native is None:
-                return None
-            workspaces = (kin_native[1], fpack)
-            direct = 0
-        else:  # the interaction program's inputs but tau_ext (the kernel writes it)
+        direct = 0  # the stages before the IK in the kernel, the IK's own step after
+        if direct_ik:  # the interaction program's inputs but tau_ext (the kernel writes it)
             tau_in = stepper.fused_stage(t, ik._obstacles)
             direct = 1 if tau_in >= 0 else 0  # refused: the IK's own step (it falls back)
         mo, rest = estimator
-        oa, ob = b._obs_alpha, b._obs_beta
-        refs = self._fused_refs
-        if (
-            refs is None
-            or last is not refs[0]
-            or oa._x is not refs[1]
-            or ob._x is not refs[2]
-            or b._x_d is not refs[3]
-            or b._xd_dot is not refs[4]
-            or b._u_prev is not refs[5]
-            or b._r0 is not refs[6]
-            or b.lqr_alpha.k is not refs[7]
-            or b.lqr_beta.k is not refs[8]
-            or main_task.R_desired is not refs[9]
-            or main_task._rotvec is not refs[10]
-            or mo is not refs[11]
-            or rest is not refs[12]
-            or workspaces[0] is not refs[13]
-        ):
-            refs = (
-                last, oa._x, ob._x, b._x_d, b._xd_dot, b._u_prev, b._r0, b.lqr_alpha.k,
-                b.lqr_beta.k, main_task.R_desired, main_task._rotvec, mo, rest, workspaces[0],
-            )  # fmt: skip
-            if not self._fill_packs(workspaces[0], workspaces[1], refs):
-                self._fused_refs = None
-                return None
+        if not self._packs_current(last, mo, rest, main_task, workspaces):
+            return None
         # the external torque: the mode, and the momentum observer's dt and K_d (`_compiled_timing`)
         if rest is None:
             mode = k.EST_MOMENTUM

@@ -299,6 +299,16 @@ class StrictIkStepper(IkStepper):
         self.strict_solver = solver
         self.last: HierarchyStep | None = None
 
+    def prepare(
+        self,
+        q_rad: np.ndarray,
+        subtasks: Sequence[Subtask],
+        frame: SensorFrame,
+        tau_ext_nm: np.ndarray | None = None,
+        obstacles: ObstaclesFunction | None = None,
+    ) -> None:
+        """Nothing to prepare: every strict step builds its levels anew."""
+
     def step(
         self,
         q_rad: np.ndarray,

@@ -512,6 +512,25 @@ class IkStepper:
             post = _outputs_post(tuple(yields), tuple((t, f) for t, _op, f in touches), values)
             self._post_outputs = (post,)
 
+    def prepare(
+        self,
+        q_rad: np.ndarray,
+        subtasks: Sequence[Subtask],
+        frame: SensorFrame,
+        tau_ext_nm: np.ndarray | None = None,
+        obstacles: ObstaclesFunction | None = None,
+    ) -> None:
+        """The kinematics at `q_rad` and the preallocated plan of the stack `subtasks` (its
+        arrays, the constant rows such as the minimum norm, the native workspace's entries and
+        daqp's problem): what `step`'s first call with a new stack does, done ahead of the timed
+        loop (`NullspaceBalanceController.install`)."""
+        stack = tuple(subtasks)
+        self.kinematics.update(q_rad)
+        self._stack = stack
+        self._stack_ids = tuple(map(id, stack))
+        # constant rows (e.g. minimum norm) are written once, here
+        self._plan = self._plan_for(stack, self._context(frame, q_rad, tau_ext_nm, None), obstacles)
+
     def step(
         self,
         q_rad: np.ndarray,
@@ -532,13 +551,7 @@ class IkStepper:
         ids = tuple(map(id, stack))  # identity, not ==: a subtask may define __eq__ on arrays
         updated = ids != self._stack_ids
         if updated:
-            kin.update(q_rad)
-            self._stack = stack
-            self._stack_ids = ids
-            # constant rows (e.g. minimum norm) are written once, here
-            self._plan = self._plan_for(
-                stack, self._context(frame, q_rad, tau_ext_nm, None), obstacles
-            )
+            self.prepare(q_rad, stack, frame, tau_ext_nm, obstacles)
         plan = self._plan
         bounds = self.bounds
         native = self._native

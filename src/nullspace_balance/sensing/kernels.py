@@ -150,7 +150,7 @@ REST_DONE, REST_GENERAL = 0, 2
 
 
 @jit
-def _learn_window(
+def learn_window(
     ring: np.ndarray,
     head: int,
     q: np.ndarray,
@@ -163,8 +163,8 @@ def _learn_window(
     divided by their count; the pose q learned, the offset no longer provisional, one more taken."""
     rows, n = ring.shape
     for i in range(n):
-        offset[i] = ring[head, i]  # the first row, as the reduction starts (-0.0 kept)
-    for k in range(1, rows):
+        offset[i] = 0.0  # numpy's sum starts from its identity (a column of -0.0 sums to 0.0)
+    for k in range(rows):
         row = head + k
         if row >= rows:
             row -= rows
@@ -185,7 +185,7 @@ def rest_offset_step(raw: np.ndarray, q: np.ndarray, qd: np.ndarray, pack: np.nd
     as rest when every qd is finite with max |qd| < speed and every q is finite: raw goes into the
     window (the ring's row `head`), otherwise a non-empty window is emptied. A full window at a
     provisional offset, or at a pose more than `relearn` (largest joint) from the learned one:
-    the window's mean is learned here (`_learn_window`). Then estimate = raw - offset:
+    the window's mean is learned here (`learn_window`). Then estimate = raw - offset:
     REST_DONE."""
     n, rows = pack[R_N], pack[R_ROWS]
     if raw.shape[0] != n or q.shape[0] != n or qd.shape[0] != n:
@@ -230,7 +230,7 @@ def rest_offset_step(raw: np.ndarray, q: np.ndarray, qd: np.ndarray, pack: np.nd
                 farthest = max(farthest, gap)
             learn = farthest > state[S_RELEARN]
         if learn:
-            _learn_window(calls.float_matrix(pack[R_RING], rows, n), head, q, q_learned,
+            learn_window(calls.float_matrix(pack[R_RING], rows, n), head, q, q_learned,
                           calls.float_array(pack[R_OFFSET], n), state)  # fmt: skip
     offset = calls.float_array(pack[R_OFFSET], n)
     estimate = calls.float_array(pack[R_ESTIMATE], n)

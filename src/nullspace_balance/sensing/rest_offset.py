@@ -168,6 +168,8 @@ class RestOffsetEstimator:
             self._kernel = k.rest_offset_step
             v = self._raw
             warm_up(k.rest_offset_step, v, v, v, pack)
+            # called inside the steps only: loaded with them, and here as a kernel of its own
+            warm_up(k.learn_window, self._ring, 0, v, v, v, self._state)
             fused = getattr(inner, "compiled_update_with_rest_offset", None)
             if fused is not None and getattr(inner, "_step_kernel", None) is not None:
                 self._fused = fused
