@@ -32,10 +32,18 @@ Every path follows the same horizontal circle of the flange (radius 2 cm, 1 Hz) 
   bounds, daqp called directly; no checks, no fallback, no subtask objects).
 Our rows run once per `[performance] kernels` setting (python; numba where installed), and the
 IK step also with `ik.priorities = "strict"` (the subtask levels in sequence, issue 14) and with
-`ik.method = "pseudoinverse"` (the eq. 11 baseline). Medians and p99 in microseconds, each path's median as a ratio to mink's (< 1: faster) and mink's
-median over the path's ("x faster"). Then a head-to-head: our whole step (numba) and mink's step
-in five alternating rounds of n/5 steps, with each round's ratio (both measured at the same speed
-of the machine, which drifts over a run) and their median. Then the closed-loop real-time factor of `stabilize` and
+`ik.method = "pseudoinverse"` (the eq. 11 baseline). A last line times the machine itself: one fixed
+piece of arithmetic of about 20 us (no memory traffic), whose p99 over its median is what this
+machine's scheduler and hypervisor add to any step of that length.
+
+Every path is timed in five interleaved rounds of n/5 steps (each path's state carried from round to
+round: one controller, one first step), so that all of them see every phase of the machine, whose
+speed drifts by tens of percent over a run. A later round's first step comes after all the other
+paths, with cold caches that no control loop has between two steps: it runs as a warm-up and is
+not counted (a path makes n + 4 steps; its first, the fresh controller's, is counted). Medians and p99 in microseconds over all rounds, each
+path's median as a ratio to mink's (< 1: faster) and mink's median over the path's ("x faster");
+then per round the medians of our whole step (numba) and of mink's step, and their ratio. Then the
+closed-loop real-time factor of `stabilize` and
 `interact` (1 kHz physics, 6 ms control, truth and log per step; no rendering, the figures are drawn
 after the timed loop), as the scenarios report it. Every path (ours, mink, pink, lean) is timed with
 Python's cyclic garbage collector paused, as the scenario loops run (`[performance]
@@ -47,7 +55,7 @@ from __future__ import annotations
 import math
 import sys
 import time
-from collections.abc import Callable
+from collections.abc import Callable, Iterator
 from typing import Any
 
 import numpy as np
@@ -77,6 +85,13 @@ def _circle(p0: np.ndarray, k: int) -> np.ndarray:
 
 
 CLOCK_NS = time.perf_counter_ns  # main() switches to the thread's CPU clock with --cpu
+MINK = "mink 1.3 solve_ik + integrate"
+# a timed path: a generator of its n step times [us], then its final error [m] (NaN: none)
+Steps = Iterator[float]
+
+
+def _joined(rounds: list[list[float]]) -> list[float]:
+    return [t for r in rounds for t in r]
 
 
 def _stats(samples_us: list[float]) -> tuple[float, float]:
@@ -94,28 +109,26 @@ def _controller(extra: tuple[str, ...] = ()) -> tuple[NullspaceBalanceController
     return controller, frame
 
 
-def ours_ik_step(n: int, extra: tuple[str, ...] = ()) -> tuple[list[float], float]:
+def ours_ik_step(n: int, extra: tuple[str, ...] = ()) -> Steps:
     """`RedundantIk.step` alone toward the circle (x_d due now, x_d_dot over the period), with
     the configuration overrides `extra` (kernels, `ik.priorities`, `ik.method`)."""
     controller, frame = _controller(extra)
     ik: RedundantIk = controller.ik
     p0 = ik.flange_position(ik.q_cmd_rad)
     x_d = p0[:2].copy()
-    times = []
     clock = CLOCK_NS
     for k in range(1, n + 1):
         x_next = _circle(p0, k)
         xd_dot = (x_next - x_d) / T_S
         t0 = clock()
         step = ik.step(frame, x_d, xd_dot)
-        times.append((clock() - t0) / 1e3)
+        yield (clock() - t0) / 1e3
         ik.q_cmd_rad = ik.q_cmd_rad + step.dq_rad
         x_d = x_next
-    error = np.linalg.norm(ik.flange_position(ik.q_cmd_rad)[:2] - _circle(p0, n))
-    return times, float(error)
+    yield float(np.linalg.norm(ik.flange_position(ik.q_cmd_rad)[:2] - _circle(p0, n)))
 
 
-def lean_reference(n: int) -> tuple[list[float], float]:
+def lean_reference(n: int) -> Steps:
     """The same circle with the least Python: preallocated arrays, daqp called directly."""
     from ctypes import c_int
 
@@ -145,7 +158,6 @@ def lean_reference(n: int) -> tuple[list[float], float]:
     E_flat = E.reshape(-1)
     gain = config.ik.main_task_gain
     x_d = p0[:2].copy()
-    times = []
     clock = CLOCK_NS
     for k in range(1, n + 1):
         x_next = _circle(p0, k)
@@ -169,26 +181,25 @@ def lean_reference(n: int) -> tuple[list[float], float]:
         bl[nq:] = dx
         x, _fval, _flag, _info = daqp.solve(H, f, J, bu, bl, sense)
         q += x
-        times.append((clock() - t0) / 1e3)
+        yield (clock() - t0) / 1e3
         x_d = x_next
     data.qpos[:nq] = q
     mujoco.mj_kinematics(model, data)
-    return times, float(np.linalg.norm(data.site_xpos[site][:2] - _circle(p0, n)))
+    yield float(np.linalg.norm(data.site_xpos[site][:2] - _circle(p0, n)))
 
 
-def ours_ik(n: int, extra: tuple[str, ...] = ()) -> tuple[list[float], float]:
+def ours_ik(n: int, extra: tuple[str, ...] = ()) -> Steps:
     controller, frame = _controller(extra)
     ik: RedundantIk = controller.ik
     p0 = ik.flange_position(ik.q_cmd_rad)
-    times = []
+    clock = CLOCK_NS
     for k in range(1, n + 1):
         x_next = _circle(p0, k)  # the target, outside the timed region (as in `ours_ik_step`)
-        t0 = CLOCK_NS()
+        t0 = clock()
         step, _ = controller.follow(frame, x_next)
         ik.q_cmd_rad = ik.q_cmd_rad + step.dq_rad
-        times.append((CLOCK_NS() - t0) / 1e3)
-    error = np.linalg.norm(ik.flange_position(ik.q_cmd_rad)[:2] - _circle(p0, n))
-    return times, float(error)
+        yield (clock() - t0) / 1e3
+    yield float(np.linalg.norm(ik.flange_position(ik.q_cmd_rad)[:2] - _circle(p0, n)))
 
 
 def _default_stack_controller(
@@ -202,11 +213,11 @@ def _default_stack_controller(
     return controller
 
 
-def ours_whole_step(n: int, extra: tuple[str, ...] = ()) -> list[float]:
+def ours_whole_step(n: int, extra: tuple[str, ...] = ()) -> Steps:
     """The whole step with the default stack on `n` frames recorded from a balancing closed loop
     (noisy sensors, pushed sideways at the flange in its second half), replayed into a fresh
     controller: observer, LQR, compensation, tau_ext, IK, supervisor."""
-    return _replayed_step_times(n, _default_stack_controller, extra)[0]
+    return _replayed(n, _default_stack_controller, extra)
 
 
 def _full_stack_controller(
@@ -229,27 +240,28 @@ def _full_stack_controller(
     return controller
 
 
-def ours_full_step(n: int, extra: tuple[str, ...] = ()) -> tuple[list[float], int]:
+def ours_full_step(n: int, extra: tuple[str, ...] = ()) -> Steps:
     """The whole step with every subtask, on `n` frames recorded from a balancing closed loop
     (pushed sideways at the flange in its second half), replayed into a fresh controller."""
-    return _replayed_step_times(n, _full_stack_controller, extra)
+    return _replayed(n, _full_stack_controller, extra)
 
 
-def ours_full_ik(n: int, extra: tuple[str, ...] = ()) -> list[float]:
+def ours_full_ik(n: int, extra: tuple[str, ...] = ()) -> Steps:
     """`RedundantIk.step`'s share of the whole step with every subtask (the same replay), the
     obstacle query and the subtasks' inputs included."""
-    return _replayed_step_times(n, _full_stack_controller, extra, time_ik=True)[0]
+    return _replayed(n, _full_stack_controller, extra, time_ik=True)
 
 
-def _replayed_step_times(
+def _replayed(
     n: int,
     make: Callable[[SimulatedRobot, SensorFrame, tuple[str, ...]], NullspaceBalanceController],
     extra: tuple[str, ...],
     time_ik: bool = False,
-) -> tuple[list[float], int]:
+) -> Steps:
     """Step times of a controller made by `make`, on `n` frames recorded while a controller made
     the same way balanced the rod (recorded with the default settings; `extra` configures the
-    timed one); with `time_ik` the times of its `RedundantIk.step` calls instead."""
+    timed one); with `time_ik` the times of its `RedundantIk.step` calls instead. (No final
+    error: NaN.)"""
     config = load_config(overrides=list(extra))
     robot = SimulatedRobot(config, seed=0)
     frame = robot.read()
@@ -264,14 +276,14 @@ def _replayed_step_times(
         robot.write(recorder.step(f).command)
         robot.wait_for_next_cycle()
     controller = make(robot, frames[0], extra)
-    times: list[float] = []
+    clock = CLOCK_NS
     if time_ik:  # the IK stage's own calls, timed inside the staged step
         # (the fused step runs the IK inside its kernel: `RedundantIk.step` is called only on
         # its fallbacks, so the stage is timed with the fused step off)
         controller._fused = None
         ik = controller.ik
         ik_step = ik.step
-        clock = CLOCK_NS
+        times: list[float] = []
 
         def timed(*args: Any) -> Any:
             t0 = clock()
@@ -279,15 +291,19 @@ def _replayed_step_times(
             times.append((clock() - t0) / 1e3)
             return result
 
-        ik.step = timed  # type: ignore[method-assign]
+        ik.step = timed  # type: ignore[method-assign,assignment]
         for f in frames[1:]:
+            times.clear()
             controller.step(f)
-        return times, len(controller.subtasks)
-    for f in frames[1:]:
-        t0 = CLOCK_NS()
-        controller.step(f)
-        times.append((CLOCK_NS() - t0) / 1e3)
-    return times, len(controller.subtasks)
+            if len(times) != 1:
+                raise RuntimeError(f"{len(times)} IK calls in one replayed step (one expected)")
+            yield times[0]
+    else:
+        for f in frames[1:]:
+            t0 = clock()
+            controller.step(f)
+            yield (clock() - t0) / 1e3
+    yield float("nan")
 
 
 def closed_loop_rtf(name: str, extra: tuple[str, ...] = ()) -> dict[str, float]:
@@ -306,11 +322,16 @@ def closed_loop_rtf(name: str, extra: tuple[str, ...] = ()) -> dict[str, float]:
     }
 
 
-def mink_ik(n: int) -> tuple[list[float], float] | None:
+def mink_ik(n: int) -> Steps | None:
+    """mink's `solve_ik` + `integrate_inplace` on the circle (None: mink not installed)."""
     try:
         import mink
     except ImportError:
         return None
+    return _mink_steps(n, mink)
+
+
+def _mink_steps(n: int, mink: Any) -> Steps:
     model = build_model(load_config())
     configuration = mink.Configuration(model, model.key("home").qpos.copy())
     frame_task = mink.FrameTask(FLANGE_SITE, "site", position_cost=1.0, orientation_cost=1.0)
@@ -320,28 +341,33 @@ def mink_ik(n: int) -> tuple[list[float], float] | None:
     limits = [mink.ConfigurationLimit(model), mink.VelocityLimit(model, velocities)]
     start = configuration.get_transform_frame_to_world(FLANGE_SITE, "site")
     p0 = start.translation()
-    times = []
+    clock = CLOCK_NS
     for k in range(1, n + 1):
         target = p0.copy()
         target[:2] = _circle(p0, k)
         frame_task.set_target(mink.SE3.from_rotation_and_translation(start.rotation(), target))
-        t0 = CLOCK_NS()
+        t0 = clock()
         v = mink.solve_ik(
             configuration, [posture], T_S, "daqp", limits=limits, constraints=[frame_task]
         )
         configuration.integrate_inplace(v, T_S)
-        times.append((CLOCK_NS() - t0) / 1e3)
+        yield (clock() - t0) / 1e3
     reached = configuration.get_transform_frame_to_world(FLANGE_SITE, "site").translation()
-    return times, float(np.linalg.norm(reached[:2] - _circle(p0, n)))
+    yield float(np.linalg.norm(reached[:2] - _circle(p0, n)))
 
 
-def pink_ik(n: int) -> tuple[list[float], float] | None:
+def pink_ik(n: int) -> Steps | None:
+    """pink's `solve_ik` + `integrate_inplace` on the circle (None: pink not installed)."""
     try:
         import pink
         import pinocchio as pin
         from pink.tasks import FrameTask, PostureTask
     except ImportError:
         return None
+    return _pink_steps(n, pink, pin, FrameTask, PostureTask)
+
+
+def _pink_steps(n: int, pink: Any, pin: Any, FrameTask: Any, PostureTask: Any) -> Steps:
     import tempfile
     from pathlib import Path
 
@@ -363,40 +389,80 @@ def pink_ik(n: int) -> tuple[list[float], float] | None:
     start = configuration.get_transform_frame_to_world(FLANGE_SITE).copy()
     p0 = start.translation.copy()
     limits = [configuration.model.configuration_limit, configuration.model.velocity_limit]
-    times = []
+    clock = CLOCK_NS
     for k in range(1, n + 1):
         target = start.copy()
         target.translation[:2] = _circle(p0, k)
         frame_task.set_target(target)
-        t0 = CLOCK_NS()
+        t0 = clock()
         v = pink.solve_ik(
             configuration, [posture], T_S, solver="daqp", constraints=[frame_task], limits=limits
         )
         configuration.integrate_inplace(v, T_S)
-        times.append((CLOCK_NS() - t0) / 1e3)
+        yield (clock() - t0) / 1e3
     reached = configuration.get_transform_frame_to_world(FLANGE_SITE).translation
-    return times, float(np.linalg.norm(reached[:2] - _circle(p0, n)))
+    yield float(np.linalg.norm(reached[:2] - _circle(p0, n)))
 
 
-def head_to_head(n: int, rounds: int = 5) -> list[tuple[float, float]] | None:
-    """Our whole control step (numba kernels, default stack) and mink's step timed in `rounds`
-    alternating rounds of `n // rounds` steps each: per round (ours median, mink median). The
-    machine's speed drifts over a run; a ratio within one round compares the two at the same
-    speed. (No p99 here: in a short round a fresh controller's first steps are its tail.) None
-    without numba or mink."""
-    from nullspace_balance.kernels import numba_available
+def fixed_work(n: int, target_us: float = 20.0) -> Steps:
+    """The machine's own tail: one fixed piece of arithmetic (no memory traffic, no allocation),
+    sized once to take about `target_us`, timed n times like the paths. Its p99 over its median
+    is what this machine adds to any step of that length; NaN error."""
 
-    if not numba_available():
-        return None
-    m = max(n // rounds, 50)
-    out = []
-    for _ in range(rounds):
-        peer = mink_ik(m)
-        if peer is None:
-            return None
-        ours = _stats(ours_whole_step(m, ("performance.kernels=numba",)))[0]
-        out.append((ours, _stats(peer[0])[0]))
-    return out
+    def spin(iterations: int) -> float:
+        acc = 0.0
+        for i in range(iterations):
+            acc += math.sqrt(i * 1e-9)
+        return acc
+
+    work: Callable[[int], float] = spin
+    try:
+        from numba import njit
+
+        work = njit(cache=False)(spin)
+    except ImportError:
+        pass
+    work(10)
+    clock, iterations = CLOCK_NS, 100
+    while True:  # size it: the median of 21 calls near the target
+        samples = []
+        for _ in range(21):
+            t0 = clock()
+            work(iterations)
+            samples.append((clock() - t0) / 1e3)
+        median = sorted(samples)[10]
+        if median >= target_us or iterations > 1 << 30:
+            break
+        iterations = int(iterations * min(max(target_us / max(median, 1e-3), 1.1), 4.0))
+    for _ in range(n):
+        t0 = clock()
+        work(iterations)
+        yield (clock() - t0) / 1e3
+    yield float("nan")
+
+
+def steps_per_path(n: int, rounds: int) -> int:
+    """The steps a path makes for n counted in `interleaved` (one warm-up step per later round)."""
+    return n + rounds - 1
+
+
+def interleaved(
+    paths: dict[str, Steps], n: int, rounds: int
+) -> dict[str, tuple[list[list[float]], float]]:
+    """Every path's n counted steps in `rounds` rounds (n // rounds each, the first n % rounds
+    one more), the paths one after another within a round, each path's state carried from round
+    to round (one controller, one first step, counted): every path is timed in every phase of the
+    machine, whose speed drifts over a run. A later round's first step runs after all the other
+    paths (caches cold, as no control loop has them between two steps): a warm-up, not counted
+    (each path makes `steps_per_path` steps). Per path: its step times per round, its error."""
+    sizes = [n // rounds + (1 if r < n % rounds else 0) for r in range(rounds)]
+    times: dict[str, list[list[float]]] = {name: [] for name in paths}
+    for r, m in enumerate(sizes):
+        for name, steps in paths.items():
+            if r > 0:
+                next(steps)  # the warm-up step
+            times[name].append([next(steps) for _ in range(m)])
+    return {name: (times[name], next(steps)) for name, steps in paths.items()}
 
 
 def kernel_settings() -> tuple[str, ...]:
@@ -406,56 +472,60 @@ def kernel_settings() -> tuple[str, ...]:
     return ("python", "numba") if numba_available() else ("python",)
 
 
-def main(n: int) -> None:
-    rows: list[tuple[str, list[float], float]] = []
+def main(n_counted: int, rounds: int = 5) -> None:
+    n = steps_per_path(n_counted, rounds)
+    paths: dict[str, Steps] = {}
+    config = load_config()
+    robot = SimulatedRobot(config, seed=0)
+    n_subtasks = len(_full_stack_controller(robot, robot.read()).subtasks)
     for kernels in kernel_settings():
         k = (f"performance.kernels={kernels}",)
         tag = f"[{kernels}]"
-        step_times, step_error = ours_ik_step(n, k)
-        rows.append((f"ours {tag}: IK step", step_times, step_error))
-        ik_times, ik_error = ours_ik(n, k)
-        rows.append((f"ours {tag}: IK step (follow)", ik_times, ik_error))
-        strict_times, strict_error = ours_ik_step(n, (*k, "ik.priorities=strict"))
-        rows.append((f"ours {tag}: IK step, strict", strict_times, strict_error))
-        pinv_times, pinv_error = ours_ik_step(n, (*k, "ik.method=pseudoinverse"))
-        rows.append((f"ours {tag}: IK step, eq. 11 pinv", pinv_times, pinv_error))
-        rows.append((f"ours {tag}: whole control step", ours_whole_step(n, k), float("nan")))
-        full_times, n_subtasks = ours_full_step(n, k)
-        rows.append((f"ours {tag}: whole step, {n_subtasks} subtasks", full_times, float("nan")))
-        rows.append(
-            (f"ours {tag}: IK step, {n_subtasks} subtasks", ours_full_ik(n, k), float("nan"))
+        paths[f"ours {tag}: IK step"] = ours_ik_step(n, k)
+        paths[f"ours {tag}: IK step (follow)"] = ours_ik(n, k)
+        paths[f"ours {tag}: IK step, strict"] = ours_ik_step(n, (*k, "ik.priorities=strict"))
+        paths[f"ours {tag}: IK step, eq. 11 pinv"] = ours_ik_step(
+            n, (*k, "ik.method=pseudoinverse")
         )
+        paths[f"ours {tag}: whole control step"] = ours_whole_step(n, k)
+        paths[f"ours {tag}: whole step, {n_subtasks} subtasks"] = ours_full_step(n, k)
+        paths[f"ours {tag}: IK step, {n_subtasks} subtasks"] = ours_full_ik(n, k)
     clock = "thread CPU" if CLOCK_NS is time.thread_time_ns else "wall"
-    print(f"{n} steps of a 2 cm / 1 Hz flange circle at Ta = 6 ms ({clock} clock)")
+    print(f"{n_counted} steps of a 2 cm / 1 Hz flange circle at Ta = 6 ms ({clock} clock), every")
+    print(f"path timed in {rounds} interleaved rounds (a later round's first step, after the")
+    print("other paths, is a warm-up, not counted)")
     peer = mink_ik(n)
     if peer is not None:
-        rows.append(("mink 1.3 solve_ik + integrate", peer[0], peer[1]))
+        paths[MINK] = peer
     else:
         print("(mink not installed: pip install -e '.[bench]')")
-    pink_result = pink_ik(n)
-    if pink_result is not None:
-        rows.append(("pink 4.4 solve_ik + integrate", pink_result[0], pink_result[1]))
+    pink_steps = pink_ik(n)
+    if pink_steps is not None:
+        paths["pink 4.4 solve_ik + integrate"] = pink_steps
     else:
         print("(pink not installed: pip install -e '.[bench]')")
-    lean_times, lean_error = lean_reference(n)
-    rows.append(("lean reference (daqp direct)", lean_times, lean_error))
-    base = _stats(peer[0])[0] if peer is not None else float("nan")
+    paths["lean reference (daqp direct)"] = lean_reference(n)
+    paths["machine floor: fixed 20 us of arithmetic"] = fixed_work(n)
+    results = interleaved(paths, n_counted, rounds)
+    base = _stats(_joined(results[MINK][0]))[0] if MINK in results else float("nan")
     header = f"{'path':40s} {'median_us':>10s} {'p99_us':>10s} {'vs mink':>8s} {'x faster':>9s}"
     print(f"{header} {'final_err_mm':>13s}")
-    for name, samples, error in rows:
-        med, p99 = _stats(samples)
+    for name, (per_round, error) in results.items():
+        med, p99 = _stats(_joined(per_round))
         print(
             f"{name:40s} {med:10.1f} {p99:10.1f} {med / base:8.2f} {base / med:9.2f} "
             f"{1e3 * error:13.3f}"
         )
-    pairs = head_to_head(n)
-    if pairs is not None:
-        print(f"head to head, {len(pairs)} alternating rounds of {max(n // len(pairs), 50)} steps:")
-        print(f"{'round':>5s} {'ours [numba] whole step':>24s} {'mink':>7s} {'x faster':>9s}")
-        for i, (ours_med, mink_med) in enumerate(pairs, 1):
-            print(f"{i:5d} {ours_med:24.1f} {mink_med:7.1f} {mink_med / ours_med:9.2f}")
-        ratios = sorted(mink / ours for ours, mink in pairs)
-        print(f"median of the rounds' ratios: {ratios[len(ratios) // 2]:.2f}x faster than mink")
+    ours = results.get("ours [numba]: whole control step")
+    if ours is not None and MINK in results:
+        print("per round: our whole step [numba] and mink's, each round's medians and ratio")
+        print(f"{'round':>5s} {'steps':>6s} {'ours':>7s} {'mink':>7s} {'x faster':>9s}")
+        ratios = []
+        for i, (a, b) in enumerate(zip(ours[0], results[MINK][0], strict=True), 1):
+            ours_med, mink_med = _stats(a)[0], _stats(b)[0]
+            ratios.append(mink_med / ours_med)
+            print(f"{i:5d} {len(a):6d} {ours_med:7.1f} {mink_med:7.1f} {ratios[-1]:9.2f}")
+        print(f"rounds' ratios: {min(ratios):.2f}x to {max(ratios):.2f}x faster than mink")
     print("closed loop (wall clock; no rendering):")
     print(
         f"{'scenario':12s} {'kernels':8s} {'sim_s':>6s} {'real_time_factor':>17s} "

@@ -45,6 +45,12 @@ def test_bench_peers_prints_every_path_and_both_closed_loops() -> None:
             sim_s, rtf, step_us = map(float, match.groups())
             assert sim_s > 9.0 and rtf > 0.0 and step_us > 0.0
     assert _median_us(out, "lean reference (daqp direct)") > 0.0
+    assert _median_us(out, "machine floor: fixed 20 us of arithmetic") > 0.0
+    assert "path timed in 5 interleaved rounds" in out
+    if "mink 1.3 solve_ik + integrate" in out:  # the [bench] extra: per round, ours and mink's
+        per_round = re.findall(r"^\s+(\d) +(\d+) +(\S+) +(\S+) +(\S+)$", out, re.MULTILINE)
+        assert [int(r[0]) for r in per_round] == [1, 2, 3, 4, 5], out
+        assert sum(int(r[1]) for r in per_round) == 40  # the counted steps, warm-ups left out
 
 
 @pytest.mark.acceptance
