@@ -47,7 +47,7 @@ from typing import Any
 
 import numpy as np
 
-from nullspace_balance.devices.base import fresh_value
+from nullspace_balance.devices.base import ScriptedDevice, fresh_value, published_at
 from nullspace_balance.ik.bounds import JointStepBounds
 from nullspace_balance.ik.distance import ObstacleDistance, TrackedObstacles
 from nullspace_balance.ik.kinematics import ArmKinematics
@@ -840,7 +840,8 @@ def _obstacle_stager(
     """`TrackedObstacles.positions`' sample into values[count] (k, or -1 for none) and the
     k x 3 after it: `fresh_value` but its finiteness test, which the kernel does (a non-finite
     sample: none); False (the Python path decides): not a float64 (3,) or (k, 3), k <= k_max
-    (the query and the avoidance refuse more)."""
+    (the query and the avoidance refuse more). A tracker with a `SampleTable` (a tabulated
+    `ScriptedDevice`): its rows copied item by item, no sample object (`_tabulated_obstacles`)."""
     rows = values[count + 1 : count + 1 + 3 * k_max].reshape(k_max, 3)
     views = [rows[:k] for k in range(k_max + 1)]  # the first k rows
     copyto = np.copyto
@@ -869,6 +870,57 @@ def _obstacle_stager(
         slots[distmax] = query.distmax_m
         return True
 
+    return _tabulated_obstacles(obstacles, query, values, count, distmax, k_max, stage)
+
+
+def _tabulated_obstacles(
+    obstacles: TrackedObstacles,
+    query: Any,
+    values: np.ndarray,
+    count: int,
+    distmax: int,
+    k_max: int,
+    general: Stager,
+) -> Stager:
+    """`_obstacle_stager`'s `general` stage, on a tabulated `ScriptedDevice` tracker (the one
+    the stack was planned with, while it stays `obstacles.tracker`) without `latest`'s sample
+    object: the same staleness rule (`devices.base.published_at`), the table's row copied item
+    by item; `general` for any other tracker, a time past the table or a sample shape it
+    refuses. `tabulated_steps` counts the steps it staged (a test sees that it runs)."""
+    tracker = obstacles.tracker
+    table = tracker.table if type(tracker) is ScriptedDevice else None
+    if table is None or tracker is None:
+        return general
+    shape = table.values.shape[1:]
+    k = 1 if shape == (3,) else shape[0] if len(shape) == 2 and shape[1] == 3 else k_max + 1
+    if k > k_max:  # the general stage refuses it
+        return general
+    start, period, stop = tracker.start_s, tracker.period_s, tracker.stop_s
+    width, n_rows, flat = table.width, table.count, table.flat
+    timeout_s = obstacles.timeout_s
+    slots = _slots(values)
+    first, last = count + 1, count + 1 + width
+    steps = [0]
+
+    def stage(t_s: float, tau_ext_nm: np.ndarray | None) -> bool:
+        if obstacles.tracker is not tracker or obstacles.timeout_s != timeout_s:
+            return general(t_s, tau_ext_nm)
+        if t_s < start:  # no sample yet: `latest` is None
+            slots[count] = -1.0
+            return True
+        i, t_sample = published_at(start, period, stop, t_s)
+        if t_s - t_sample > timeout_s:  # as `fresh_value`
+            slots[count] = -1.0
+            return True
+        if type(i) is not int or not 0 <= i < n_rows:
+            return general(t_s, tau_ext_nm)
+        slots[first:last] = flat[i * width : (i + 1) * width]
+        slots[count] = k
+        slots[distmax] = query.distmax_m
+        steps[0] += 1
+        return True
+
+    stage.tabulated_steps = steps  # type: ignore[attr-defined]
     return stage
 
 
@@ -877,7 +929,8 @@ def _device_stager(
 ) -> Stager:
     """`fresh_value(device, t, timeout)` into values[at] (1.0 fresh, 0.0 stale); for a
     commanded motion with its twist after it, the finiteness test left to the kernel
-    (`P_DEVICES`); False: a fresh twist that is not a float64 (6,)."""
+    (`P_DEVICES`); False: a fresh twist that is not a float64 (6,). A tabulated
+    `ScriptedDevice`: `_tabulated_device`."""
     sample = values[at + 1 : at + 7]
     slots = _slots(values)
     copyto = np.copyto
@@ -888,7 +941,7 @@ def _device_stager(
             slots[at] = 0.0 if fresh_value(device, t_s, timeout_s) is None else 1.0
             return True
 
-        return stage
+        return _tabulated_device(device, timeout_s, values, at, twist, stage)
 
     def stage_twist(t_s: float, tau_ext_nm: np.ndarray | None) -> bool:
         latest = device.latest(t_s)
@@ -902,7 +955,46 @@ def _device_stager(
         slots[at] = 1.0  # the kernel clears it for a non-finite twist
         return True
 
-    return stage_twist
+    return _tabulated_device(device, timeout_s, values, at, twist, stage_twist)
+
+
+def _tabulated_device(
+    device: Any, timeout_s: float, values: np.ndarray, at: int, twist: bool, general: Stager
+) -> Stager:
+    """`_device_stager`'s `general` stage on a tabulated `ScriptedDevice` (a frozen device: its
+    table is fixed) without `latest`'s sample object: the same staleness rule
+    (`devices.base.published_at`); a twist row copied item by item, else the fresh flag from the
+    table's finiteness (`fresh_value`); `general` past the table or for a twist that is not
+    (6,). `tabulated_steps` counts the steps it staged."""
+    table = device.table if type(device) is ScriptedDevice else None
+    if table is None or (twist and table.values.shape[1:] != (6,)):
+        return general
+    start, period, stop = device.start_s, device.period_s, device.stop_s
+    n_rows, flat, finite = table.count, table.flat, table.finite
+    slots = _slots(values)
+    first, last = at + 1, at + 7
+    steps = [0]
+
+    def stage(t_s: float, tau_ext_nm: np.ndarray | None) -> bool:
+        if t_s < start:  # no sample yet: `latest` is None
+            slots[at] = 0.0
+            return True
+        i, t_sample = published_at(start, period, stop, t_s)
+        if t_s - t_sample > timeout_s:  # as `fresh_value`
+            slots[at] = 0.0
+            return True
+        if type(i) is not int or not 0 <= i < n_rows:
+            return general(t_s, tau_ext_nm)
+        if twist:
+            slots[first:last] = flat[6 * i : 6 * i + 6]
+            slots[at] = 1.0  # the kernel clears it for a non-finite twist
+        else:
+            slots[at] = 1.0 if finite[i] else 0.0
+        steps[0] += 1
+        return True
+
+    stage.tabulated_steps = steps  # type: ignore[attr-defined]
+    return stage
 
 
 def _tau_stager(values: np.ndarray, at: int, n: int) -> Stager:
