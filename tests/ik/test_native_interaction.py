@@ -13,6 +13,7 @@ show which path ran.
 
 from __future__ import annotations
 
+import dataclasses
 import math
 from collections.abc import Callable
 from dataclasses import dataclass
@@ -183,7 +184,10 @@ def _states(ik: RedundantIk, tau: np.ndarray | None, seen: set[str]) -> None:
 
 
 def _run_pair(
-    case_name: str, tracker_type: str = "", seen: set[str] | None = None
+    case_name: str,
+    tracker_type: str = "",
+    seen: set[str] | None = None,
+    tabulate_until_s: float | None = None,
 ) -> tuple[RedundantIk, RedundantIk]:
     case = CASES[case_name]
     extra = () if case.get("priority", True) else ("interaction.avoidance_has_priority=false",)
@@ -194,9 +198,17 @@ def _run_pair(
     native = _ik(config, description, q0, StackRequest(), python_writers=False)
     python = _ik(config, description, q0, StackRequest(), python_writers=True)
     request = _request(native, case, tracker_type)
-    for ik in (native, python):
-        ik.subtasks = build_stack(config, ik.kinematics, description, request)
-        ik.tracker = request.tracker
+    requests = [request, request]
+    if tabulate_until_s is not None:  # the native stepper's devices tabulated, the other's not
+        teach, tracker = request.teach_device, request.tracker
+        requests[0] = dataclasses.replace(
+            request,
+            teach_device=teach.tabulated(tabulate_until_s) if teach is not None else None,  # type: ignore[attr-defined]
+            tracker=tracker.tabulated(tabulate_until_s) if tracker is not None else None,  # type: ignore[attr-defined]
+        )
+    for ik, req in zip((native, python), requests, strict=True):
+        ik.subtasks = build_stack(config, ik.kinematics, description, req)
+        ik.tracker = req.tracker
     rng = np.random.default_rng(7)
     p0 = native.flange_position(q0)
     for k in range(STEPS):
@@ -280,6 +292,28 @@ def test_the_cases_reach_their_states(case_name: str) -> None:
     seen: set[str] = set()
     _run_pair(case_name, seen=seen)
     assert EXPECTED[case_name] <= seen, (case_name, sorted(seen))
+
+
+@pytest.mark.parametrize("case_name", sorted(CASES))
+def test_tabulated_devices_stage_the_same_inputs(case_name: str) -> None:
+    """The native stepper's teach device and tracker tabulated up to 0.7 s (`ScriptedDevice.
+    tabulated`; the run lasts 0.96 s), the Python writers' computing every sample: the same rows
+    bit for bit every step; the tabulated stagers (`_tabulated_device`, `_tabulated_obstacles`)
+    staged the steps of the table and handed the later ones to the general stagers."""
+    native, _ = _run_pair(case_name, tabulate_until_s=0.7)
+    stepper = native._stepper
+    assert stepper.native_program_steps == STEPS
+    assert stepper.native_program_fallbacks == 0
+    counts = [getattr(s, "tabulated_steps", None) for s in stepper._stage_inputs]
+    tabulated = [c[0] for c in counts if c is not None]
+    case = CASES[case_name]
+    devices = (case["teach_stop_s"] is not None) + (case["tracker_stop_s"] is not None)
+    assert len(tabulated) == devices
+    for steps in tabulated:  # the table's steps (to 0.7 s + one period), fresh ones only
+        assert 0 < steps <= round((0.7 + 0.012) / T_S) + 1 < STEPS
+    # the fused control step stages with the same stagers (`fused_stage`)
+    staged = [s for s in stepper._pre_stage if hasattr(s, "tabulated_steps")]
+    assert len(staged) == devices
 
 
 def test_refused_inputs_fall_back_to_the_python_writers() -> None:

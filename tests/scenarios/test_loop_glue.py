@@ -2,7 +2,7 @@
 writer (`loop_kernels.truth_into_row`) = the numpy row writer, the in-place extra columns
 (`ExtraColumns`) = the per-step dict of an `ExtraLog` (the same columns, order, values, CSV), the
 shadow estimator's fused kernel = its two-step and numpy paths, the precomputed obstacle script =
-`obstacle_position`: bit for bit, on a real `interact` run (push, teach device, moving obstacle)."""
+`obstacle_position` (and the tabulated devices' staging ran): bit for bit, on a real `interact` run (push, teach device, moving obstacle)."""
 
 from __future__ import annotations
 
@@ -126,6 +126,16 @@ def test_interact_fast_paths_equal_the_reference_paths(monkeypatch: pytest.Monke
     monkeypatch.setattr(inter, "_teach_script", recorded(inter._teach_script))
     monkeypatch.setattr(cl, "row_writer", both)
     monkeypatch.setattr(inter, "external_torque_estimator_from_config", twin)
+    from nullspace_balance.ik import stepper as ik_stepper
+
+    stagers: list[Any] = []  # the tabulated devices' stagers (teach device, tracker)
+    for name in ("_tabulated_device", "_tabulated_obstacles"):
+
+        def spy(*args: Any, _make: Any = getattr(ik_stepper, name)) -> Any:
+            stagers.append(_make(*args))
+            return stagers[-1]
+
+        monkeypatch.setattr(ik_stepper, name, spy)
     plan = inter.InteractionPlan(
         command=True, touch=True, avoid_obstacle_moves=True, avoid_subtask=True
     )
@@ -140,6 +150,9 @@ def test_interact_fast_paths_equal_the_reference_paths(monkeypatch: pytest.Monke
     # the scripts were read at the times computed beforehand only (the tables' lookups ran)
     assert len(tables) == 2 and all(len(read) > 250 for _, read in tables)
     assert all(set(read) <= times for times, read in tables)
+    # the devices were tabulated and their stagers staged the fresh samples (no sample objects)
+    steps = sorted(getattr(stage, "tabulated_steps", [0])[0] for stage in stagers)
+    assert len(steps) == 2 and steps[0] > 100, steps
 
 
 def test_python_kernels_use_the_numpy_row_writer() -> None:

@@ -233,7 +233,7 @@ def run_plan(request: RunRequest, plan: InteractionPlan) -> ClosedLoopResult:
         "teach_device", _last_sample(twist), period_s=TEACH_PERIOD_S, start_s=0.0
     )
     if plan.command:  # its samples as a table (`ScriptedDevice.tabulated`: the same values)
-        teach = teach.tabulated(duration + 2 * TEACH_PERIOD_S)
+        teach = teach.tabulated(duration)
     times = [
         *(
             _event_times_s(duration, config.control.sample_time_s)
@@ -247,7 +247,7 @@ def run_plan(request: RunRequest, plan: InteractionPlan) -> ClosedLoopResult:
         "tracker", _last_sample(obstacle), period_s=TRACKER_PERIOD_S, start_s=0.0
     )
     if plan.avoid_subtask:
-        tracker = tracker.tabulated(duration + 2 * TRACKER_PERIOD_S)
+        tracker = tracker.tabulated(duration)
     # the controller estimates with `interaction.touch_estimator`; the other kind runs beside it on
     # the same frames, for the comparison of both with the truth
     other_kind = "inverse_dynamics" if c.touch_estimator == "momentum" else "momentum"
