@@ -29,12 +29,13 @@ class _BothWriters:
     compared bit for bit on the row's own signals."""
 
     def __init__(self, *args: Any) -> None:
-        robot, controller, row, _kernels, p0, R0, fall_rad = args
+        robot, controller, row, _kernels, p0, R0, fall_rad, distance = args
         self.compiled = _ROW_WRITER(*args)
         self.width = sum(cl._signal_layout(robot.description.n_joints).values())
         self.numpy_row = LogRow(row.layout, row.capacity)
-        self.numpy = cl._RowWriter(robot, controller, self.numpy_row, p0, R0, fall_rad)
+        self.numpy = cl._RowWriter(robot, controller, self.numpy_row, p0, R0, fall_rad, distance)
         self.row = row
+        self.distance_at = None if distance is None else distance[0]
         self.steps = 0
 
     def write(self, frame: SensorFrame, step: Any) -> bool:
@@ -44,6 +45,9 @@ class _BothWriters:
         fell = [first.write(frame, step), second.write(frame, step)]
         w = self.width
         assert np.array_equal(self.row.values[:w], self.numpy_row.values[:w])
+        if self.distance_at is not None:  # the distance column (the compiled call's)
+            at = self.distance_at
+            assert self.row.values[at] == self.numpy_row.values[at]
         assert fell[0] == fell[1]
         self.steps += 1
         return fell[0]
@@ -143,6 +147,9 @@ def test_interact_fast_paths_equal_the_reference_paths(monkeypatch: pytest.Monke
     assert len(result.log) == 500
     (writer,) = writers
     assert isinstance(writer.compiled, cl._CompiledRowWriter) and writer.steps == 500
+    assert writer.compiled.compiled_distance and writer.distance_at is not None
+    distances = result.log["obstacle_distance_m"]
+    assert 0.0 < np.min(distances) < np.max(distances) - 0.03 < 1.0  # the obstacle approached
     (shadow,) = twins
     assert shadow.fused.inner.__class__.__name__ == "InverseDynamicsEstimator"
     assert shadow.statuses.count(0) > 400 and set(shadow.statuses) <= {-1, 0, 1}

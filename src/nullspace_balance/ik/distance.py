@@ -283,6 +283,16 @@ class MinimumGeomDistance:
             warm_up(minimum_geom_distance, self._header, self._geom_array, 0, 1.0, self._fromto)
             self._kernel = minimum_geom_distance
 
+    def kernel_arguments(self) -> tuple[int, int, int, int, int, tuple[int, ...]] | None:
+        """For a kernel that runs this query in its own call (`scenarios.loop_kernels`): the
+        addresses of the model, the data, mj_geomDistance and the fromto buffer, the other geom
+        and the geoms (in order); None without the compiled query. The caller keeps this object
+        alive while it may run."""
+        if self._kernel is None:
+            return None
+        model, data, fn = (int(v) for v in self._header)
+        return model, data, fn, self._fromto.ctypes.data, self._other, tuple(self._geoms)
+
     def __call__(self) -> float:
         """The least signed distance [m] (distmax where nothing is within it)."""
         if self._kernel is not None:

@@ -18,6 +18,7 @@ import numpy as np
 from nullspace_balance.controller.loop import ControlStep, NullspaceBalanceController
 from nullspace_balance.controller.stack import StackRequest
 from nullspace_balance.errors import LogFormatError, SimulationError
+from nullspace_balance.ik.distance import MinimumGeomDistance
 from nullspace_balance.kernels import use_numba, warm_up
 from nullspace_balance.log import LogRow, TimeSeries
 from nullspace_balance.realtime import paused_gc
@@ -92,10 +93,13 @@ class ExtraColumns:
     """Extra per-step signals written in place into the loop's `LogRow` (no per-step dict; the
     same columns, values and order as an `ExtraLog` returning them): their widths in column order,
     and `bind(row)`, called once with the row, returning the per-step writer (which keeps the
-    row's views it writes)."""
+    row's views it writes). `distance`: (a scalar column of `layout`, the plant's
+    `MinimumGeomDistance` for it, made once the stack is installed): the loop's row writer fills
+    that column every step (in its compiled call where the query has a kernel), not `bind`'s."""
 
     layout: Mapping[str, int]
     bind: Callable[[LogRow], ExtraWriter]
+    distance: tuple[str, Callable[[], MinimumGeomDistance]] | None = None
 
 
 class _RowWriter:
@@ -110,8 +114,10 @@ class _RowWriter:
         p0: np.ndarray,
         R0: np.ndarray,
         fall_rad: float,
+        distance: tuple[int, MinimumGeomDistance] | None = None,
     ) -> None:
         self.robot, self.controller, self.row = robot, controller, row
+        self.distance = distance  # (row offset, query) of an `ExtraColumns.distance`
         self.R0, self.z0, self.fall_rad = R0, float(p0[2]), fall_rad
         self.views = robot.truth_views()
         # R0 @ R_world_flange.T through np.dot into a buffer: the same BLAS call as the matmul, and
@@ -179,30 +185,43 @@ class _RowWriter:
         self.v_elbow[:] = views.p_world_elbow_m
         robot.external_joint_torque_into(self.v_tau_ext)
         values[self.i_stopped] = float(step.stopped)
+        if self.distance is not None:
+            at, query = self.distance
+            values[at] = query()
         return abs(alpha) > self.fall_rad or abs(beta) > self.fall_rad
 
 
 class _CompiledRowWriter(_RowWriter):
-    """`_RowWriter` with the truth signals and the scalars in one numba call
-    (`loop_kernels.truth_into_row`, on the addresses of the plant's truth views and the row); the
-    controller's arrays (new per step) copied as before: the same values."""
+    """`_RowWriter` with the truth signals, the scalars and the distance column (where its query
+    has a kernel: `compiled_distance`) in one numba call (`loop_kernels.truth_into_row`, on the
+    addresses of the plant's truth views and the row); the controller's arrays (new per step)
+    copied as before: the same values."""
 
-    def __init__(self, *args: Any, pack: np.ndarray, settings: np.ndarray) -> None:
+    def __init__(
+        self, *args: Any, pack: np.ndarray, settings: np.ndarray, compiled_distance: bool
+    ) -> None:
         super().__init__(*args)
         from nullspace_balance.scenarios.loop_kernels import truth_into_row
 
         self.kernel, self.pack, self.settings = truth_into_row, pack, settings
-        warm_up(truth_into_row, pack, 0.0, 0.0, 0.0, 0.0)
+        self.compiled_distance = compiled_distance
+        warm_up(truth_into_row, pack, 0.0, 0.0, 0.0, 0.0, 0.0)
 
     def write(self, frame: SensorFrame, step: ControlStep) -> bool:
         """`_RowWriter.write`'s values."""
         values, deg, i_meas, i_est = self.row.values, _DEG_PER_RAD, self.i_meas, self.i_est
         np.dot(self.R0, self.R_flange_T, out=self.rot_err)
-        robot = self.robot
+        robot, distance = self.robot, self.distance
+        distmax_m = 0.0
+        if distance is not None:
+            if self.compiled_distance:
+                distmax_m = float(distance[1].distmax_m)
+            else:
+                values[distance[0]] = distance[1]()
         # floats: the one specialisation loaded at construction
         fell = self.kernel(
             self.pack, robot.data.time, float(self.mode_code(step.ik.mode)),
-            float(step.step_time_us), float(step.stopped),
+            float(step.step_time_us), float(step.stopped), distmax_m,
         )  # fmt: skip
         bal = step.balance
         tilt_measured = frame.tilt_rad
@@ -227,10 +246,12 @@ def row_writer(
     p0: np.ndarray,
     R0: np.ndarray,
     fall_rad: float,
+    distance: tuple[int, MinimumGeomDistance] | None = None,
 ) -> _RowWriter:
     """The loop's row writer: compiled (`[performance] kernels`) where the truth views allow it
-    (float64, contiguous but the rod axis' column), else the numpy path."""
-    args = (robot, controller, row, p0, R0, fall_rad)
+    (float64, contiguous but the rod axis' column), else the numpy path; `distance`: (row
+    offset, query) of an `ExtraColumns.distance`."""
+    args = (robot, controller, row, p0, R0, fall_rad, distance)
     if not use_numba(kernels):
         return _RowWriter(*args)
     from nullspace_balance.scenarios import loop_kernels as k
@@ -247,7 +268,9 @@ def row_writer(
     writer_settings[k.F_Z0] = float(p0[2])
     writer_settings[k.F_FALL_RAD] = fall_rad
     writer_settings[k.F_DEG_PER_RAD] = _DEG_PER_RAD
-    pack = np.zeros(k.TRUTH_PACK_SIZE, dtype=np.int64)
+    query = None if distance is None else distance[1].kernel_arguments()
+    geoms = () if query is None else query[5]
+    pack = np.zeros(k.TRUTH_PACK_SIZE + len(geoms), dtype=np.int64)
     entries = {
         k.T_VALUES: row.values.ctypes.data,
         k.T_ROD: rod.ctypes.data,
@@ -269,9 +292,18 @@ def row_writer(
         k.T_I_STOPPED: row.offset("stopped"),
         k.T_ROD_STRIDE: rod.strides[0] // 8,
     }
+    if distance is not None and query is not None and geoms:
+        model, data, fn, fromto, other, _ = query
+        entries.update({
+            k.T_D_MODEL: model, k.T_D_DATA: data, k.T_D_FN: fn, k.T_D_FROMTO: fromto,
+            k.T_D_OTHER: other, k.T_I_DISTANCE: distance[0], k.T_D_COUNT: len(geoms),
+        })  # fmt: skip
+        pack[k.T_D_GEOMS :] = geoms
     for i, value in entries.items():
         pack[i] = value
-    writer = _CompiledRowWriter(*args, pack=pack, settings=writer_settings)
+    writer = _CompiledRowWriter(
+        *args, pack=pack, settings=writer_settings, compiled_distance=bool(pack[k.T_D_COUNT])
+    )
     pack[k.T_ROT_ERR] = writer.rot_err.ctypes.data
     return writer
 
@@ -314,7 +346,15 @@ def run_closed_loop(
         layout.update(columns.layout)
     row = LogRow(layout, capacity=n_cycles)
     write_extra = None if columns is None else columns.bind(row)
-    writer = row_writer(robot, controller, row, config.performance.kernels, p0, R0, fall_rad)
+    distance = None
+    if columns is not None and columns.distance is not None:
+        name, make_query = columns.distance
+        if columns.layout.get(name) != 1:
+            raise LogFormatError(f"the distance column {name!r} is not a scalar extra column")
+        distance = (row.offset(name), make_query())
+    writer = row_writer(
+        robot, controller, row, config.performance.kernels, p0, R0, fall_rad, distance
+    )
     write_row = writer.write
     wall0 = time.perf_counter()
     simulation_error: str | None = None

@@ -290,9 +290,8 @@ def run_plan(request: RunRequest, plan: InteractionPlan) -> ClosedLoopResult:
     n = int(np.shape(shadow.estimate_nm)[0])
 
     def bind(row: LogRow) -> Callable[..., None]:
-        values, i_distance = row.values, row.offset(names[0])
         v_estimate, v_shadow = row.view(names[1]), row.view(names[2])
-        distance, update = true_distance[0], shadow.update
+        update = shadow.update
 
         def write(
             robot: SimulatedRobot,
@@ -300,13 +299,15 @@ def run_plan(request: RunRequest, plan: InteractionPlan) -> ClosedLoopResult:
             frame: SensorFrame,
             step: ControlStep,
         ) -> None:
-            values[i_distance] = distance()
             v_estimate[:] = step.tau_ext_nm
             v_shadow[:] = update(frame)
 
         return write
 
-    extra = ExtraColumns({names[0]: 1, names[1]: n, names[2]: n}, bind)
+    # the distance column by the loop's row writer (in its compiled call with the truth signals)
+    extra = ExtraColumns(
+        {names[0]: 1, names[1]: n, names[2]: n}, bind, distance=(names[0], lambda: true_distance[0])
+    )
     return run_closed_loop(request, stack=stack, events=events, extra_log=extra)
 
 

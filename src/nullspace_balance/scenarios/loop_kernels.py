@@ -7,7 +7,9 @@ which outlives the loop).
 The numpy path's operations in the same order on the same floats (`math.sqrt` / `atan2` / `asin`
 / `acos` are libm's, the products and sums IEEE's): bit for bit the same values. The rotation
 error's matrix product stays numpy's (BLAS) in the caller; its trace is taken here.
-`rotate_rows`: the scripted interactions' plane-to-world rotations of a whole run at once, as
+The geom distance (a scenario's true obstacle distance) by the same
+mj_geomDistance calls as `MinimumGeomDistance`'s kernel. `rotate_rows`: the scripted
+interactions' plane-to-world rotations of a whole run at once, as
 numpy's matvec rounds them here. Imported only when the kernels are selected (it imports numba).
 """
 
@@ -25,7 +27,12 @@ from nullspace_balance.sim import cycle_parts as parts
 T_VALUES, T_ROD, T_FLANGE, T_ELBOW, T_Q, T_ROT_ERR, T_SETTINGS = range(7)
 T_WIDTH, T_N, T_I_T, T_I_TILT, T_I_FLANGE, T_I_ORI, T_I_HEIGHT, T_I_Q = range(7, 15)
 T_I_MODE, T_I_STEP_US, T_I_ELBOW, T_I_STOPPED, T_ROD_STRIDE = range(15, 20)
-TRUTH_PACK_SIZE = 20
+# the geom distance of the row (`ik.distance.MinimumGeomDistance.kernel_arguments`): model, data,
+# mj_geomDistance, fromto buffer, the other geom, the row offset, the geom count (0: none), then
+# the geoms from T_D_GEOMS on
+T_D_MODEL, T_D_DATA, T_D_FN, T_D_FROMTO, T_D_OTHER, T_I_DISTANCE, T_D_COUNT = range(20, 27)
+T_D_GEOMS = 27
+TRUTH_PACK_SIZE = 27  # without geoms
 # its float64 settings (the pack's T_SETTINGS): the flange's start height, the fall threshold
 F_Z0, F_FALL_RAD, F_DEG_PER_RAD = range(3)
 SETTINGS_SIZE = 3
@@ -33,14 +40,21 @@ SETTINGS_SIZE = 3
 
 @jit
 def truth_into_row(
-    pack: np.ndarray, t_s: float, mode_code: float, step_time_us: float, stopped: float
+    pack: np.ndarray,
+    t_s: float,
+    mode_code: float,
+    step_time_us: float,
+    stopped: float,
+    distmax_m: float,
 ) -> bool:
     """The row's truth signals and scalars, as `closed_loop._RowWriter.write` computes them:
     t; the rod's tilt from its axis (`pendulum.tilt.tilt_from_axis`: alpha = atan2(-y, z), beta =
     asin(clip(x / |axis|))) in degrees; the flange position; the orientation error acos(clip((tr(R0
     R^T) - 1) / 2)) in degrees from the product the caller wrote; the height change; the joint
-    positions; the IK mode code; the step time; the elbow position; the stop flag. Returns whether
-    |alpha| or |beta| exceeds the fall threshold."""
+    positions; the IK mode code; the step time; the elbow position; the stop flag; with geoms in
+    the pack, their least mj_geomDistance to the other geom within `distmax_m`
+    (`ik.distance_kernels.minimum_geom_distance`'s calls, the first of equal values). Returns
+    whether |alpha| or |beta| exceeds the fall threshold."""
     width, n = pack[T_WIDTH], pack[T_N]
     values = calls.float_array(pack[T_VALUES], width)
     settings = calls.float_array(pack[T_SETTINGS], SETTINGS_SIZE)
@@ -78,6 +92,18 @@ def truth_into_row(
     values[pack[T_I_MODE]] = mode_code
     values[pack[T_I_STEP_US]] = step_time_us
     values[pack[T_I_STOPPED]] = stopped
+    count = pack[T_D_COUNT]
+    if count > 0:
+        m, d, fn, fromto = pack[T_D_MODEL], pack[T_D_DATA], pack[T_D_FN], pack[T_D_FROMTO]
+        other = np.int32(pack[T_D_OTHER])
+        best = math.inf
+        for i in range(count):
+            dist: float = calls.c_call_double(
+                fn, (m, d, np.int32(pack[T_D_GEOMS + i]), other, distmax_m, fromto)
+            )
+            if i == 0 or dist < best:
+                best = dist
+        values[pack[T_I_DISTANCE]] = best
     fall = settings[F_FALL_RAD]
     return abs(alpha) > fall or abs(beta) > fall
 
