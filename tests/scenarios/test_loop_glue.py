@@ -133,13 +133,16 @@ def test_interact_fast_paths_equal_the_reference_paths(monkeypatch: pytest.Monke
     from nullspace_balance.ik import stepper as ik_stepper
 
     stagers: list[Any] = []  # the tabulated devices' stagers (teach device, tracker)
-    for name in ("_tabulated_device", "_tabulated_obstacles"):
 
-        def spy(*args: Any, _make: Any = getattr(ik_stepper, name)) -> Any:
-            stagers.append(_make(*args))
+    def spy(make: Any) -> Any:
+        def made(*args: Any) -> Any:
+            stagers.append(make(*args))
             return stagers[-1]
 
-        monkeypatch.setattr(ik_stepper, name, spy)
+        return made
+
+    for name in ("_tabulated_device", "_tabulated_obstacles"):
+        monkeypatch.setattr(ik_stepper, name, spy(getattr(ik_stepper, name)))
     plan = inter.InteractionPlan(
         command=True, touch=True, avoid_obstacle_moves=True, avoid_subtask=True
     )

@@ -19,7 +19,7 @@ import json
 import math
 import tempfile
 import time
-from collections.abc import Mapping, Sequence
+from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -33,15 +33,17 @@ from nullspace_balance.controller.stack import StackRequest
 from nullspace_balance.devices.base import ScriptedDevice
 from nullspace_balance.errors import ConfigError
 from nullspace_balance.executor import Task, TaskResult, interrupted, run_tasks
-from nullspace_balance.log import TimeSeries, clean_metrics
+from nullspace_balance.ik.distance import MinimumGeomDistance
+from nullspace_balance.log import LogRow, TimeSeries, clean_metrics
+from nullspace_balance.model.build import robot_spec
 from nullspace_balance.robot import SensorFrame
 from nullspace_balance.safety.faults import Fault, FaultKind, FaultyRobot
 from nullspace_balance.safety.invariants import check_invariants
 from nullspace_balance.safety.supervisor import StopReason
 from nullspace_balance.scenarios.arm_plane import arm_plane
 from nullspace_balance.scenarios.base import RunRequest, Scenario, ScenarioResult
-from nullspace_balance.scenarios.closed_loop import run_closed_loop
-from nullspace_balance.sim.plant import SimulatedRobot, true_obstacle_distance_m
+from nullspace_balance.scenarios.closed_loop import ExtraColumns, run_closed_loop
+from nullspace_balance.sim.plant import SimulatedRobot
 
 FAULT_AT_S = 2.0
 CASE_DURATION_S = 4.0
@@ -287,7 +289,7 @@ def run_fault_case(
             period_s=0.01,
             start_s=OBSTACLE_JUMP_AT_S[fault.obstacle],
             stop_s=FAULT_AT_S if fault.obstacle == "stale" else math.inf,
-        )
+        ).tabulated(duration_s)  # a script: its samples as a table (the same values)
     teach = None
     if fault.teach:
         speed = TEACH_BEYOND_LIMITS_M_S if fault.teach == "beyond_limits" else TEACH_MID_MOTION_M_S
@@ -299,7 +301,7 @@ def run_fault_case(
             stop_s=FAULT_AT_S + TEACH_LOST_AFTER_S
             if fault.teach == "lost_mid_motion"
             else math.inf,
-        )
+        ).tabulated(duration_s)
 
     def wrap(robot: SimulatedRobot) -> FaultyRobot:
         wrappers.append(FaultyRobot(robot, fault.faults, seed=seed))
@@ -326,20 +328,44 @@ def run_fault_case(
         if obstacle_at is not None and k == _periods(OBSTACLE_JUMP_AT_S[fault.obstacle], ta):
             robot.set_obstacle_position(obstacle_at)
 
+    # the plant's true arm-obstacle distance (= true_obstacle_distance_m: links 2..n, obstacle
+    # 0, distmax 1 m), built at the stack, when the plant exists
+    true_distance: list[MinimumGeomDistance] = []
+
     def stack(robot: SimulatedRobot, frame: SensorFrame) -> StackRequest:
+        ix = robot.index
+        true_distance[:] = [
+            MinimumGeomDistance(
+                robot.model, robot.data, ix.arm_geoms[1:], ix.obstacle_geom, 1.0,
+                kernels=config.performance.kernels,
+            )
+        ]  # fmt: skip
         return StackRequest(teach_device=teach, touch=fault.with_touch, tracker=tracker)
 
-    def extra(
-        robot: SimulatedRobot,
-        controller: NullspaceBalanceController,
-        frame: SensorFrame,
-        step: ControlStep,
-    ) -> dict[str, Any]:
-        signals: dict[str, Any] = {"qd_rad_s": robot.data.qvel[robot.index.arm_dof].copy()}
-        if obstacle_at is not None:
-            signals["obstacle_distance_m"] = true_obstacle_distance_m(robot)
-        return signals
+    # the extra signals, in place into the loop's row (`ExtraColumns`): the arm's joint speeds
+    # (the plant's qvel), the true obstacle distance where an obstacle appears (the row writer's)
+    n = len(robot_spec(config).joints)
+    layout = {"qd_rad_s": n, **({"obstacle_distance_m": 1} if obstacle_at is not None else {})}
 
+    def bind(row: LogRow) -> Callable[..., None]:
+        v_qd = row.view("qd_rad_s")
+        take = np.take
+
+        def write(
+            robot: SimulatedRobot,
+            controller: NullspaceBalanceController,
+            frame: SensorFrame,
+            step: ControlStep,
+        ) -> None:
+            take(robot.data.qvel, robot.index.arm_dof, out=v_qd)  # = qvel[arm_dof]
+
+        return write
+
+    extra = ExtraColumns(
+        layout,
+        bind,
+        distance=None if obstacle_at is None else ("obstacle_distance_m", lambda: true_distance[0]),
+    )
     result = run_closed_loop(
         request, stack=stack, events=events, extra_log=extra, robot_wrapper=wrap
     )
