@@ -33,6 +33,7 @@ from __future__ import annotations
 
 import dataclasses
 import math
+from collections.abc import Callable
 from typing import Any
 
 import mujoco
@@ -43,11 +44,12 @@ from nullspace_balance.controller.loop import ControlStep, NullspaceBalanceContr
 from nullspace_balance.controller.stack import StackRequest
 from nullspace_balance.devices.base import ScriptedDevice
 from nullspace_balance.ik.pseudoinverse import CLIPPED_STATUS
+from nullspace_balance.log import LogRow
 from nullspace_balance.model.build import build_model, robot_spec
 from nullspace_balance.plots.balancing import tilt_figure
 from nullspace_balance.robot import SensorFrame
 from nullspace_balance.scenarios.base import RunRequest, Scenario, ScenarioResult
-from nullspace_balance.scenarios.closed_loop import ClosedLoopResult, run_closed_loop
+from nullspace_balance.scenarios.closed_loop import ClosedLoopResult, ExtraColumns, run_closed_loop
 from nullspace_balance.sim.plant import SimulatedRobot
 
 METHODS = ("qp", "pseudoinverse")
@@ -109,30 +111,43 @@ def run_method(
     def stack(robot: SimulatedRobot, frame: SensorFrame) -> StackRequest:
         return StackRequest(teach_device=teach)
 
-    def events(t_s: float, robot: SimulatedRobot, controller: NullspaceBalanceController) -> None:
-        elbow["p"] = robot.truth().p_world_elbow_m  # the user sees where the elbow is
+    views: list[tuple[SimulatedRobot, np.ndarray]] = []  # the plant's elbow position (a view)
 
-    def extra(
-        robot: SimulatedRobot,
-        controller: NullspaceBalanceController,
-        frame: SensorFrame,
-        step: ControlStep,
-    ) -> dict[str, Any]:
-        status = step.ik.solver_status
-        clipped = status.startswith(CLIPPED_STATUS)
-        at_limit = False
-        if clipped:  # a clipped joint that ends on its soft limit: the position part of eq. 18
-            joints = [int(j) - 1 for j in status[status.index("[") + 1 : -1].split(",")]
-            q = step.command.q_target_rad
-            at_limit = bool(
-                np.any(np.abs(q[joints] - soft_lo[joints]) < 1e-9)
-                or np.any(np.abs(q[joints] - soft_hi[joints]) < 1e-9)
-            )
-        return {
-            "ik_clipped": float(clipped),
-            "ik_clipped_at_limit": float(at_limit),
-            "ik_main_task_residual": float(step.ik.main_task_residual),
-        }
+    def events(t_s: float, robot: SimulatedRobot, controller: NullspaceBalanceController) -> None:
+        if not views or views[0][0] is not robot:
+            views[:] = [(robot, robot.truth_views().p_world_elbow_m)]
+        elbow["p"] = views[0][1].copy()  # = truth().p_world_elbow_m: the user sees the elbow
+
+    # the extra signals, in place into the loop's row (`ExtraColumns`, no per-step dict)
+    names = ("ik_clipped", "ik_clipped_at_limit", "ik_main_task_residual")
+
+    def bind(row: LogRow) -> Callable[..., None]:
+        values = row.values
+        i_clipped, i_at_limit, i_residual = (row.offset(name) for name in names)
+
+        def write(
+            robot: SimulatedRobot,
+            controller: NullspaceBalanceController,
+            frame: SensorFrame,
+            step: ControlStep,
+        ) -> None:
+            status = step.ik.solver_status
+            clipped = status.startswith(CLIPPED_STATUS)
+            at_limit = False
+            if clipped:  # a clipped joint that ends on its soft limit: the position part of eq. 18
+                joints = [int(j) - 1 for j in status[status.index("[") + 1 : -1].split(",")]
+                q = step.command.q_target_rad
+                at_limit = bool(
+                    np.any(np.abs(q[joints] - soft_lo[joints]) < 1e-9)
+                    or np.any(np.abs(q[joints] - soft_hi[joints]) < 1e-9)
+                )
+            values[i_clipped] = float(clipped)
+            values[i_at_limit] = float(at_limit)
+            values[i_residual] = float(step.ik.main_task_residual)
+
+        return write
+
+    extra = ExtraColumns(dict.fromkeys(names, 1), bind)
 
     return run_closed_loop(
         dataclasses.replace(request, config=config),  # with its recorder and video
