@@ -282,3 +282,70 @@ def test_script_tables_equal_the_scripts(kernels: str, monkeypatch: pytest.Monke
     for t in [*samples, *off_grid]:
         assert np.array_equal(twist(t), inter.teach_twist(t, plane)), t
     assert not twist(3.0).flags.writeable and np.any(twist(3.0) != 0.0)
+
+
+@pytest.mark.parametrize(
+    ("kernels", "query_kernels"), [("python", "python"), ("numba", "numba"), ("numba", "python")]
+)
+def test_distance_column_equals_the_true_obstacle_distance(
+    kernels: str, query_kernels: str
+) -> None:
+    """`ExtraColumns.distance` (the row writer fills it: in its compiled call with a compiled
+    query, else by the query's call) logs `true_obstacle_distance_m` of every step, bit for bit,
+    with the obstacle moving through the arm's reach; the same columns as the dict `ExtraLog`."""
+    if "numba" in (kernels, query_kernels):
+        pytest.importorskip("numba")
+    from nullspace_balance.ik.distance import MinimumGeomDistance
+    from nullspace_balance.sim.plant import SimulatedRobot, true_obstacle_distance_m
+
+    config = load_config(overrides=[f"performance.kernels={kernels}"])
+    queries: list[MinimumGeomDistance] = []
+    writers: list[Any] = []
+
+    def stack(robot: SimulatedRobot, frame: SensorFrame) -> Any:
+        ix = robot.index
+        queries[:] = [
+            MinimumGeomDistance(
+                robot.model, robot.data, ix.arm_geoms[1:], ix.obstacle_geom, 1.0,
+                kernels=query_kernels,
+            )
+        ]  # fmt: skip
+        return cl.base_stack(robot, frame)
+
+    def events(t_s: float, robot: SimulatedRobot, controller: Any) -> None:
+        elbow = robot.truth_views().p_world_elbow_m
+        robot.set_obstacle_position(elbow + np.array([0.0, 0.6 - 4.0 * t_s, 0.02]))
+
+    def spy(*args: Any) -> Any:
+        writers.append(_ROW_WRITER(*args))
+        return writers[-1]
+
+    columns = ExtraColumns(
+        {"obstacle_distance_m": 1},
+        lambda row: lambda *a: None,
+        distance=("obstacle_distance_m", lambda: queries[0]),
+    )
+
+    def as_dict(robot: Any, controller: Any, frame: Any, step: Any) -> dict[str, Any]:
+        return {"obstacle_distance_m": true_obstacle_distance_m(robot)}
+
+    logs = []
+    with pytest.MonkeyPatch.context() as mp:
+        mp.setattr(cl, "row_writer", spy)
+        for extra in (columns, as_dict):
+            request = RunRequest(config, 0, 0.3)
+            logs.append(run_closed_loop(request, stack=stack, events=events, extra_log=extra))
+    a, b = logs[0].log["obstacle_distance_m"], logs[1].log["obstacle_distance_m"]
+    assert np.array_equal(a, b)
+    assert np.min(a) < 0.05 < 0.3 < np.max(a)  # far, then at the arm
+    assert list(logs[0].log.signals) == list(logs[1].log.signals)
+    compiled = getattr(writers[0], "compiled_distance", False)
+    assert compiled == (kernels == query_kernels == "numba")
+
+
+def test_distance_column_must_be_a_scalar_extra_column() -> None:
+    config = load_config(overrides=["performance.kernels=python"])
+    for layout in ({"d": 2}, {"other": 1}):
+        columns = ExtraColumns(layout, lambda row: lambda *a: None, distance=("d", lambda: None))  # type: ignore[arg-type,return-value]
+        with pytest.raises(LogFormatError, match="distance column"):
+            run_closed_loop(RunRequest(config, 0, 0.06), extra_log=columns)
