@@ -96,7 +96,7 @@ class SampleTable:
         rows = tuple(values[k] for k in range(values.shape[0]))
         finite = tuple(_is_finite(row) for row in rows)
         return SampleTable(
-            values, rows, memoryview(values.reshape(-1)), finite, int(np.prod(shape, dtype=int))
+            values, rows, values.reshape(-1).data, finite, int(np.prod(shape, dtype=int))
         )
 
 

@@ -888,8 +888,11 @@ def _tabulated_obstacles(
     by item; `general` for any other tracker, a time past the table or a sample shape it
     refuses. `tabulated_steps` counts the steps it staged (a test sees that it runs)."""
     tracker = obstacles.tracker
-    table = tracker.table if type(tracker) is ScriptedDevice else None
-    if table is None or tracker is None:
+    # a ScriptedDevice's own `latest` (a subclass may publish otherwise)
+    if not isinstance(tracker, ScriptedDevice) or type(tracker) is not ScriptedDevice:
+        return general
+    table = tracker.table
+    if table is None:
         return general
     shape = table.values.shape[1:]
     k = 1 if shape == (3,) else shape[0] if len(shape) == 2 and shape[1] == 3 else k_max + 1

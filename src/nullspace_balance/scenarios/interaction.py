@@ -254,7 +254,7 @@ def run_plan(request: RunRequest, plan: InteractionPlan) -> ClosedLoopResult:
     shadow = external_torque_estimator_from_config(config, other_kind)
     # the plant's true arm-obstacle distance for the log (`true_obstacle_distance_m`: links 2..n,
     # obstacle 0, distmax 1 m), built at the first stack, when the plant exists
-    true_distance: list[Callable[[], float]] = []
+    true_distance: list[MinimumGeomDistance] = []
 
     def stack(robot: SimulatedRobot, frame: SensorFrame) -> StackRequest:
         shadow.reset(frame)
