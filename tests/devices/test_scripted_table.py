@@ -85,3 +85,20 @@ def test_tabulated_refuses_what_it_cannot_table() -> None:
     assert scalar.table is not None and scalar.table.width == 1
     sample = scalar.latest(0.055)
     assert sample is not None and float(sample.value) == sample.t_s == 0.05
+
+
+def _script(t_s: float) -> np.ndarray:
+    return np.array([t_s, 2.0 * t_s, 0.5])
+
+
+def test_a_tabulated_device_pickles_and_copies() -> None:
+    import copy
+    import pickle
+
+    device = ScriptedDevice("tracker", _script, period_s=0.01).tabulated(0.5)
+    for other in (pickle.loads(pickle.dumps(device)), copy.deepcopy(device)):
+        assert other.table is not None and other.table.count == device.table.count  # type: ignore[union-attr]
+        for t in (0.0, 0.123, 0.49, 0.8):
+            a, b = device.latest(t), other.latest(t)
+            assert a is not None and b is not None and a.t_s == b.t_s
+            np.testing.assert_array_equal(a.value, b.value)

@@ -70,11 +70,11 @@ class SampleTable:
     """A scripted device's samples computed before a run: `values[k]` = signal(t_k) (read-only,
     float64, one row per sample k < `count`), as `ScriptedDevice.latest` would return them;
     `rows` their views, `flat` a memoryview of all values in row order (`width` per row, for
-    item copies without numpy calls) and `finite[k]` `fresh_value`'s finiteness test of row k."""
+    item copies without numpy calls) and `finite[k]` `fresh_value`'s finiteness test of row k.
+    No memoryview is kept: a tabulated device pickles and copies like the device."""
 
     values: np.ndarray
     rows: tuple[np.ndarray, ...]
-    flat: memoryview
     finite: tuple[bool, ...]
     width: int
 
@@ -82,6 +82,11 @@ class SampleTable:
     def count(self) -> int:
         """The number of samples."""
         return len(self.rows)
+
+    @property
+    def flat(self) -> memoryview:
+        """All values in row order, a read-only memoryview (made per access: take it once)."""
+        return self.values.reshape(-1).data
 
     @staticmethod
     def of(samples: list[np.ndarray]) -> SampleTable | None:
@@ -95,9 +100,7 @@ class SampleTable:
         values.setflags(write=False)
         rows = tuple(values[k] for k in range(values.shape[0]))
         finite = tuple(_is_finite(row) for row in rows)
-        return SampleTable(
-            values, rows, values.reshape(-1).data, finite, int(np.prod(shape, dtype=int))
-        )
+        return SampleTable(values, rows, finite, int(np.prod(shape, dtype=int)))
 
 
 def _is_finite(value: np.ndarray) -> bool:
