@@ -188,6 +188,7 @@ def _run_pair(
     tracker_type: str = "",
     seen: set[str] | None = None,
     tabulate_until_s: float | None = None,
+    before_step: Callable[[int, RedundantIk, StackRequest], None] | None = None,
 ) -> tuple[RedundantIk, RedundantIk]:
     case = CASES[case_name]
     extra = () if case.get("priority", True) else ("interaction.avoidance_has_priority=false",)
@@ -221,6 +222,8 @@ def _run_pair(
         # the estimate: none on some steps, below and beyond the dead-band
         tau = None if k % 7 == 3 else rng.normal(0.0, 3.0, n)
         frame = _frame(t_s, n)
+        if before_step is not None:
+            before_step(k, native, request)
         if k == STEPS // 2:  # `TouchYield.reset` makes new low-pass arrays: re-pointed
             for s in (*native.subtasks, *python.subtasks):
                 s.reset()
@@ -314,6 +317,24 @@ def test_tabulated_devices_stage_the_same_inputs(case_name: str) -> None:
     # the fused control step stages with the same stagers (`fused_stage`)
     staged = [s for s in stepper._pre_stage if hasattr(s, "tabulated_steps")]
     assert len(staged) == devices
+
+
+def test_a_tracker_swapped_in_and_out_of_the_table() -> None:
+    """The native stepper's tracker replaced by the untabulated one from step 40 to 80 (the
+    same samples; `IkStepper` keeps its plan): those steps take the general stager, the others
+    the table's; the rows equal the Python writers' bit for bit throughout."""
+    tabulated: list[object] = []
+
+    def swap(k: int, native: RedundantIk, request: StackRequest) -> None:
+        if k == 0:
+            tabulated.append(native.tracker)
+        native.tracker = request.tracker if 40 <= k < 80 else tabulated[0]  # type: ignore[assignment]
+
+    native, _ = _run_pair("yielding", tabulate_until_s=10.0, before_step=swap)
+    stepper = native._stepper
+    assert stepper.native_program_steps == STEPS and stepper.native_program_fallbacks == 0
+    (obstacles,) = [s for s in stepper._stage_inputs if "obstacles" in s.__qualname__]
+    assert obstacles.tabulated_steps[0] == STEPS - 40  # type: ignore[attr-defined]
 
 
 def test_refused_inputs_fall_back_to_the_python_writers() -> None:
