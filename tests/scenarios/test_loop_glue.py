@@ -2,7 +2,7 @@
 writer (`loop_kernels.truth_into_row`) = the numpy row writer, the in-place extra columns
 (`ExtraColumns`) = the per-step dict of an `ExtraLog` (the same columns, order, values, CSV), the
 shadow estimator's fused kernel = its two-step and numpy paths, the precomputed obstacle script =
-`obstacle_position`: bit for bit, on a real `interact` run (push, teach device, moving obstacle)."""
+`obstacle_position` (and the tabulated devices' staging ran): bit for bit, on a real `interact` run (push, teach device, moving obstacle)."""
 
 from __future__ import annotations
 
@@ -29,12 +29,13 @@ class _BothWriters:
     compared bit for bit on the row's own signals."""
 
     def __init__(self, *args: Any) -> None:
-        robot, controller, row, _kernels, p0, R0, fall_rad = args
+        robot, controller, row, _kernels, p0, R0, fall_rad, distance = args
         self.compiled = _ROW_WRITER(*args)
         self.width = sum(cl._signal_layout(robot.description.n_joints).values())
         self.numpy_row = LogRow(row.layout, row.capacity)
-        self.numpy = cl._RowWriter(robot, controller, self.numpy_row, p0, R0, fall_rad)
+        self.numpy = cl._RowWriter(robot, controller, self.numpy_row, p0, R0, fall_rad, distance)
         self.row = row
+        self.distance_at = None if distance is None else distance[0]
         self.steps = 0
 
     def write(self, frame: SensorFrame, step: Any) -> bool:
@@ -44,6 +45,9 @@ class _BothWriters:
         fell = [first.write(frame, step), second.write(frame, step)]
         w = self.width
         assert np.array_equal(self.row.values[:w], self.numpy_row.values[:w])
+        if self.distance_at is not None:  # the distance column (the compiled call's)
+            at = self.distance_at
+            assert self.row.values[at] == self.numpy_row.values[at]
         assert fell[0] == fell[1]
         self.steps += 1
         return fell[0]
@@ -126,6 +130,19 @@ def test_interact_fast_paths_equal_the_reference_paths(monkeypatch: pytest.Monke
     monkeypatch.setattr(inter, "_teach_script", recorded(inter._teach_script))
     monkeypatch.setattr(cl, "row_writer", both)
     monkeypatch.setattr(inter, "external_torque_estimator_from_config", twin)
+    from nullspace_balance.ik import stepper as ik_stepper
+
+    stagers: list[Any] = []  # the tabulated devices' stagers (teach device, tracker)
+
+    def spy(make: Any) -> Any:
+        def made(*args: Any) -> Any:
+            stagers.append(make(*args))
+            return stagers[-1]
+
+        return made
+
+    for name in ("_tabulated_device", "_tabulated_obstacles"):
+        monkeypatch.setattr(ik_stepper, name, spy(getattr(ik_stepper, name)))
     plan = inter.InteractionPlan(
         command=True, touch=True, avoid_obstacle_moves=True, avoid_subtask=True
     )
@@ -133,6 +150,9 @@ def test_interact_fast_paths_equal_the_reference_paths(monkeypatch: pytest.Monke
     assert len(result.log) == 500
     (writer,) = writers
     assert isinstance(writer.compiled, cl._CompiledRowWriter) and writer.steps == 500
+    assert writer.compiled.compiled_distance and writer.distance_at is not None
+    distances = result.log["obstacle_distance_m"]
+    assert 0.0 < np.min(distances) < np.max(distances) - 0.03 < 1.0  # the obstacle approached
     (shadow,) = twins
     assert shadow.fused.inner.__class__.__name__ == "InverseDynamicsEstimator"
     assert shadow.statuses.count(0) > 400 and set(shadow.statuses) <= {-1, 0, 1}
@@ -140,6 +160,9 @@ def test_interact_fast_paths_equal_the_reference_paths(monkeypatch: pytest.Monke
     # the scripts were read at the times computed beforehand only (the tables' lookups ran)
     assert len(tables) == 2 and all(len(read) > 250 for _, read in tables)
     assert all(set(read) <= times for times, read in tables)
+    # the devices were tabulated and their stagers staged the fresh samples (no sample objects)
+    steps = sorted(getattr(stage, "tabulated_steps", [0])[0] for stage in stagers)
+    assert len(steps) == 2 and steps[0] > 100, steps
 
 
 def test_python_kernels_use_the_numpy_row_writer() -> None:
@@ -259,3 +282,70 @@ def test_script_tables_equal_the_scripts(kernels: str, monkeypatch: pytest.Monke
     for t in [*samples, *off_grid]:
         assert np.array_equal(twist(t), inter.teach_twist(t, plane)), t
     assert not twist(3.0).flags.writeable and np.any(twist(3.0) != 0.0)
+
+
+@pytest.mark.parametrize(
+    ("kernels", "query_kernels"), [("python", "python"), ("numba", "numba"), ("numba", "python")]
+)
+def test_distance_column_equals_the_true_obstacle_distance(
+    kernels: str, query_kernels: str
+) -> None:
+    """`ExtraColumns.distance` (the row writer fills it: in its compiled call with a compiled
+    query, else by the query's call) logs `true_obstacle_distance_m` of every step, bit for bit,
+    with the obstacle moving through the arm's reach; the same columns as the dict `ExtraLog`."""
+    if "numba" in (kernels, query_kernels):
+        pytest.importorskip("numba")
+    from nullspace_balance.ik.distance import MinimumGeomDistance
+    from nullspace_balance.sim.plant import SimulatedRobot, true_obstacle_distance_m
+
+    config = load_config(overrides=[f"performance.kernels={kernels}"])
+    queries: list[MinimumGeomDistance] = []
+    writers: list[Any] = []
+
+    def stack(robot: SimulatedRobot, frame: SensorFrame) -> Any:
+        ix = robot.index
+        queries[:] = [
+            MinimumGeomDistance(
+                robot.model, robot.data, ix.arm_geoms[1:], ix.obstacle_geom, 1.0,
+                kernels=query_kernels,
+            )
+        ]  # fmt: skip
+        return cl.base_stack(robot, frame)
+
+    def events(t_s: float, robot: SimulatedRobot, controller: Any) -> None:
+        elbow = robot.truth_views().p_world_elbow_m
+        robot.set_obstacle_position(elbow + np.array([0.0, 0.6 - 4.0 * t_s, 0.02]))
+
+    def spy(*args: Any) -> Any:
+        writers.append(_ROW_WRITER(*args))
+        return writers[-1]
+
+    columns = ExtraColumns(
+        {"obstacle_distance_m": 1},
+        lambda row: lambda *a: None,
+        distance=("obstacle_distance_m", lambda: queries[0]),
+    )
+
+    def as_dict(robot: Any, controller: Any, frame: Any, step: Any) -> dict[str, Any]:
+        return {"obstacle_distance_m": true_obstacle_distance_m(robot)}
+
+    logs = []
+    with pytest.MonkeyPatch.context() as mp:
+        mp.setattr(cl, "row_writer", spy)
+        for extra in (columns, as_dict):
+            request = RunRequest(config, 0, 0.3)
+            logs.append(run_closed_loop(request, stack=stack, events=events, extra_log=extra))
+    a, b = logs[0].log["obstacle_distance_m"], logs[1].log["obstacle_distance_m"]
+    assert np.array_equal(a, b)
+    assert np.min(a) < 0.05 < 0.3 < np.max(a)  # far, then at the arm
+    assert list(logs[0].log.signals) == list(logs[1].log.signals)
+    compiled = getattr(writers[0], "compiled_distance", False)
+    assert compiled == (kernels == query_kernels == "numba")
+
+
+def test_distance_column_must_be_a_scalar_extra_column() -> None:
+    config = load_config(overrides=["performance.kernels=python"])
+    for layout in ({"d": 2}, {"other": 1}):
+        columns = ExtraColumns(layout, lambda row: lambda *a: None, distance=("d", lambda: None))  # type: ignore[arg-type,return-value]
+        with pytest.raises(LogFormatError, match="distance column"):
+            run_closed_loop(RunRequest(config, 0, 0.06), extra_log=columns)

@@ -232,6 +232,8 @@ def run_plan(request: RunRequest, plan: InteractionPlan) -> ClosedLoopResult:
     teach = ScriptedDevice(
         "teach_device", _last_sample(twist), period_s=TEACH_PERIOD_S, start_s=0.0
     )
+    if plan.command:  # its samples as a table (`ScriptedDevice.tabulated`: the same values)
+        teach = teach.tabulated(duration)
     times = [
         *(
             _event_times_s(duration, config.control.sample_time_s)
@@ -244,13 +246,15 @@ def run_plan(request: RunRequest, plan: InteractionPlan) -> ClosedLoopResult:
     tracker = ScriptedDevice(
         "tracker", _last_sample(obstacle), period_s=TRACKER_PERIOD_S, start_s=0.0
     )
+    if plan.avoid_subtask:
+        tracker = tracker.tabulated(duration)
     # the controller estimates with `interaction.touch_estimator`; the other kind runs beside it on
     # the same frames, for the comparison of both with the truth
     other_kind = "inverse_dynamics" if c.touch_estimator == "momentum" else "momentum"
     shadow = external_torque_estimator_from_config(config, other_kind)
     # the plant's true arm-obstacle distance for the log (`true_obstacle_distance_m`: links 2..n,
     # obstacle 0, distmax 1 m), built at the first stack, when the plant exists
-    true_distance: list[Callable[[], float]] = []
+    true_distance: list[MinimumGeomDistance] = []
 
     def stack(robot: SimulatedRobot, frame: SensorFrame) -> StackRequest:
         shadow.reset(frame)
@@ -286,9 +290,8 @@ def run_plan(request: RunRequest, plan: InteractionPlan) -> ClosedLoopResult:
     n = int(np.shape(shadow.estimate_nm)[0])
 
     def bind(row: LogRow) -> Callable[..., None]:
-        values, i_distance = row.values, row.offset(names[0])
         v_estimate, v_shadow = row.view(names[1]), row.view(names[2])
-        distance, update = true_distance[0], shadow.update
+        update = shadow.update
 
         def write(
             robot: SimulatedRobot,
@@ -296,13 +299,15 @@ def run_plan(request: RunRequest, plan: InteractionPlan) -> ClosedLoopResult:
             frame: SensorFrame,
             step: ControlStep,
         ) -> None:
-            values[i_distance] = distance()
             v_estimate[:] = step.tau_ext_nm
             v_shadow[:] = update(frame)
 
         return write
 
-    extra = ExtraColumns({names[0]: 1, names[1]: n, names[2]: n}, bind)
+    # the distance column by the loop's row writer (in its compiled call with the truth signals)
+    extra = ExtraColumns(
+        {names[0]: 1, names[1]: n, names[2]: n}, bind, distance=(names[0], lambda: true_distance[0])
+    )
     return run_closed_loop(request, stack=stack, events=events, extra_log=extra)
 
 
