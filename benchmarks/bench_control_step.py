@@ -1,6 +1,6 @@
 """Time the 6 ms control step and its parts on frames recorded from a closed-loop `stabilize` run.
 
-    python benchmarks/bench_control_step.py [n_steps] [--kernels auto|python|numba]
+    python benchmarks/bench_control_step.py [n_steps] [--kernels auto|python|numba] [--no-pin]
 
 Prints median and p99 [us] of the whole step (fused into one kernel call where every stage is on its
 compiled path, `controller.kernels.control_step`; and staged, with the fused step off), of the fused
@@ -13,7 +13,8 @@ difference is the Python of the 1 kHz loop; the compiled cycle (`sim.kernels.phy
 calls libmujoco directly and the joint controller's `mj_inverseSkip` without sensors) can be faster
 than the bindings' calls alone.
 The machine is noisy: compare medians and ratios, not single numbers. Everything runs with the
-cyclic garbage collector paused when `[performance] pause_gc_in_loop` (as the scenario loops run).
+cyclic garbage collector paused when `[performance] pause_gc_in_loop` (as the scenario loops run)
+and the process pinned to its last CPU (`realtime.pinned_to_cpu`; `--no-pin`: not pinned).
 """
 
 from __future__ import annotations
@@ -28,7 +29,7 @@ import numpy as np
 from nullspace_balance.config import load_config
 from nullspace_balance.controller.loop import NullspaceBalanceController
 from nullspace_balance.controller.stack import StackRequest
-from nullspace_balance.realtime import paused_gc
+from nullspace_balance.realtime import allowed_cpus, paused_gc, pinned_to_cpu
 from nullspace_balance.robot import JointCommand, SensorFrame
 from nullspace_balance.sim.plant import SimulatedRobot
 
@@ -199,9 +200,15 @@ if __name__ == "__main__":
         i = args.index("--kernels")
         OVERRIDES.append(f"performance.kernels={args[i + 1]}")
         del args[i : i + 2]
+    pin = "--no-pin" not in args
+    args = [a for a in args if a != "--no-pin"]
     n = int(args[0]) if args else 1000
     pause = load_config(overrides=OVERRIDES).performance.pause_gc_in_loop
-    with paused_gc(pause):  # as the scenario loops run (`[performance] pause_gc_in_loop`)
+    cpus = allowed_cpus()
+    cpu = cpus[-1] if pin and cpus else -1
+    print(f"process pinned to CPU {cpu}" if cpu >= 0 else "process not pinned to a CPU")
+    # as the scenario loops run (`[performance] pause_gc_in_loop`), on one core (`loop_cpu`)
+    with paused_gc(pause), pinned_to_cpu(cpu):
         main(n)
         locked = load_config(overrides=["pendulum.locked=true", *OVERRIDES])
         plant_period(SimulatedRobot(locked, seed=0), n)

@@ -1,9 +1,11 @@
 """Our IK step and whole control step next to mink's and pink's `solve_ik` on the same arm, in one run.
 
-    pip install -e ".[bench]" && python benchmarks/bench_peers.py [n_steps] [--cpu]
+    pip install -e ".[bench]" && python benchmarks/bench_peers.py [n_steps] [--cpu] [--no-pin]
 
 `--cpu` times with the thread's CPU clock instead of the wall clock (on a loaded machine the wall
-clock also counts the time other processes hold the core).
+clock also counts the time other processes hold the core). The process pins itself to its last CPU
+(`realtime.pinned_to_cpu`, as `[performance] loop_cpu` pins a scenario loop: a process that the
+scheduler moves to the other core finds its caches cold there); `--no-pin` leaves it free.
 
 Every path follows the same horizontal circle of the flange (radius 2 cm, 1 Hz) from `home` at the
 6 ms control period, keeping the flange orientation:
@@ -66,7 +68,7 @@ from nullspace_balance.controller.loop import NullspaceBalanceController
 from nullspace_balance.controller.stack import StackRequest
 from nullspace_balance.model.build import build_model
 from nullspace_balance.model.spec import load_robot_spec
-from nullspace_balance.realtime import paused_gc
+from nullspace_balance.realtime import allowed_cpus, paused_gc, pinned_to_cpu
 from nullspace_balance.robot import SensorFrame
 from nullspace_balance.sim.plant import SimulatedRobot
 
@@ -541,8 +543,12 @@ def main(n_counted: int, rounds: int = 5) -> None:
 
 
 if __name__ == "__main__":
-    args = [a for a in sys.argv[1:] if a != "--cpu"]
+    args = [a for a in sys.argv[1:] if a not in ("--cpu", "--no-pin")]
     if "--cpu" in sys.argv[1:]:
         CLOCK_NS = time.thread_time_ns
-    with paused_gc():  # every path, ours and the peers', as the scenario loops run
+    cpus = allowed_cpus()
+    cpu = -1 if "--no-pin" in sys.argv[1:] or not cpus else cpus[-1]
+    print(f"process pinned to CPU {cpu}" if cpu >= 0 else "process not pinned to a CPU")
+    # every path, ours and the peers', as a real-time loop runs: no collector pauses, one core
+    with paused_gc(), pinned_to_cpu(cpu):
         main(int(args[0]) if args else 1000)

@@ -1,13 +1,16 @@
-"""`realtime.paused_gc`: the collector is off inside, restored after; loops make no garbage cycles."""
+"""`realtime.paused_gc`: the collector is off inside, restored after; loops make no garbage cycles.
+`realtime.pinned_to_cpu`: the process on one CPU inside, its CPU set restored after; bad CPUs refused."""
 
 from __future__ import annotations
 
 import gc
+import os
 
 import pytest
 
 from nullspace_balance.config import load_config
-from nullspace_balance.realtime import paused_gc
+from nullspace_balance.errors import ConfigError
+from nullspace_balance.realtime import allowed_cpus, paused_gc, pinned_to_cpu
 from nullspace_balance.scenarios.base import RunRequest
 from nullspace_balance.scenarios.catalogue import get_scenario
 
@@ -34,6 +37,69 @@ def test_config_switch_defaults_on_and_can_be_turned_off() -> None:
         load_config(overrides=["performance.pause_gc_in_loop=false"]).performance.pause_gc_in_loop
         is False
     )
+
+
+@pytest.mark.skipif(not hasattr(os, "sched_setaffinity"), reason="the platform cannot pin")
+def test_pinned_inside_and_restored_after_even_on_error() -> None:
+    before = allowed_cpus()
+    cpu = before[-1]
+    with pinned_to_cpu(cpu):
+        assert allowed_cpus() == [cpu]
+    assert allowed_cpus() == before
+    with pytest.raises(RuntimeError), pinned_to_cpu(cpu):
+        raise RuntimeError("boom")
+    assert allowed_cpus() == before
+    with pinned_to_cpu(-1):
+        assert allowed_cpus() == before
+
+
+@pytest.mark.skipif(not hasattr(os, "sched_setaffinity"), reason="the platform cannot pin")
+def test_a_cpu_not_the_process_s_is_refused_before_anything_changes() -> None:
+    before = allowed_cpus()
+    missing = max(before) + 1
+    refused = rf"loop_cpu {missing}: not one of .* -1 \(not pinned\)"
+    with pytest.raises(ConfigError, match=refused), pinned_to_cpu(missing):
+        pass
+    assert allowed_cpus() == before
+
+
+def test_loop_cpu_defaults_off_and_is_validated() -> None:
+    assert load_config().performance.loop_cpu == -1
+    assert load_config(overrides=["performance.loop_cpu=0"]).performance.loop_cpu == 0
+    with pytest.raises(ConfigError, match="loop_cpu"):
+        load_config(overrides=["performance.loop_cpu=-2"])
+
+
+@pytest.mark.acceptance
+@pytest.mark.skipif(not hasattr(os, "sched_setaffinity"), reason="the platform cannot pin")
+def test_a_pinned_closed_loop_runs_on_its_cpu_and_gives_it_back() -> None:
+    """`[performance] loop_cpu` pins the scenario's loop: the same metrics, the CPU set after."""
+    from nullspace_balance.scenarios import closed_loop
+
+    before = allowed_cpus()
+    seen: list[list[int]] = []
+    scenario = get_scenario("stabilize")
+    results = []
+    for cpu in (-1, before[-1]):
+        config = load_config(None, [f"performance.loop_cpu={cpu}"], extra=scenario.config_defaults)
+        original = closed_loop.pinned_to_cpu
+
+        def spy(c: int, original=original):  # type: ignore[no-untyped-def]
+            seen.append([c])
+            return original(c)
+
+        closed_loop.pinned_to_cpu = spy  # type: ignore[assignment]
+        try:
+            results.append(scenario.run(RunRequest(config, 0, 0.3)).metrics)
+        finally:
+            closed_loop.pinned_to_cpu = original  # type: ignore[assignment]
+    assert seen == [[-1], [before[-1]]]
+    assert allowed_cpus() == before
+    timing = ("real_time_factor", "control_step_us_median")
+    same = [
+        {k: repr(v) for k, v in r.items() if k not in timing and "wall" not in k} for r in results
+    ]
+    assert same[0] == same[1]  # (repr: NaN metrics of a run this short compare equal)
 
 
 @pytest.mark.acceptance

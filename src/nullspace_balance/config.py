@@ -46,12 +46,14 @@ class SimConfig(BaseModel):
 
 
 class PerformanceConfig(BaseModel):
-    """Which implementation runs the hot paths (`kernels.py`): numpy, or the numba kernels; and
-    whether the closed loops pause Python's cyclic garbage collector (`realtime.paused_gc`)."""
+    """Which implementation runs the hot paths (`kernels.py`): numpy, or the numba kernels;
+    whether the closed loops pause Python's cyclic garbage collector (`realtime.paused_gc`), and
+    the CPU their process is pinned to while they run (`realtime.pinned_to_cpu`; -1: none)."""
 
     model_config = _FROZEN
     kernels: Literal["auto", "python", "numba"]
     pause_gc_in_loop: bool
+    loop_cpu: Annotated[int, Field(ge=-1, le=4095)]
 
 
 class SensorsConfig(BaseModel):

@@ -1,4 +1,5 @@
-"""Python's cyclic garbage collector out of a timed loop (`[performance] pause_gc_in_loop`).
+"""A timed loop's habits: Python's cyclic garbage collector paused (`[performance] pause_gc_in_loop`)
+and the process pinned to one CPU (`[performance] loop_cpu`).
 
 A control step allocates a few dozen short-lived objects that reference counting frees; every ~700
 allocations the cyclic collector still scans the young generation, which costs a step 10-50 us at
@@ -8,13 +9,21 @@ grow with the run's length: tests/test_realtime.py), so pausing it for a bounded
 memory: everything from before the loop is frozen (not scanned during it), the collector is
 disabled, and on exit both are undone (the collector then runs when it would have). Live loops,
 which run for hours, keep the collector on.
+
+A process that the scheduler moves to the other core finds its caches cold there: on this 2-core VM
+the p99 of the whole step drops from ~35-47 us to ~23-30 us when the process is pinned (thread CPU
+clock, `benchmarks/bench_peers.py`, which pins itself). Real-time control does the same (a control
+thread on its own core); a sweep's workers leave it off, or they would share one core.
 """
 
 from __future__ import annotations
 
 import gc
+import os
 from collections.abc import Iterator
 from contextlib import contextmanager
+
+from nullspace_balance.errors import ConfigError
 
 
 @contextmanager
@@ -31,3 +40,37 @@ def paused_gc(enabled: bool = True) -> Iterator[None]:
     finally:
         gc.unfreeze()
         gc.enable()
+
+
+def allowed_cpus() -> list[int]:
+    """The CPUs this process may run on (empty where the platform cannot pin a process)."""
+    getaffinity = getattr(os, "sched_getaffinity", None)
+    return sorted(getaffinity(0)) if getaffinity is not None else []
+
+
+@contextmanager
+def pinned_to_cpu(cpu: int) -> Iterator[None]:
+    """Within the block: this process runs on CPU `cpu` only (-1: nothing changes). The previous
+    CPU set is restored on exit, exceptions included. A CPU that is not one of the process's, or
+    a platform without `os.sched_setaffinity`, is refused with a ConfigError before anything
+    changes."""
+    if cpu == -1:
+        yield
+        return
+    allowed = allowed_cpus()
+    if not allowed:
+        raise ConfigError(
+            f"performance.loop_cpu {cpu}: this platform cannot pin a process "
+            "(no os.sched_setaffinity); -1 (not pinned) is accepted"
+        )
+    if cpu not in allowed:
+        raise ConfigError(
+            f"performance.loop_cpu {cpu}: not one of this process's CPUs {allowed}; one of "
+            "those or -1 (not pinned) is accepted"
+        )
+    before = set(allowed)
+    os.sched_setaffinity(0, {cpu})
+    try:
+        yield
+    finally:
+        os.sched_setaffinity(0, before)

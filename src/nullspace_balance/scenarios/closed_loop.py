@@ -21,7 +21,7 @@ from nullspace_balance.errors import LogFormatError, SimulationError
 from nullspace_balance.ik.distance import MinimumGeomDistance
 from nullspace_balance.kernels import use_numba, warm_up
 from nullspace_balance.log import LogRow, TimeSeries
-from nullspace_balance.realtime import paused_gc
+from nullspace_balance.realtime import paused_gc, pinned_to_cpu
 from nullspace_balance.robot import RobotInterface, SensorFrame
 from nullspace_balance.scenarios.base import RunRequest
 from nullspace_balance.sim.plant import SimulatedRobot
@@ -362,7 +362,10 @@ def run_closed_loop(
     if video is not None:
         video.begin(robot)
     T = config.control.sample_time_s
-    with paused_gc(config.performance.pause_gc_in_loop):  # no collector pauses in the loop
+    with (
+        paused_gc(config.performance.pause_gc_in_loop),  # no collector pauses in the loop
+        pinned_to_cpu(config.performance.loop_cpu),  # -1: not pinned
+    ):
         try:
             for k in range(n_cycles):
                 if events is not None:
