@@ -10,10 +10,12 @@ memory: everything from before the loop is frozen (not scanned during it), the c
 disabled, and on exit both are undone (the collector then runs when it would have). Live loops,
 which run for hours, keep the collector on.
 
-A process that the scheduler moves to the other core finds its caches cold there: on this 2-core VM
-the p99 of the whole step drops from ~35-47 us to ~23-30 us when the process is pinned (thread CPU
-clock, `benchmarks/bench_peers.py`, which pins itself). Real-time control does the same (a control
-thread on its own core); a sweep's workers leave it off, or they would share one core.
+A process that the scheduler moves to the other core finds its caches cold there. On this 2-core VM,
+pinning mostly removes the bad replays: over 17 replays of 1000 whole steps each way (thread CPU
+clock, the machine's fast phase), the p99 was 22.8-31.9 us pinned against 22.9-56.7 us free (their
+medians 28.2 and 29.8). Real-time control does the same (a control thread on its own core);
+`benchmarks/bench_peers.py` pins itself. A sweep's workers leave it off, or they would share one
+core.
 """
 
 from __future__ import annotations
