@@ -102,6 +102,16 @@ class ExtraColumns:
     distance: tuple[str, Callable[[], MinimumGeomDistance]] | None = None
 
 
+def true_distance_query(robot: SimulatedRobot, kernels: str) -> MinimumGeomDistance:
+    """The plant's true arm-obstacle distance query for an `ExtraColumns.distance` column: the
+    value of `true_obstacle_distance_m(robot)` (links 2..n against obstacle 0, distmax 1 m), on
+    the `[performance] kernels` path."""
+    ix = robot.index
+    return MinimumGeomDistance(
+        robot.model, robot.data, ix.arm_geoms[1:], ix.obstacle_geom, 1.0, kernels=kernels
+    )
+
+
 class _RowWriter:
     """The loop's per-step signals into `row` (numpy path): the truth from the plant's views (tilt
     and orientation error on floats), what the controller saw and decided."""

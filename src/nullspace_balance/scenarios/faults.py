@@ -42,7 +42,11 @@ from nullspace_balance.safety.invariants import check_invariants
 from nullspace_balance.safety.supervisor import StopReason
 from nullspace_balance.scenarios.arm_plane import arm_plane
 from nullspace_balance.scenarios.base import RunRequest, Scenario, ScenarioResult
-from nullspace_balance.scenarios.closed_loop import ExtraColumns, run_closed_loop
+from nullspace_balance.scenarios.closed_loop import (
+    ExtraColumns,
+    run_closed_loop,
+    true_distance_query,
+)
 from nullspace_balance.sim.plant import SimulatedRobot
 
 FAULT_AT_S = 2.0
@@ -333,13 +337,7 @@ def run_fault_case(
     true_distance: list[MinimumGeomDistance] = []
 
     def stack(robot: SimulatedRobot, frame: SensorFrame) -> StackRequest:
-        ix = robot.index
-        true_distance[:] = [
-            MinimumGeomDistance(
-                robot.model, robot.data, ix.arm_geoms[1:], ix.obstacle_geom, 1.0,
-                kernels=config.performance.kernels,
-            )
-        ]  # fmt: skip
+        true_distance[:] = [true_distance_query(robot, config.performance.kernels)]
         return StackRequest(teach_device=teach, touch=fault.with_touch, tracker=tracker)
 
     # the extra signals, in place into the loop's row (`ExtraColumns`): the arm's joint speeds

@@ -39,6 +39,7 @@ from nullspace_balance.scenarios.closed_loop import (
     ExtraColumns,
     balancing_metrics,
     run_closed_loop,
+    true_distance_query,
 )
 from nullspace_balance.sensing.external_torque import external_torque_estimator_from_config
 from nullspace_balance.sim.plant import SimulatedRobot
@@ -258,13 +259,7 @@ def run_plan(request: RunRequest, plan: InteractionPlan) -> ClosedLoopResult:
 
     def stack(robot: SimulatedRobot, frame: SensorFrame) -> StackRequest:
         shadow.reset(frame)
-        ix = robot.index
-        true_distance[:] = [
-            MinimumGeomDistance(
-                robot.model, robot.data, ix.arm_geoms[1:], ix.obstacle_geom, 1.0,
-                kernels=config.performance.kernels,
-            )
-        ]  # fmt: skip
+        true_distance[:] = [true_distance_query(robot, config.performance.kernels)]
         return StackRequest(
             teach_device=teach if plan.command else None,
             touch=plan.touch,
