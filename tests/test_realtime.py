@@ -119,3 +119,14 @@ def test_a_closed_loop_makes_no_reference_cycles_per_step() -> None:
             gc.enable()
         found.append(gc.collect())
     assert found[2] == found[1], found  # 3 s of steps left no more cycles than 1 s
+
+
+@pytest.mark.skipif(not hasattr(os, "sched_setaffinity"), reason="the platform cannot pin")
+def test_a_run_on_a_cpu_it_cannot_use_is_refused_before_it_starts() -> None:
+    """`check_design` (the CLI's, the sweep's and the report's check before a run) refuses it."""
+    from nullspace_balance.controller.loop import check_design
+
+    missing = max(allowed_cpus()) + 1
+    with pytest.raises(ConfigError, match=f"performance.loop_cpu {missing}: not one of"):
+        check_design(load_config(overrides=[f"performance.loop_cpu={missing}"]))
+    check_design(load_config(overrides=[f"performance.loop_cpu={allowed_cpus()[0]}"]))

@@ -50,16 +50,12 @@ def allowed_cpus() -> list[int]:
     return sorted(getaffinity(0)) if getaffinity is not None else []
 
 
-@contextmanager
-def pinned_to_cpu(cpu: int) -> Iterator[None]:
-    """Within the block: this process runs on CPU `cpu` only (-1: nothing changes). The previous
-    CPU set is restored on exit, exceptions included. A CPU that is not one of the process's, or
-    a platform without `os.sched_setaffinity`, is refused with a ConfigError before anything
-    changes."""
-    if cpu == -1:
-        yield
-        return
+def check_cpu(cpu: int) -> list[int]:
+    """Raise a ConfigError unless `cpu` is -1 or one of this process's CPUs (on a platform that
+    can pin a process); returns the process's CPUs."""
     allowed = allowed_cpus()
+    if cpu == -1:
+        return allowed
     if not allowed:
         raise ConfigError(
             f"performance.loop_cpu {cpu}: this platform cannot pin a process "
@@ -70,6 +66,19 @@ def pinned_to_cpu(cpu: int) -> Iterator[None]:
             f"performance.loop_cpu {cpu}: not one of this process's CPUs {allowed}; one of "
             "those or -1 (not pinned) is accepted"
         )
+    return allowed
+
+
+@contextmanager
+def pinned_to_cpu(cpu: int) -> Iterator[None]:
+    """Within the block: this process runs on CPU `cpu` only (-1: nothing changes). The previous
+    CPU set is restored on exit, exceptions included. A CPU that is not one of the process's, or
+    a platform without `os.sched_setaffinity`, is refused with a ConfigError before anything
+    changes (`check_cpu`)."""
+    allowed = check_cpu(cpu)
+    if cpu == -1:
+        yield
+        return
     before = set(allowed)
     os.sched_setaffinity(0, {cpu})
     try:

@@ -44,6 +44,7 @@ from nullspace_balance.pendulum.compensation import CartesianCompensator, Compen
 from nullspace_balance.pendulum.model import RodParameters
 from nullspace_balance.pendulum.observer import NoiseParameters
 from nullspace_balance.pendulum.tilt import tilt_in_world, tilt_in_world_floats
+from nullspace_balance.realtime import check_cpu
 from nullspace_balance.robot import JointCommand, RobotDescription, SensorFrame
 from nullspace_balance.safety.supervisor import StopReason, Supervisor, SupervisorSettings
 from nullspace_balance.sensing.external_torque import (
@@ -92,7 +93,8 @@ def compensator_settings_from_config(config: Config) -> CompensatorSettings | No
 
 def check_design(config: Config) -> None:
     """Design everything the controller designs (LQR, Kalman, compensator, IK solver) and raise the
-    first `NullspaceBalanceError` (DesignError, IkInputError) before anything runs."""
+    first `NullspaceBalanceError` (DesignError, IkInputError) before anything runs; and refuse a
+    `performance.loop_cpu` this process cannot run on."""
     stages: tuple[tuple[str, Callable[[], object]], ...] = (
         (
             "control.lqr_q_diag / lqr_q_u / observer_* (pendulum.length_m, mass_kg)",
@@ -112,6 +114,7 @@ def check_design(config: Config) -> None:
             design()
         except NullspaceBalanceError as exc:
             raise ConfigError(f"{fields}: {exc}") from None
+    check_cpu(config.performance.loop_cpu)  # (its ConfigError names performance.loop_cpu)
 
 
 def _compensator_or_none(config: Config) -> CartesianCompensator | None:
