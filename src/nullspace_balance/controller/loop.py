@@ -11,8 +11,9 @@ With `[performance] kernels` numba and libmujoco's functions found, a step whose
 their compiled paths runs as one kernel call (`controller.kernels.control_step`, `_step_fused`): the
 same stage kernels in the same order, bit for bit the staged step; a stack whose IK rows are partly
 written in Python runs the stages before the IK in that call. Anything the kernel cannot decide (a
-stale or non-finite reading, a SOFT / HOLD step, a supervisor stop, the first step, ...) is finished
-by the staged step's own calls.
+stale, repeated or non-finite reading, a SOFT / HOLD step, a supervisor stop, ...) is finished by the
+staged step's own calls. `reset` and `install` allocate what the step needs (the IK's plan, the
+kernel's packs), so the first step is an ordinary one.
 """
 
 from __future__ import annotations
