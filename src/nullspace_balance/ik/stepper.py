@@ -902,7 +902,7 @@ def _tabulated_obstacles(
     refuses. `tabulated_steps` counts the steps it staged (a test sees that it runs)."""
     tracker = obstacles.tracker
     # a ScriptedDevice's own `latest` (a subclass may publish otherwise)
-    if not isinstance(tracker, ScriptedDevice) or type(tracker) is not ScriptedDevice:
+    if type(tracker) is not ScriptedDevice:
         return general
     table = tracker.table
     if table is None:
